@@ -1,0 +1,2 @@
+//! The runtime around the engine: loading inputs, running, writing outputs.
+pub mod replay;

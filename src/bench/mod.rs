@@ -1,0 +1,2 @@
+//! Reproducing the paper's Table I: scenes, trials, the comparison table.
+pub mod scene;

@@ -1,0 +1,557 @@
+//! The `Localizer`: the paper's inner loop (filter over time steps) and outer loop (estimate,
+//! label, feed resolved sources back, repeat while the checksum is high).
+//!
+//! Pure and deterministic: no I/O, no threads of its own (rayon inside), one seeded RNG.
+//! Drive it reading by reading (`observe`, `end_time_step`, `estimate`) for live input, or
+//! with `solve` for a recorded survey.
+
+pub mod params;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+pub use params::{Params, SurveyShape};
+
+use crate::estimate::confidence::ConfidenceParams;
+use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
+use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
+use crate::estimate::refit::RefitParams;
+use crate::estimate::sites::{Site, pool};
+use crate::filter::init::uniform;
+use crate::filter::update::{Jitter, Observation, ParticleFilter, UpdateSettings};
+use crate::filter::{ParamBounds, ParticleStore};
+use crate::model::physics::sources_rate;
+use crate::model::{Detector, Geometry, Source};
+use crate::readings::Reading;
+
+/// What the engine is set up with, once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineConfig {
+    pub geometry: Geometry,
+    /// Survey area (metres), one bound per position dimension.
+    pub area_min: Vec<f64>,
+    pub area_max: Vec<f64>,
+    pub detector: Detector,
+    pub params: Params,
+    pub seed: u64,
+}
+
+/// Counters and the checksum, for the console and reports.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
+pub struct Stats {
+    /// Time steps run, over all iterations.
+    pub time_steps: usize,
+    /// Outer-loop iteration, from 1.
+    pub iteration: usize,
+    /// Time steps completed in this iteration.
+    pub steps_in_iteration: usize,
+    /// Readings assimilated (re-filtered ones included) and distinct readings held.
+    pub assimilated: usize,
+    pub readings: usize,
+    /// Residual counts per time step not explained by background and resolved sources.
+    pub checksum: f64,
+    /// The `bg_thresh` in force for that checksum.
+    pub bg_thresh: f64,
+    /// Estimates run.
+    pub estimates: usize,
+}
+
+/// Everything a view needs, at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub particles: ParticleStore,
+    pub candidates: Vec<Candidate>,
+    pub resolved: Vec<Source>,
+    pub stats: Stats,
+    pub params: Params,
+}
+
+/// The result of `solve`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    pub resolved: Vec<Candidate>,
+    pub candidates: Vec<Candidate>,
+    pub stats: Stats,
+}
+
+pub struct Localizer {
+    config: EngineConfig,
+    params: Params,
+    rng: ChaCha8Rng,
+    filter: ParticleFilter,
+    /// Every distinct reading so far: the evidence for `c_k`, the refit and the checksum.
+    evidence: Vec<Reading>,
+    /// Distinct passes in the evidence.
+    passes: usize,
+    resolved: Vec<Source>,
+    /// The resolved sources with the evaluation they were resolved with.
+    resolved_records: Vec<Candidate>,
+    candidates: Vec<Candidate>,
+    stats: Stats,
+}
+
+impl Localizer {
+    /// A new engine with uniform particles. `params` must have passed `Params::validate`.
+    pub fn new(config: EngineConfig) -> Localizer {
+        let params = config.params.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let filter = Self::fresh_filter(&config, &params, &mut rng);
+        Localizer {
+            config,
+            params,
+            rng,
+            filter,
+            evidence: Vec::new(),
+            passes: 0,
+            resolved: Vec::new(),
+            resolved_records: Vec::new(),
+            candidates: Vec::new(),
+            stats: Stats {
+                iteration: 1,
+                ..Stats::default()
+            },
+        }
+    }
+
+    fn bounds(config: &EngineConfig, params: &Params) -> ParamBounds {
+        ParamBounds {
+            min: config.area_min.clone(),
+            max: config.area_max.clone(),
+            strength_min: params.strength_min_uci,
+            strength_max: params.strength_max_uci,
+        }
+    }
+
+    fn fresh_filter(
+        config: &EngineConfig,
+        params: &Params,
+        rng: &mut ChaCha8Rng,
+    ) -> ParticleFilter {
+        let bounds = Self::bounds(config, params);
+        let store = uniform(params.particles, config.geometry, &bounds, rng);
+        ParticleFilter::new(store, config.geometry, bounds, params.fusion_range_m)
+    }
+
+    /// Start from particles drawn from a prior instead (guided initialization).
+    pub fn with_particles(mut self, store: ParticleStore) -> Localizer {
+        if store.dims() == self.config.geometry.param_dims() && !store.is_empty() {
+            let bounds = Self::bounds(&self.config, &self.params);
+            self.filter = ParticleFilter::new(
+                store,
+                self.config.geometry,
+                bounds,
+                self.params.fusion_range_m,
+            );
+        }
+        self
+    }
+
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    pub fn stats(&self) -> &Stats {
+        &self.stats
+    }
+
+    pub fn resolved(&self) -> &[Source] {
+        &self.resolved
+    }
+
+    /// Resolved sources with their confidence and support.
+    pub fn resolved_records(&self) -> &[Candidate] {
+        &self.resolved_records
+    }
+
+    pub fn candidates(&self) -> &[Candidate] {
+        &self.candidates
+    }
+
+    pub fn particles(&self) -> &ParticleStore {
+        self.filter.store()
+    }
+
+    pub fn config(&self) -> &EngineConfig {
+        &self.config
+    }
+
+    /// Change parameters. Returns the reason when they are invalid (nothing changes then).
+    /// A new particle count or strength window takes effect at the next restart.
+    pub fn set_params(&mut self, params: Params) -> Result<(), String> {
+        params.validate()?;
+        self.filter.fit_index_to(params.fusion_range_m);
+        self.params = params;
+        Ok(())
+    }
+
+    fn observation(&self, r: &Reading) -> Observation {
+        let efficiency = r.efficiency.unwrap_or(self.config.detector.efficiency);
+        let resolved = sources_rate(efficiency, &self.resolved, r.position());
+        Observation {
+            position: r.position(),
+            counts: r.counts as f64,
+            dwell_s: r.dwell_s,
+            efficiency,
+            known_rate_cps: self.config.detector.background_cps + resolved,
+        }
+    }
+
+    fn assimilate(&mut self, r: &Reading) -> usize {
+        let obs = self.observation(r);
+        let p = &self.params;
+        let settings = UpdateSettings {
+            fusion_range_m: p.fusion_range_m,
+            jitter: Jitter {
+                position_m: p.jitter_m,
+                strength_rel: p.jitter_strength_rel,
+            },
+            model_error: p.filter_model_error,
+            resample_below_ess: p.resample_below_ess,
+            preserve_mass: p.preserve_mass,
+        };
+        self.stats.assimilated += 1;
+        self.filter.assimilate(&obs, &settings, &mut self.rng)
+    }
+
+    /// A new reading: keep it as evidence and assimilate it. Returns how many particles it
+    /// reweighted (0: it was out of range of all of them).
+    pub fn observe(&mut self, r: &Reading) -> usize {
+        self.evidence.push(r.clone());
+        self.stats.readings = self.evidence.len();
+        if self.passes == 0 {
+            self.passes = 1;
+        }
+        self.assimilate(r)
+    }
+
+    /// Assimilate a reading that is already evidence (a one-pass file reused as another time
+    /// step, or a re-filter from history).
+    pub fn refilter(&mut self, r: &Reading) -> usize {
+        self.assimilate(r)
+    }
+
+    /// The current time step is over. `new_pass`: its readings were new evidence. The next
+    /// time step starts with random re-injection.
+    pub fn end_time_step(&mut self, new_pass: bool) {
+        self.stats.time_steps += 1;
+        self.stats.steps_in_iteration += 1;
+        if new_pass && self.stats.time_steps > 1 {
+            self.passes += 1;
+        }
+        self.passes = self.passes.max(1);
+        self.update_checksum();
+        // Weights multiplied by likelihoods shrink every reading: renormalise once per step.
+        self.filter.normalize();
+        let fraction = self.params.reinject_fraction;
+        self.filter.reinject(fraction, &mut self.rng);
+    }
+
+    /// Whether enough time steps ran in this iteration for an estimate.
+    pub fn estimate_due(&self) -> bool {
+        self.stats.steps_in_iteration >= self.params.steps_per_estimate
+    }
+
+    fn sites(&self) -> Vec<Site> {
+        let refs: Vec<&Reading> = self.evidence.iter().collect();
+        pool(&refs, self.config.detector)
+    }
+
+    /// Residual counts per pass over the evidence, and the threshold for it.
+    fn update_checksum(&mut self) {
+        let det = self.config.detector;
+        let (mut residual, mut expected) = (0.0, 0.0);
+        for r in &self.evidence {
+            let e = r.efficiency.unwrap_or(det.efficiency);
+            let i =
+                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
+            residual += r.counts as f64 - i;
+            expected += i;
+        }
+        let passes = self.passes.max(1) as f64;
+        self.stats.checksum = residual / passes;
+        self.stats.bg_thresh = self
+            .params
+            .bg_thresh
+            .unwrap_or(4.0 * (expected / passes).sqrt());
+    }
+
+    /// Cluster the particles into candidates (mean shift over position and strength).
+    pub fn clusters(&self) -> Vec<Cluster> {
+        let store = self.filter.store();
+        let geometry = self.config.geometry;
+        let mut bandwidth = vec![self.params.bandwidth_m; geometry.position_dims()];
+        bandwidth.push(self.params.bandwidth_uci);
+        let columns: Vec<&[f64]> = (0..store.dims()).map(|d| store.column(d)).collect();
+        let ms = MeanShiftParams {
+            bandwidth,
+            seeding: Seeding::Bins { min_bin_freq: 1 },
+            max_iter: 300,
+            cluster_all: false,
+        };
+        let Ok(result) = mean_shift(&columns, store.weights(), &ms) else {
+            return Vec::new();
+        };
+        let support = result.support(store.weights());
+        let strength = geometry.strength_index();
+        result
+            .centers
+            .iter()
+            .zip(support)
+            .map(|(c, (n, w))| Cluster {
+                source: Source {
+                    position: c[..strength].to_vec(),
+                    strength_uci: c[strength],
+                },
+                support: n,
+                weight: w,
+            })
+            .collect()
+    }
+
+    fn label_params(&self) -> LabelParams {
+        let p = &self.params;
+        LabelParams {
+            method: p.method,
+            source_thresh_uci: p.source_thresh_uci,
+            confidence_thresh: p.confidence_thresh,
+            min_support: p.min_support(),
+            confidence: ConfidenceParams {
+                k: p.k,
+                weights: p.confidence_weights.clone(),
+                model_error: p.model_error,
+            },
+            refit: RefitParams {
+                geometry: self.config.geometry,
+                bounds: Self::bounds(&self.config, p),
+                max_iter: 60,
+                min_gain: p.min_gain,
+                merge_radius_m: p.bandwidth_m,
+            },
+        }
+    }
+
+    /// Source estimation and labeling on the current particles (Alg. 1, lines 1-6): updates
+    /// the candidates and the resolved sources, and the checksum.
+    pub fn estimate(&mut self) -> &[Candidate] {
+        let clusters = self.clusters();
+        let sites = self.sites();
+        let (candidates, resolved) = label(
+            &clusters,
+            &self.resolved,
+            &sites,
+            self.config.detector,
+            &self.label_params(),
+        );
+        // A source resolved in an earlier round (paper mode) keeps the record it had then.
+        self.resolved_records = resolved
+            .iter()
+            .filter_map(|s| {
+                let same = |c: &&Candidate| c.status == Status::Resolved && &c.source == s;
+                candidates
+                    .iter()
+                    .find(same)
+                    .or_else(|| self.resolved_records.iter().find(same))
+                    .cloned()
+            })
+            .collect();
+        self.candidates = candidates;
+        self.resolved = resolved;
+        self.stats.estimates += 1;
+        self.update_checksum();
+        &self.candidates
+    }
+
+    /// Whether Alg. 1 would rerun: the checksum is still over `bg_thresh`.
+    pub fn needs_another_iteration(&self) -> bool {
+        self.params.method != Method::Naive && self.stats.checksum > self.stats.bg_thresh
+    }
+
+    /// Begin the next outer-loop iteration: fresh particles, resolved sources kept.
+    pub fn next_iteration(&mut self) {
+        self.filter = Self::fresh_filter(&self.config, &self.params, &mut self.rng);
+        self.stats.iteration += 1;
+        self.stats.steps_in_iteration = 0;
+    }
+
+    /// Rebuild the particle set from every reading so far with the current parameters
+    /// (the console's `R`): fresh particles, then each pass of the evidence once.
+    pub fn refilter_history(&mut self) {
+        self.filter = Self::fresh_filter(&self.config, &self.params, &mut self.rng);
+        let evidence = std::mem::take(&mut self.evidence);
+        let mut pass = evidence.first().and_then(|r| r.pass);
+        for r in &evidence {
+            if r.pass != pass {
+                self.filter
+                    .reinject(self.params.reinject_fraction, &mut self.rng);
+                pass = r.pass;
+            }
+            self.assimilate(r);
+        }
+        self.evidence = evidence;
+    }
+
+    /// Run the whole algorithm on a recorded survey. Time step t of an iteration uses pass
+    /// `t mod passes.len()`: a one-pass file is reused for each time step; a pass is
+    /// evidence the first time it is read.
+    pub fn solve(&mut self, passes: &[Vec<Reading>]) -> Outcome {
+        let mut seen = vec![false; passes.len()];
+        if !passes.is_empty() {
+            loop {
+                for step in 0..self.params.steps_per_estimate {
+                    let k = step % passes.len();
+                    let new = !seen[k];
+                    for r in &passes[k] {
+                        if new {
+                            self.observe(r)
+                        } else {
+                            self.refilter(r)
+                        };
+                    }
+                    seen[k] = true;
+                    self.end_time_step(new);
+                }
+                self.estimate();
+                if !self.needs_another_iteration()
+                    || self.stats.iteration >= self.params.max_iterations
+                {
+                    break;
+                }
+                self.next_iteration();
+            }
+        }
+        Outcome {
+            resolved: self.resolved_records.clone(),
+            candidates: self.candidates.clone(),
+            stats: self.stats.clone(),
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            particles: self.filter.store().clone(),
+            candidates: self.candidates.clone(),
+            resolved: self.resolved.clone(),
+            stats: self.stats.clone(),
+            params: self.params.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::scene::{Protocol, scene, trial_params};
+    use crate::readings::group_into_passes;
+
+    fn engine(
+        sources: usize,
+        steps: usize,
+        method: Method,
+        seed: u64,
+    ) -> (Localizer, Vec<Vec<Reading>>, Vec<Source>) {
+        let p = Protocol::table1();
+        let (truth, readings) = scene(&p, sources, steps, seed).unwrap();
+        let params = trial_params(&p, &readings, steps, method);
+        let config = EngineConfig {
+            geometry: Geometry::Ground,
+            area_min: vec![0.0, 0.0],
+            area_max: vec![20.0, 20.0],
+            detector: p.detector(),
+            params,
+            seed,
+        };
+        (Localizer::new(config), group_into_passes(readings), truth)
+    }
+
+    #[test]
+    fn the_same_seed_gives_identical_outcomes_and_another_seed_differs() {
+        let (mut a, passes, _) = engine(3, 4, Method::Refit, 11);
+        let (mut b, _, _) = engine(3, 4, Method::Refit, 11);
+        assert_eq!(a.solve(&passes), b.solve(&passes));
+        assert_eq!(a.particles(), b.particles());
+        let (mut c, _, _) = engine(3, 4, Method::Refit, 11);
+        c.rng = ChaCha8Rng::seed_from_u64(12);
+        c.solve(&passes);
+        assert_ne!(a.particles(), c.particles());
+    }
+
+    #[test]
+    fn resolving_the_sources_brings_the_checksum_under_bg_thresh() {
+        let (mut e, passes, truth) = engine(2, 3, Method::Refit, 4);
+        for pass in &passes {
+            for r in pass {
+                e.observe(r);
+            }
+            e.end_time_step(true);
+        }
+        // Nothing resolved yet: all source counts are residual.
+        assert!(
+            e.needs_another_iteration(),
+            "checksum {} bg {}",
+            e.stats().checksum,
+            e.stats().bg_thresh
+        );
+        e.estimate();
+        assert_eq!(e.resolved().len(), truth.len());
+        assert!(
+            !e.needs_another_iteration(),
+            "checksum {} bg {}",
+            e.stats().checksum,
+            e.stats().bg_thresh
+        );
+        assert_eq!(e.stats().readings, 300);
+    }
+
+    #[test]
+    fn resolved_sources_add_to_the_expected_intensity_of_later_readings() {
+        let (mut e, passes, _) = engine(1, 3, Method::Paper, 2);
+        let r = passes[0][0].clone();
+        let before = e.observation(&r).known_rate_cps;
+        e.solve(&passes);
+        assert!(!e.resolved().is_empty());
+        let after = e.observation(&r).known_rate_cps;
+        let expected = sources_rate(1e-3, e.resolved(), r.position());
+        assert!((after - before - expected).abs() < 1e-9 && expected > 0.0);
+    }
+
+    #[test]
+    fn naive_runs_one_iteration_and_does_not_feed_back() {
+        let (mut e, passes, _) = engine(4, 4, Method::Naive, 3);
+        let outcome = e.solve(&passes);
+        assert_eq!(outcome.stats.iteration, 1);
+        assert_eq!(outcome.stats.time_steps, 4);
+        assert!(!e.needs_another_iteration());
+    }
+
+    #[test]
+    fn a_one_pass_file_is_reused_for_every_time_step_but_counted_once() {
+        let (mut e, passes, _) = engine(1, 1, Method::Refit, 5);
+        let outcome = e.solve(&passes);
+        assert_eq!(outcome.stats.time_steps % e.params().steps_per_estimate, 0);
+        assert_eq!(outcome.stats.readings, 100);
+        assert_eq!(outcome.stats.assimilated, 100 * outcome.stats.time_steps);
+    }
+
+    #[test]
+    fn refiltering_from_history_reads_every_reading_once_more() {
+        let (mut e, passes, _) = engine(1, 2, Method::Refit, 6);
+        e.solve(&passes);
+        let before = e.stats().assimilated;
+        e.refilter_history();
+        assert_eq!(e.stats().assimilated, before + 200);
+    }
+
+    #[test]
+    fn invalid_parameters_are_refused_and_change_nothing() {
+        let (mut e, _, _) = engine(1, 2, Method::Refit, 6);
+        let good = e.params().clone();
+        let mut bad = good.clone();
+        bad.bandwidth_m = 0.0;
+        assert!(e.set_params(bad).unwrap_err().contains("bandwidth_m"));
+        assert_eq!(e.params(), &good);
+        let mut wider = good.clone();
+        wider.fusion_range_m = 5.0;
+        assert!(e.set_params(wider).is_ok());
+        assert_eq!(e.params().fusion_range_m, 5.0);
+    }
+}

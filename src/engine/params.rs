@@ -1,0 +1,267 @@
+//! Every tunable of the engine, with the reason behind each default.
+
+use serde::Serialize;
+
+use crate::estimate::labeling::Method;
+
+/// Engine parameters. All can change between readings (the console tunes them live).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Params {
+    pub method: Method,
+    pub particles: usize,
+    /// Readings reweight particles within this horizontal distance (metres).
+    pub fusion_range_m: f64,
+    /// Resampling jitter: position (metres, s.d.) and strength (relative, s.d. of its log).
+    pub jitter_m: f64,
+    pub jitter_strength_rel: f64,
+    /// Resample a fusion-range subset when its effective sample size is below this share.
+    pub resample_below_ess: f64,
+    /// Whether a subset keeps its total weight through an update.
+    pub preserve_mass: bool,
+    /// Relative model error that widens the filter's likelihood (see `estimate.model_error`).
+    pub filter_model_error: f64,
+    /// Share of particles replaced by uniform draws at the start of each time step after the first.
+    pub reinject_fraction: f64,
+    /// Strength window of the initial particles (uCi).
+    pub strength_min_uci: f64,
+    pub strength_max_uci: f64,
+    /// Mean-shift bandwidth: position (metres) and strength (uCi).
+    pub bandwidth_m: f64,
+    pub bandwidth_uci: f64,
+    /// A cluster needs this share of the particles to become a candidate.
+    pub min_support_fraction: f64,
+    /// `source_thresh` of Alg. 1 (uCi).
+    pub source_thresh_uci: f64,
+    /// `confidence_thresh` of Alg. 1.
+    pub confidence_thresh: f64,
+    /// Order k of `c_k`, and its weights (empty: uniform).
+    pub k: usize,
+    pub confidence_weights: Vec<f64>,
+    /// Relative model error that widens `p*` in `c_k`.
+    pub model_error: f64,
+    /// `bg_thresh` of Alg. 1 in counts per time step; `None`: 4 standard deviations of the
+    /// counting noise of one pass under the current model.
+    pub bg_thresh: Option<f64>,
+    /// Outer-loop iterations at most.
+    pub max_iterations: usize,
+    /// Time steps of the inner loop before each estimate (`s` of the paper).
+    pub steps_per_estimate: usize,
+    /// Log-likelihood gain a source must bring to stay in the refit model.
+    pub min_gain: f64,
+}
+
+/// What the defaults are derived from: the survey, not fixed numbers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurveyShape {
+    /// Area in square metres.
+    pub area_m2: f64,
+    /// Typical distance between neighbouring reading positions (metres).
+    pub spacing_m: f64,
+    /// Detector height above the sources' plane (metres).
+    pub height_m: f64,
+    /// Highest count rate seen, background removed (cps), if readings are known.
+    pub peak_excess_cps: Option<f64>,
+    pub efficiency: f64,
+    /// Passes the readings hold (1 for a one-pass file or a live stream).
+    pub passes: usize,
+}
+
+impl Params {
+    /// Defaults for a survey of this shape.
+    pub fn derive(shape: SurveyShape) -> Params {
+        let spacing = if shape.spacing_m.is_finite() && shape.spacing_m > 0.0 {
+            shape.spacing_m
+        } else {
+            1.0
+        };
+        let height = shape.height_m.abs().max(0.1);
+        // The strongest source the readings can imply: the peak rate seen from half a grid
+        // cell's diagonal away, with a factor 3 of headroom for a source between readings.
+        let worst_r2 = height * height + 0.5 * spacing * spacing;
+        let strength_max = shape
+            .peak_excess_cps
+            .filter(|c| c.is_finite() && *c > 0.0)
+            .map(|c| 3.0 * c * worst_r2 / (crate::model::physics::BQ_PER_UCI * shape.efficiency))
+            .unwrap_or(1000.0)
+            .max(1.0);
+        Params {
+            method: Method::Refit,
+            // Five particles per square metre (the paper's Table I: 1000 on 400 m^2 = 2.5),
+            // within what an interactive console can refilter quickly.
+            particles: ((shape.area_m2 * 5.0) as usize).clamp(1000, 200_000),
+            // 1.5 grid spacings: every point of the area is within range of ~7 readings.
+            fusion_range_m: 1.5 * spacing,
+            // Measured on the Table I protocol (20 seeds, 1-4 sources): jitter of 0.05 spacings
+            // (0.1 m) left the paper's method at F1 0.43-0.68; 0.15 spacings and 10 % in
+            // strength lets particles that collapsed onto a wrong point of the ambiguity ring
+            // of a strong reading walk to the source within a pass.
+            jitter_m: 0.15 * spacing,
+            jitter_strength_rel: 0.1,
+            // Resampling after every reading, as the paper does; weights are shared equally.
+            // (Carrying weights until the ESS halves, or letting the likelihood shrink a
+            // subset's mass, both measured worse: the mass flows to background ghosts.)
+            resample_below_ess: 1.0,
+            preserve_mass: true,
+            // The Poisson likelihood at 1,000+ counts is so sharp that one reading collapses
+            // its subset onto one or two particles. Widening it as for a 25 % model error
+            // keeps diversity until later readings disambiguate (paper method F1 0.90 -> 0.97
+            // on 3 sources, measured).
+            filter_model_error: 0.25,
+            reinject_fraction: 0.05,
+            strength_min_uci: strength_max * 1e-3,
+            strength_max_uci: strength_max,
+            // Half a grid spacing separates sources that the readings can separate.
+            bandwidth_m: 0.5 * spacing,
+            bandwidth_uci: 0.2 * strength_max,
+            min_support_fraction: 0.01,
+            // A source under 2 % of the strongest detectable is below what one grid cell can
+            // tell from background at these spacings.
+            source_thresh_uci: 0.02 * strength_max,
+            confidence_thresh: 0.3,
+            k: 3,
+            confidence_weights: Vec::new(),
+            model_error: 0.05,
+            bg_thresh: None,
+            max_iterations: 4,
+            // The paper breaks every iteration at 3-4 time steps; a multi-pass file sets it.
+            steps_per_estimate: if shape.passes > 1 { shape.passes } else { 3 },
+            min_gain: 12.0,
+        }
+    }
+
+    /// A value is allowed when it keeps the engine well defined. Returns the reason if not.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("filter.fusion_range_m", self.fusion_range_m),
+            ("estimate.bandwidth_m", self.bandwidth_m),
+            ("estimate.bandwidth_uci", self.bandwidth_uci),
+            ("filter.strength_min_uci", self.strength_min_uci),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("`{key}` must be a positive number (got {v})"));
+            }
+        }
+        let non_negative = [
+            ("filter.jitter_m", self.jitter_m),
+            ("filter.jitter_strength_rel", self.jitter_strength_rel),
+            ("estimate.source_thresh_uci", self.source_thresh_uci),
+            ("estimate.model_error", self.model_error),
+            ("estimate.min_gain", self.min_gain),
+            ("filter.model_error", self.filter_model_error),
+        ];
+        for (key, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("`{key}` must be a non-negative number (got {v})"));
+            }
+        }
+        let fractions = [
+            ("filter.reinject_fraction", self.reinject_fraction),
+            ("filter.resample_below_ess", self.resample_below_ess),
+            ("estimate.min_support_fraction", self.min_support_fraction),
+            ("estimate.confidence_thresh", self.confidence_thresh),
+        ];
+        for (key, v) in fractions {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("`{key}` must be between 0 and 1 (got {v})"));
+            }
+        }
+        if self.particles == 0 {
+            return Err("`filter.particles` must be at least 1".into());
+        }
+        if self.particles > 50_000_000 {
+            return Err(format!(
+                "`filter.particles` = {} is more than this machine can hold",
+                self.particles
+            ));
+        }
+        if !(self.strength_max_uci.is_finite() && self.strength_max_uci > self.strength_min_uci) {
+            return Err(format!(
+                "`filter.strength_max_uci` ({}) must be above `filter.strength_min_uci` ({})",
+                self.strength_max_uci, self.strength_min_uci
+            ));
+        }
+        if self.k == 0 {
+            return Err("`estimate.k` must be at least 1".into());
+        }
+        if self
+            .confidence_weights
+            .iter()
+            .any(|w| !w.is_finite() || *w < 0.0)
+            || (!self.confidence_weights.is_empty()
+                && self.confidence_weights.iter().sum::<f64>() <= 0.0)
+        {
+            return Err(
+                "`estimate.confidence_weights` must be non-negative with a positive sum".into(),
+            );
+        }
+        if self.max_iterations == 0 || self.steps_per_estimate == 0 {
+            return Err(
+                "`estimate.max_iterations` and `estimate.steps_per_estimate` must be at least 1"
+                    .into(),
+            );
+        }
+        if let Some(b) = self.bg_thresh
+            && !b.is_finite()
+        {
+            return Err(format!(
+                "`estimate.bg_thresh` must be a finite number (got {b})"
+            ));
+        }
+        Ok(())
+    }
+
+    /// Particles a cluster needs to be a candidate (at least 3).
+    pub fn min_support(&self) -> usize {
+        ((self.min_support_fraction * self.particles as f64).round() as usize).max(3)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table1() -> SurveyShape {
+        SurveyShape {
+            area_m2: 400.0,
+            spacing_m: 2.0,
+            height_m: 1.0,
+            peak_excess_cps: Some(1800.0),
+            efficiency: 1e-3,
+            passes: 1,
+        }
+    }
+
+    #[test]
+    fn defaults_scale_with_the_survey() {
+        let p = Params::derive(table1());
+        assert_eq!(p.fusion_range_m, 3.0);
+        assert_eq!(p.bandwidth_m, 1.0);
+        assert_eq!(p.particles, 2000);
+        // 3 * 1800 * (1 + 2) / 37 = 437.8 uCi.
+        assert!(
+            (p.strength_max_uci - 437.8).abs() < 0.1,
+            "{}",
+            p.strength_max_uci
+        );
+        assert!(p.validate().is_ok());
+        let fine = Params::derive(SurveyShape {
+            spacing_m: 0.5,
+            ..table1()
+        });
+        assert_eq!(fine.fusion_range_m, 0.75);
+    }
+
+    #[test]
+    fn invalid_values_are_named() {
+        let mut p = Params::derive(table1());
+        p.fusion_range_m = -1.0;
+        assert!(p.validate().unwrap_err().contains("fusion_range_m"));
+        let mut p = Params::derive(table1());
+        p.particles = 0;
+        assert!(p.validate().unwrap_err().contains("particles"));
+        let mut p = Params::derive(table1());
+        p.confidence_thresh = 1.5;
+        assert!(p.validate().unwrap_err().contains("confidence_thresh"));
+    }
+}

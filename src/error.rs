@@ -1,0 +1,28 @@
+//! Error classes and their exit statuses (DESIGN.md: 2 for bad input or configuration).
+use std::fmt;
+
+/// Bad input or configuration: the message names the file and the line or key. Exit status 2.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadInput(pub String);
+
+impl fmt::Display for BadInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+/// Shorthand for returning a `BadInput` through `anyhow`.
+pub fn bad_input(msg: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(BadInput(msg.into()))
+}
+
+/// Exit status for an error: 2 when any cause is `BadInput`, 1 otherwise.
+pub fn exit_status(err: &anyhow::Error) -> i32 {
+    if err.chain().any(|c| c.downcast_ref::<BadInput>().is_some()) {
+        2
+    } else {
+        1
+    }
+}

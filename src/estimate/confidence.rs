@@ -1,0 +1,145 @@
+//! The k-th order confidence `c_k` of eq. 12.
+
+use super::sites::{Site, nearest};
+use crate::model::poisson::pstar_with_model_error;
+use crate::model::{Detector, Source};
+
+/// How `c_k` is computed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfidenceParams {
+    pub k: usize,
+    /// `w_i` of eq. 12, nearest site first; empty means uniform `1/k`.
+    pub weights: Vec<f64>,
+    /// Relative model error used to widen `p*` (see `pstar_with_model_error`).
+    pub model_error: f64,
+}
+
+/// `c_k = sum_i w_i p*(m(S_i) | I(S_i, candidate))` over the k distinct sites nearest to the
+/// candidate, where `I` includes the background and the `others` (resolved sources, eq. 11).
+/// A site read several times scores the mean `p*` of its readings. With fewer than k sites,
+/// the weights of the sites present are renormalised.
+pub fn confidence(
+    candidate: &Source,
+    others: &[Source],
+    sites: &[Site],
+    detector: Detector,
+    params: &ConfidenceParams,
+) -> f64 {
+    let near = nearest(sites, candidate, params.k);
+    if near.is_empty() {
+        return 0.0;
+    }
+    let weight = |i: usize| {
+        if params.weights.is_empty() {
+            1.0
+        } else {
+            params.weights.get(i).copied().unwrap_or(0.0)
+        }
+    };
+    let mut model = Vec::with_capacity(others.len() + 1);
+    model.extend_from_slice(others);
+    model.push(candidate.clone());
+    let (mut score, mut total_weight) = (0.0, 0.0);
+    for (rank, &s) in near.iter().enumerate() {
+        let site = &sites[s];
+        let rate = site.expected(detector, &model) / site.dwell_s;
+        let mean_pstar = site
+            .readings
+            .iter()
+            .map(|&(m, dt)| pstar_with_model_error(m, rate * dt, params.model_error))
+            .sum::<f64>()
+            / site.readings.len() as f64;
+        score += weight(rank) * mean_pstar;
+        total_weight += weight(rank);
+    }
+    if total_weight > 0.0 {
+        score / total_weight
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::sites::pool;
+    use crate::model::physics::expected_rate;
+    use crate::readings::Reading;
+
+    const DET: Detector = Detector {
+        efficiency: 1e-3,
+        background_cps: 2.0,
+    };
+
+    fn survey(truth: &[Source]) -> Vec<Site> {
+        let mut rs = Vec::new();
+        for gx in 0..10 {
+            for gy in 0..10 {
+                let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
+                let counts = expected_rate(DET, truth, p).round() as u64;
+                rs.push(Reading {
+                    t: 0.0,
+                    x: p[0],
+                    y: p[1],
+                    z: 1.0,
+                    counts,
+                    dwell_s: 1.0,
+                    pass: None,
+                    sensor: None,
+                    efficiency: None,
+                });
+            }
+        }
+        let refs: Vec<&Reading> = rs.iter().collect();
+        pool(&refs, DET)
+    }
+
+    fn params(model_error: f64) -> ConfidenceParams {
+        ConfidenceParams {
+            k: 3,
+            weights: vec![],
+            model_error,
+        }
+    }
+
+    #[test]
+    fn the_true_source_scores_high_and_a_wrong_one_low() {
+        let truth = Source::ground(6.3, 7.1, 40.0);
+        let sites = survey(std::slice::from_ref(&truth));
+        assert!(confidence(&truth, &[], &sites, DET, &params(0.0)) > 0.9);
+        let too_strong = Source::ground(6.3, 7.1, 60.0);
+        assert!(confidence(&too_strong, &[], &sites, DET, &params(0.0)) < 0.01);
+        let misplaced = Source::ground(12.0, 3.0, 40.0);
+        assert!(confidence(&misplaced, &[], &sites, DET, &params(0.0)) < 0.01);
+    }
+
+    #[test]
+    fn resolved_sources_are_part_of_the_expected_intensity() {
+        // Two sources 3 m apart: each alone explains its neighbourhood badly, together well.
+        let a = Source::ground(5.0, 5.0, 50.0);
+        let b = Source::ground(8.0, 5.0, 50.0);
+        let sites = survey(&[a.clone(), b.clone()]);
+        let alone = confidence(&a, &[], &sites, DET, &params(0.0));
+        let with_b = confidence(&a, &[b], &sites, DET, &params(0.0));
+        assert!(
+            with_b > 0.9 && alone < with_b,
+            "alone {alone}, with b {with_b}"
+        );
+    }
+
+    #[test]
+    fn weights_pick_which_neighbours_count() {
+        let truth = Source::ground(6.3, 7.1, 40.0);
+        let sites = survey(std::slice::from_ref(&truth));
+        let wrong = Source::ground(6.3, 7.1, 44.0);
+        let nearest_only = ConfidenceParams {
+            k: 3,
+            weights: vec![1.0, 0.0, 0.0],
+            model_error: 0.0,
+        };
+        let uniform = params(0.0);
+        let a = confidence(&wrong, &[], &sites, DET, &nearest_only);
+        let b = confidence(&wrong, &[], &sites, DET, &uniform);
+        assert!((a - b).abs() > 1e-6);
+    }
+}

@@ -1,0 +1,599 @@
+//! Weighted mean shift with a flat kernel and a bandwidth per dimension.
+//!
+//! It follows scikit-learn's `MeanShift` (seeds, stopping rule, merge order, labels) so its
+//! tests carry over, with two extensions: each point has a weight, and each dimension its own
+//! bandwidth (metres for position, microcurie for strength). Internally every coordinate is
+//! divided by its bandwidth, so the kernel is the unit ball.
+//!
+//! Neighbour search: points sorted into a grid of unit cells over the first two scaled
+//! dimensions (compressed rows, contiguous memory); a query scans the 3x3 cells around it.
+
+use std::collections::BTreeMap;
+
+use rayon::prelude::*;
+
+/// Where the mean-shift iterations start.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Seeding {
+    /// One seed per occupied bin of size = bandwidth (scikit-learn's `bin_seeding=True`).
+    Bins { min_bin_freq: usize },
+    /// Every point is a seed.
+    AllPoints,
+    /// Given seeds, in the points' units.
+    Given(Vec<Vec<f64>>),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeanShiftParams {
+    pub bandwidth: Vec<f64>,
+    pub seeding: Seeding,
+    pub max_iter: usize,
+    /// Label every point with its nearest centre (true), or only points within the bandwidth.
+    pub cluster_all: bool,
+}
+
+impl MeanShiftParams {
+    pub fn new(bandwidth: Vec<f64>) -> Self {
+        MeanShiftParams {
+            bandwidth,
+            seeding: Seeding::Bins { min_bin_freq: 1 },
+            max_iter: 300,
+            cluster_all: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MeanShiftError {
+    #[error("bandwidth must be positive and finite in every dimension (got {0:?})")]
+    BadBandwidth(Vec<f64>),
+    #[error("points have {points} dimensions but {expected} were expected")]
+    DimensionMismatch { points: usize, expected: usize },
+    #[error("no points to cluster")]
+    NoPoints,
+    #[error(
+        "No point was within bandwidth={0:?} of any seed. Try a different seeding strategy or increase the bandwidth."
+    )]
+    NoPointNearSeeds(Vec<f64>),
+}
+
+/// Cluster centres ordered by intensity (largest first), and each point's label.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeanShiftResult {
+    pub centers: Vec<Vec<f64>>,
+    /// Weight within one bandwidth of each centre when its seed converged.
+    pub intensity: Vec<f64>,
+    /// Index into `centers`, or `None` for an orphan (only when `cluster_all` is false).
+    pub labels: Vec<Option<usize>>,
+    /// Most iterations any seed took.
+    pub iterations: usize,
+}
+
+impl MeanShiftResult {
+    /// Number of points labelled with each centre, and their total weight.
+    pub fn support(&self, weights: &[f64]) -> Vec<(usize, f64)> {
+        let mut out = vec![(0usize, 0.0f64); self.centers.len()];
+        for (label, &w) in self.labels.iter().zip(weights) {
+            if let Some(c) = *label {
+                out[c].0 += 1;
+                out[c].1 += w;
+            }
+        }
+        out
+    }
+}
+
+/// Points in scaled space, grouped by grid cell.
+struct ScaledGrid {
+    dims: usize,
+    points: Vec<f64>,
+    weights: Vec<f64>,
+    origin: [f64; 2],
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    cell_start: Vec<usize>,
+}
+
+impl ScaledGrid {
+    fn new(scaled: &[f64], weights: &[f64], dims: usize) -> Self {
+        let n = weights.len();
+        let coord = |i: usize, d: usize| if d < dims { scaled[i * dims + d] } else { 0.0 };
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for i in 0..n {
+            for d in 0..2 {
+                lo[d] = lo[d].min(coord(i, d));
+                hi[d] = hi[d].max(coord(i, d));
+            }
+        }
+        // Unit cells, unless that would mean millions of cells for widely spread points.
+        let span = [(hi[0] - lo[0]).max(1.0), (hi[1] - lo[1]).max(1.0)];
+        let cell = 1f64.max((span[0] * span[1] / 1e6).sqrt());
+        let nx = (span[0] / cell) as usize + 1;
+        let ny = (span[1] / cell) as usize + 1;
+        let cell_of = |i: usize| {
+            let cx = (((coord(i, 0) - lo[0]) / cell) as usize).min(nx - 1);
+            let cy = (((coord(i, 1) - lo[1]) / cell) as usize).min(ny - 1);
+            cy * nx + cx
+        };
+        let cells: Vec<usize> = (0..n).map(cell_of).collect();
+        let mut cell_start = vec![0usize; nx * ny + 1];
+        for &c in &cells {
+            cell_start[c + 1] += 1;
+        }
+        for c in 0..nx * ny {
+            cell_start[c + 1] += cell_start[c];
+        }
+        let mut fill = cell_start.clone();
+        let mut points = vec![0.0; n * dims];
+        let mut sorted_weights = vec![0.0; n];
+        for (i, &c) in cells.iter().enumerate() {
+            let k = fill[c];
+            fill[c] += 1;
+            points[k * dims..(k + 1) * dims].copy_from_slice(&scaled[i * dims..(i + 1) * dims]);
+            sorted_weights[k] = weights[i];
+        }
+        ScaledGrid {
+            dims,
+            points,
+            weights: sorted_weights,
+            origin: lo,
+            cell,
+            nx,
+            ny,
+            cell_start,
+        }
+    }
+
+    /// Weighted sum and total weight of the points within distance 1 of `q`, and their count.
+    fn ball_sum(&self, q: &[f64], sum: &mut [f64]) -> (f64, usize) {
+        sum.iter_mut().for_each(|s| *s = 0.0);
+        let dims = self.dims;
+        let q0 = q[0];
+        let q1 = if dims > 1 { q[1] } else { 0.0 };
+        let cell_range = |v: f64, o: f64, n: usize| {
+            let lo = ((v - 1.0 - o) / self.cell).floor();
+            let hi = ((v + 1.0 - o) / self.cell).floor();
+            if hi < 0.0 || lo > (n - 1) as f64 {
+                return None;
+            }
+            Some((lo.max(0.0) as usize, (hi as usize).min(n - 1)))
+        };
+        let (Some((x0, x1)), Some((y0, y1))) = (
+            cell_range(q0, self.origin[0], self.nx),
+            cell_range(q1, self.origin[1], self.ny),
+        ) else {
+            return (0.0, 0);
+        };
+        let (mut total, mut count) = (0.0, 0usize);
+        for cy in y0..=y1 {
+            let row = cy * self.nx;
+            let (start, end) = (self.cell_start[row + x0], self.cell_start[row + x1 + 1]);
+            for k in start..end {
+                let p = &self.points[k * dims..(k + 1) * dims];
+                let d2: f64 = p.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
+                if d2 <= 1.0 {
+                    let w = self.weights[k];
+                    total += w;
+                    count += 1;
+                    for (s, &v) in sum.iter_mut().zip(p) {
+                        *s += w * v;
+                    }
+                }
+            }
+        }
+        (total, count)
+    }
+}
+
+/// Seeds from binning: bins of `bin_size` per dimension, kept when they hold at least
+/// `min_bin_freq` points, returned as bin centres in ascending order. When every point has a
+/// bin of its own, the points themselves are returned (as scikit-learn does).
+pub fn bin_seeds(points: &[Vec<f64>], bin_size: &[f64], min_bin_freq: usize) -> Vec<Vec<f64>> {
+    let mut bins: BTreeMap<Vec<i64>, usize> = BTreeMap::new();
+    for p in points {
+        let key = p
+            .iter()
+            .zip(bin_size)
+            .map(|(v, b)| (v / b).round_ties_even() as i64)
+            .collect();
+        *bins.entry(key).or_insert(0) += 1;
+    }
+    if bins.len() == points.len() {
+        return points.to_vec();
+    }
+    bins.into_iter()
+        .filter(|(_, count)| *count >= min_bin_freq)
+        .map(|(key, _)| {
+            key.iter()
+                .zip(bin_size)
+                .map(|(&k, b)| k as f64 * b)
+                .collect()
+        })
+        .collect()
+}
+
+/// Run weighted mean shift over points given as columns (`columns[d][i]`).
+pub fn mean_shift(
+    columns: &[&[f64]],
+    weights: &[f64],
+    params: &MeanShiftParams,
+) -> Result<MeanShiftResult, MeanShiftError> {
+    let dims = params.bandwidth.len();
+    if dims == 0 || params.bandwidth.iter().any(|b| !b.is_finite() || *b <= 0.0) {
+        return Err(MeanShiftError::BadBandwidth(params.bandwidth.clone()));
+    }
+    if columns.len() != dims {
+        return Err(MeanShiftError::DimensionMismatch {
+            points: columns.len(),
+            expected: dims,
+        });
+    }
+    let n = weights.len();
+    if n == 0 {
+        return Err(MeanShiftError::NoPoints);
+    }
+    let bw = &params.bandwidth;
+    let mut scaled = vec![0.0; n * dims];
+    for (d, col) in columns.iter().enumerate() {
+        for i in 0..n {
+            scaled[i * dims + d] = col[i] / bw[d];
+        }
+    }
+    let point = |i: usize| scaled[i * dims..(i + 1) * dims].to_vec();
+    let unit = vec![1.0; dims];
+    let seeds: Vec<Vec<f64>> = match &params.seeding {
+        Seeding::AllPoints => (0..n).map(point).collect(),
+        Seeding::Bins { min_bin_freq } => {
+            let pts: Vec<Vec<f64>> = (0..n).map(point).collect();
+            bin_seeds(&pts, &unit, *min_bin_freq)
+        }
+        Seeding::Given(seeds) => seeds
+            .iter()
+            .map(|s| s.iter().zip(bw).map(|(v, b)| v / b).collect())
+            .collect(),
+    };
+    let grid = ScaledGrid::new(&scaled, weights, dims);
+    let max_iter = params.max_iter;
+    // scikit-learn stops when a shift is under 1e-3 bandwidths.
+    let stop = 1e-3;
+    let converged: Vec<(Vec<f64>, f64, usize)> = seeds
+        .par_iter()
+        .map(|seed| {
+            let mut mean = seed.clone();
+            let mut sum = vec![0.0; dims];
+            let mut iterations = 0;
+            let mut intensity;
+            loop {
+                let (total, count) = grid.ball_sum(&mean, &mut sum);
+                intensity = if count == 0 { 0.0 } else { total };
+                if count == 0 || total <= 0.0 {
+                    break;
+                }
+                let new: Vec<f64> = sum.iter().map(|s| s / total).collect();
+                let shift = new
+                    .iter()
+                    .zip(&mean)
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f64>()
+                    .sqrt();
+                mean = new;
+                if shift <= stop || iterations == max_iter {
+                    break;
+                }
+                iterations += 1;
+            }
+            (mean, intensity, iterations)
+        })
+        .collect();
+    let iterations = converged.iter().map(|c| c.2).max().unwrap_or(0);
+    let mut modes: Vec<(Vec<f64>, f64)> = converged
+        .into_iter()
+        .filter(|c| c.1 > 0.0)
+        .map(|c| (c.0, c.1))
+        .collect();
+    if modes.is_empty() {
+        return Err(MeanShiftError::NoPointNearSeeds(bw.clone()));
+    }
+    // Highest intensity first; ties broken by the centre, descending, as scikit-learn does.
+    modes.sort_by(|a, b| b.1.total_cmp(&a.1).then_with(|| cmp_desc(&a.0, &b.0)));
+    let mut unique = vec![true; modes.len()];
+    for i in 0..modes.len() {
+        if !unique[i] {
+            continue;
+        }
+        for j in i + 1..modes.len() {
+            if unique[j] && dist2(&modes[i].0, &modes[j].0) <= 1.0 {
+                unique[j] = false;
+            }
+        }
+    }
+    let kept: Vec<(Vec<f64>, f64)> = modes
+        .into_iter()
+        .zip(unique)
+        .filter(|(_, u)| *u)
+        .map(|(m, _)| m)
+        .collect();
+    let labels: Vec<Option<usize>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let p = &scaled[i * dims..(i + 1) * dims];
+            let (best, d2) = kept
+                .iter()
+                .enumerate()
+                .map(|(c, (center, _))| (c, dist2(center, p)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap_or((0, f64::INFINITY));
+            (params.cluster_all || d2 <= 1.0).then_some(best)
+        })
+        .collect();
+    let centers = kept
+        .iter()
+        .map(|(c, _)| c.iter().zip(bw).map(|(v, b)| v * b).collect())
+        .collect();
+    let intensity = kept.iter().map(|(_, i)| *i).collect();
+    Ok(MeanShiftResult {
+        centers,
+        intensity,
+        labels,
+        iterations,
+    })
+}
+
+fn dist2(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+fn cmp_desc(a: &[f64], b: &[f64]) -> std::cmp::Ordering {
+    for (x, y) in a.iter().zip(b) {
+        match y.total_cmp(x) {
+            std::cmp::Ordering::Equal => continue,
+            other => return other,
+        }
+    }
+    std::cmp::Ordering::Equal
+}
+
+/// Behaviour tests ported from scikit-learn's `sklearn/cluster/tests/test_mean_shift.py`.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    fn columns(points: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let dims = points[0].len();
+        (0..dims)
+            .map(|d| points.iter().map(|p| p[d]).collect())
+            .collect()
+    }
+
+    fn run(
+        points: &[Vec<f64>],
+        weights: &[f64],
+        params: &MeanShiftParams,
+    ) -> Result<MeanShiftResult, MeanShiftError> {
+        let cols = columns(points);
+        let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
+        mean_shift(&refs, weights, params)
+    }
+
+    /// make_blobs(n_samples=300, centers=[[1,1],[-1,-1],[1,-1]] + 10, cluster_std=0.4).
+    fn three_blobs() -> (Vec<Vec<f64>>, Vec<usize>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let noise = Normal::new(0.0, 0.4).unwrap();
+        let centers = [[11.0, 11.0], [9.0, 9.0], [11.0, 9.0]];
+        let mut points = Vec::new();
+        let mut truth = Vec::new();
+        for k in 0..300 {
+            let c = centers[k % 3];
+            points.push(vec![
+                c[0] + noise.sample(&mut rng),
+                c[1] + noise.sample(&mut rng),
+            ]);
+            truth.push(k % 3);
+        }
+        (points, truth)
+    }
+
+    #[test]
+    fn three_blobs_give_three_centres_at_bandwidth_1_2() {
+        let (points, truth) = three_blobs();
+        for seeding in [Seeding::Bins { min_bin_freq: 1 }, Seeding::AllPoints] {
+            let params = MeanShiftParams {
+                seeding,
+                ..MeanShiftParams::new(vec![1.2, 1.2])
+            };
+            let result = run(&points, &vec![1.0; 300], &params).unwrap();
+            assert_eq!(result.centers.len(), 3, "{:?}", result.centers);
+            // Every blob maps to one centre, and labels agree with the blobs.
+            for blob in 0..3 {
+                let labels: Vec<_> = (0..300)
+                    .filter(|&i| truth[i] == blob)
+                    .map(|i| result.labels[i])
+                    .collect();
+                let first = labels[0];
+                let agree = labels.iter().filter(|&&l| l == first).count();
+                assert!(agree >= 98, "blob {blob}: {agree} of 100 agree");
+            }
+        }
+    }
+
+    #[test]
+    fn bin_seeds_match_scikit_learn() {
+        let x = vec![
+            vec![1.0, 1.0],
+            vec![1.4, 1.4],
+            vec![1.8, 1.2],
+            vec![2.0, 1.0],
+            vec![2.1, 1.1],
+            vec![0.0, 0.0],
+        ];
+        assert_eq!(
+            bin_seeds(&x, &[1.0, 1.0], 1),
+            vec![vec![0.0, 0.0], vec![1.0, 1.0], vec![2.0, 1.0]]
+        );
+        assert_eq!(
+            bin_seeds(&x, &[1.0, 1.0], 2),
+            vec![vec![1.0, 1.0], vec![2.0, 1.0]]
+        );
+        // Bins so small that every point has its own: the points themselves are the seeds.
+        assert_eq!(bin_seeds(&x, &[0.01, 0.01], 1), x);
+    }
+
+    #[test]
+    fn seeds_far_from_every_point_are_an_error() {
+        let (points, _) = three_blobs();
+        let params = MeanShiftParams {
+            seeding: Seeding::Given(vec![vec![-9.0, -9.0], vec![-10.0, -10.0]]),
+            ..MeanShiftParams::new(vec![0.1, 0.1])
+        };
+        let err = run(&points, &vec![1.0; 300], &params).unwrap_err();
+        assert!(
+            err.to_string().contains("No point was within bandwidth"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn one_point_is_its_own_centre() {
+        let result = run(
+            &[vec![3.0, -2.0, 40.0]],
+            &[1.0],
+            &MeanShiftParams::new(vec![0.5, 0.5, 5.0]),
+        )
+        .unwrap();
+        assert_eq!(result.centers, vec![vec![3.0, -2.0, 40.0]]);
+        assert_eq!(result.labels, vec![Some(0)]);
+    }
+
+    #[test]
+    fn identical_points_form_one_cluster_each() {
+        // scikit-learn's zero-bandwidth case: [1,1,1,2,2,2,3,3] gives three clusters.
+        let points: Vec<Vec<f64>> = [1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 3.0, 3.0]
+            .iter()
+            .map(|&v| vec![v])
+            .collect();
+        let result = run(&points, &[1.0; 8], &MeanShiftParams::new(vec![0.1])).unwrap();
+        assert_eq!(result.centers.len(), 3);
+        let l: Vec<usize> = result.labels.iter().map(|l| l.unwrap()).collect();
+        assert!(l[0] == l[1] && l[1] == l[2] && l[3] == l[4] && l[4] == l[5] && l[6] == l[7]);
+        assert!(l[0] != l[3] && l[3] != l[6] && l[0] != l[6]);
+        // Larger groups are more intense, so they come first.
+        assert_eq!(result.centers[2], vec![3.0]);
+    }
+
+    #[test]
+    fn intensity_ties_are_broken_by_the_centre_and_do_not_depend_on_order() {
+        let x = vec![
+            vec![1.0, 1.0],
+            vec![2.0, 1.0],
+            vec![1.0, 0.0],
+            vec![4.0, 7.0],
+            vec![3.0, 5.0],
+            vec![3.0, 6.0],
+        ];
+        let params = MeanShiftParams::new(vec![2.3, 2.3]);
+        let a = run(&x, &[1.0; 6], &params).unwrap();
+        assert_eq!(a.centers.len(), 2);
+        // Equal intensity: the centre with the larger coordinates is first (label 0).
+        assert_eq!(
+            a.labels,
+            vec![Some(1), Some(1), Some(1), Some(0), Some(0), Some(0)]
+        );
+        let shuffled = vec![
+            x[3].clone(),
+            x[1].clone(),
+            x[0].clone(),
+            x[2].clone(),
+            x[4].clone(),
+            x[5].clone(),
+        ];
+        let b = run(&shuffled, &[1.0; 6], &params).unwrap();
+        assert_eq!(
+            b.labels,
+            vec![Some(0), Some(1), Some(1), Some(1), Some(0), Some(0)]
+        );
+    }
+
+    #[test]
+    fn max_iter_bounds_the_iterations() {
+        let (points, _) = three_blobs();
+        let params = MeanShiftParams {
+            max_iter: 1,
+            seeding: Seeding::AllPoints,
+            ..MeanShiftParams::new(vec![1.2, 1.2])
+        };
+        let result = run(&points, &vec![1.0; 300], &params).unwrap();
+        assert_eq!(result.iterations, 1);
+    }
+
+    #[test]
+    fn weights_move_the_mode() {
+        // Two nearby points: the mode sits at their weighted mean.
+        let points = vec![vec![0.0], vec![1.0]];
+        let params = MeanShiftParams {
+            seeding: Seeding::Given(vec![vec![0.5]]),
+            ..MeanShiftParams::new(vec![2.0])
+        };
+        let result = run(&points, &[1.0, 3.0], &params).unwrap();
+        assert!(
+            (result.centers[0][0] - 0.75).abs() < 1e-12,
+            "{:?}",
+            result.centers
+        );
+    }
+
+    #[test]
+    fn per_dimension_bandwidth_separates_on_the_narrow_axis_only() {
+        // Same position, strengths 10 and 50: one cluster at 100 uCi bandwidth, two at 5.
+        let points: Vec<Vec<f64>> = (0..40)
+            .map(|i| {
+                vec![
+                    5.0 + 0.01 * (i % 5) as f64,
+                    5.0,
+                    if i < 20 { 10.0 } else { 50.0 },
+                ]
+            })
+            .collect();
+        let wide = run(
+            &points,
+            &[1.0; 40],
+            &MeanShiftParams::new(vec![0.5, 0.5, 100.0]),
+        )
+        .unwrap();
+        let narrow = run(
+            &points,
+            &[1.0; 40],
+            &MeanShiftParams::new(vec![0.5, 0.5, 5.0]),
+        )
+        .unwrap();
+        assert_eq!((wide.centers.len(), narrow.centers.len()), (1, 2));
+    }
+
+    #[test]
+    fn orphans_are_unlabelled_unless_cluster_all() {
+        let points = vec![vec![0.0], vec![0.1], vec![5.0]];
+        let params = MeanShiftParams {
+            seeding: Seeding::Given(vec![vec![0.0]]),
+            cluster_all: false,
+            ..MeanShiftParams::new(vec![1.0])
+        };
+        let result = run(&points, &[1.0; 3], &params).unwrap();
+        assert_eq!(result.labels, vec![Some(0), Some(0), None]);
+        assert_eq!(result.support(&[1.0; 3]), vec![(2, 2.0)]);
+    }
+
+    #[test]
+    fn bad_bandwidth_and_empty_input_are_errors() {
+        assert!(matches!(
+            run(&[vec![1.0]], &[1.0], &MeanShiftParams::new(vec![0.0])),
+            Err(MeanShiftError::BadBandwidth(_))
+        ));
+        assert!(matches!(
+            mean_shift(&[&[]], &[], &MeanShiftParams::new(vec![1.0])),
+            Err(MeanShiftError::NoPoints)
+        ));
+    }
+}

@@ -1,0 +1,409 @@
+//! Joint refit of candidate sources against every reading, and model selection.
+//!
+//! The paper's candidates come from single-source particles, so a particle near two sources
+//! explains both with an inflated strength (DESIGN.md). Here all candidates are fitted
+//! together by Poisson maximum likelihood: Levenberg-Marquardt with Fisher scoring on
+//! `(position, strength)` of every source. Then sources are merged when they converge onto
+//! each other, and removed one at a time while removing one costs less log-likelihood than
+//! `min_gain` (scaled by the estimated dispersion, so model error on real data does not make
+//! every ghost look significant).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::sites::Site;
+use crate::filter::ParamBounds;
+use crate::model::physics::{BQ_PER_UCI, MIN_DISTANCE_SQ};
+use crate::model::poisson::MIN_EXPECTED;
+use crate::model::{Detector, Geometry, Source};
+
+/// The smallest strength a fitted source may take (uCi); below it the source is dropped.
+const MIN_FIT_STRENGTH: f64 = 1e-3;
+
+/// Settings of the joint fit and the selection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefitParams {
+    pub geometry: Geometry,
+    /// Position bounds (strength window is widened: the fit may leave the prior window).
+    pub bounds: ParamBounds,
+    pub max_iter: usize,
+    /// Minimum log-likelihood gain (per unit dispersion) for a source to stay.
+    pub min_gain: f64,
+    /// Sources closer than this (metres) are merged into one.
+    pub merge_radius_m: f64,
+}
+
+/// Negative Poisson log-likelihood (without the `ln m!` constant): `sum I - m ln I`.
+pub fn nll(sites: &[Site], detector: Detector, sources: &[Source]) -> f64 {
+    sites
+        .iter()
+        .map(|s| {
+            let i = s.expected(detector, sources).max(MIN_EXPECTED);
+            i - s.counts * i.ln()
+        })
+        .sum()
+}
+
+/// Pearson dispersion `sum (m - I)^2 / I / (n - p)`, at least 1.
+pub fn dispersion(
+    sites: &[Site],
+    detector: Detector,
+    sources: &[Source],
+    params_per_source: usize,
+) -> f64 {
+    let dof = sites
+        .len()
+        .saturating_sub(sources.len() * params_per_source)
+        .max(1) as f64;
+    let chi2: f64 = sites
+        .iter()
+        .map(|s| {
+            let i = s.expected(detector, sources).max(MIN_EXPECTED);
+            (s.counts - i).powi(2) / i
+        })
+        .sum();
+    (chi2 / dof).max(1.0)
+}
+
+fn to_params(sources: &[Source], geometry: Geometry) -> Vec<f64> {
+    let pd = geometry.position_dims();
+    let mut theta = Vec::with_capacity(sources.len() * (pd + 1));
+    for s in sources {
+        for d in 0..pd {
+            theta.push(s.position.get(d).copied().unwrap_or(0.0));
+        }
+        theta.push(s.strength_uci);
+    }
+    theta
+}
+
+fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
+    let d = geometry.param_dims();
+    theta
+        .chunks(d)
+        .map(|c| Source {
+            position: c[..d - 1].to_vec(),
+            strength_uci: c[d - 1],
+        })
+        .collect()
+}
+
+fn project(theta: &mut [f64], params: &RefitParams) {
+    let d = params.geometry.param_dims();
+    let strength_cap = params.bounds.strength_max * 10.0;
+    for c in theta.chunks_mut(d) {
+        for (k, v) in c.iter_mut().enumerate().take(d - 1) {
+            *v = params.bounds.clamp_position(k, *v);
+        }
+        c[d - 1] = c[d - 1].clamp(MIN_FIT_STRENGTH, strength_cap);
+    }
+}
+
+/// Fit all sources jointly, starting from `init`. Returns the fitted sources and their NLL.
+pub fn fit(
+    sites: &[Site],
+    detector: Detector,
+    init: &[Source],
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    let geometry = params.geometry;
+    let d = geometry.param_dims();
+    let pd = geometry.position_dims();
+    let mut theta = to_params(init, geometry);
+    project(&mut theta, params);
+    let p = theta.len();
+    let mut current = nll(sites, detector, &to_sources(&theta, geometry));
+    if p == 0 {
+        return (Vec::new(), current);
+    }
+    let mut lambda = 1e-3;
+    let mut row = vec![0.0; p];
+    for _ in 0..params.max_iter {
+        let mut grad = DVector::<f64>::zeros(p);
+        let mut fisher = DMatrix::<f64>::zeros(p, p);
+        for site in sites {
+            let [px, py, pz] = site.position;
+            let k = site.dwell_s * BQ_PER_UCI * site.efficiency;
+            let mut expected = site.dwell_s * detector.background_cps;
+            for (j, c) in theta.chunks(d).enumerate() {
+                let diff = [px - c[0], py - c[1], pz - if pd == 3 { c[2] } else { 0.0 }];
+                let raw = diff.iter().map(|v| v * v).sum::<f64>();
+                let r2 = raw.max(MIN_DISTANCE_SQ);
+                let a = c[d - 1];
+                expected += k * a / r2;
+                let base = j * d;
+                // d(1/r^2)/d(source coordinate) = 2 (p - s) / r^4, zero inside the floor.
+                let g = if raw > MIN_DISTANCE_SQ {
+                    2.0 * k * a / (r2 * r2)
+                } else {
+                    0.0
+                };
+                for q in 0..pd {
+                    row[base + q] = g * diff[q];
+                }
+                row[base + d - 1] = k / r2;
+            }
+            let expected = expected.max(MIN_EXPECTED);
+            let residual = 1.0 - site.counts / expected;
+            for a in 0..p {
+                grad[a] += residual * row[a];
+                let ra = row[a] / expected;
+                for b in a..p {
+                    fisher[(a, b)] += ra * row[b];
+                }
+            }
+        }
+        for a in 0..p {
+            for b in 0..a {
+                fisher[(a, b)] = fisher[(b, a)];
+            }
+        }
+        let mut improved = false;
+        while lambda < 1e12 {
+            let mut m = fisher.clone();
+            for a in 0..p {
+                m[(a, a)] += lambda * fisher[(a, a)].max(1e-12) + 1e-12;
+            }
+            let Some(step) = m.cholesky().map(|c| c.solve(&(-&grad))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
+            project(&mut trial, params);
+            let value = nll(sites, detector, &to_sources(&trial, geometry));
+            if value < current {
+                let gain = current - value;
+                theta = trial;
+                current = value;
+                lambda = (lambda * 0.3).max(1e-9);
+                improved = gain > 1e-9 * current.abs().max(1.0);
+                break;
+            }
+            lambda *= 5.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (to_sources(&theta, geometry), current)
+}
+
+/// Merge sources closer than `radius` into one (strengths add; position strength-weighted).
+fn merge_close(sources: &mut Vec<Source>, radius: f64) -> bool {
+    let mut merged = false;
+    let mut i = 0;
+    while i < sources.len() {
+        let mut j = i + 1;
+        while j < sources.len() {
+            if sources[i].horizontal_distance(&sources[j]) < radius
+                && (sources[i].z() - sources[j].z()).abs() < radius
+            {
+                let b = sources.remove(j);
+                let a = &mut sources[i];
+                let total = a.strength_uci + b.strength_uci;
+                for (pa, pb) in a.position.iter_mut().zip(&b.position) {
+                    *pa = (*pa * a.strength_uci + pb * b.strength_uci) / total;
+                }
+                a.strength_uci = total;
+                merged = true;
+            } else {
+                j += 1;
+            }
+        }
+        i += 1;
+    }
+    merged
+}
+
+/// The outcome of fitting and selecting.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Selection {
+    pub sources: Vec<Source>,
+    /// NLL of the final model.
+    pub nll: f64,
+    /// Estimated dispersion of the final model (1 = pure Poisson).
+    pub dispersion: f64,
+}
+
+/// Fit `init` jointly, merge sources that meet, and remove sources that the data do not need.
+pub fn fit_and_select(
+    sites: &[Site],
+    detector: Detector,
+    init: &[Source],
+    params: &RefitParams,
+) -> Selection {
+    let (mut sources, mut value) = fit(sites, detector, init, params);
+    let per = params.geometry.param_dims();
+    loop {
+        let before = sources.len();
+        let merged = merge_close(&mut sources, params.merge_radius_m);
+        sources.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
+        if merged || sources.len() != before {
+            (sources, value) = fit(sites, detector, &sources, params);
+        }
+        if sources.is_empty() {
+            break;
+        }
+        let phi = dispersion(sites, detector, &sources, per);
+        // Cheap upper bounds on each source's gain (remove it, refit nothing) order the tests.
+        let mut order: Vec<(f64, usize)> = (0..sources.len())
+            .map(|j| {
+                let mut without = sources.clone();
+                without.remove(j);
+                (nll(sites, detector, &without) - value, j)
+            })
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut removed = false;
+        for (upper, j) in order {
+            let mut without = sources.clone();
+            without.remove(j);
+            if upper / phi < params.min_gain {
+                (sources, value) = fit(sites, detector, &without, params);
+                removed = true;
+                break;
+            }
+            let (refit, refit_value) = fit(sites, detector, &without, params);
+            if (refit_value - value) / phi < params.min_gain {
+                (sources, value) = (refit, refit_value);
+                removed = true;
+                break;
+            }
+        }
+        if !removed {
+            break;
+        }
+    }
+    let dispersion = dispersion(sites, detector, &sources, per);
+    Selection {
+        sources,
+        nll: value,
+        dispersion,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::sites::pool;
+    use crate::model::physics::expected_rate;
+    use crate::readings::Reading;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Poisson};
+
+    const DET: Detector = Detector {
+        efficiency: 1e-3,
+        background_cps: 2.0,
+    };
+
+    fn noisy_sites(truth: &[Source], passes: usize, seed: u64) -> Vec<Site> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut rs = Vec::new();
+        for _ in 0..passes {
+            for gx in 0..10 {
+                for gy in 0..10 {
+                    let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
+                    let mean = expected_rate(DET, truth, p);
+                    let counts = Poisson::new(mean).unwrap().sample(&mut rng) as u64;
+                    rs.push(Reading {
+                        t: 0.0,
+                        x: p[0],
+                        y: p[1],
+                        z: 1.0,
+                        counts,
+                        dwell_s: 1.0,
+                        pass: None,
+                        sensor: None,
+                        efficiency: None,
+                    });
+                }
+            }
+        }
+        let refs: Vec<&Reading> = rs.iter().collect();
+        pool(&refs, DET)
+    }
+
+    fn params() -> RefitParams {
+        RefitParams {
+            geometry: Geometry::Ground,
+            bounds: ParamBounds {
+                min: vec![0.0, 0.0],
+                max: vec![20.0, 20.0],
+                strength_min: 1.0,
+                strength_max: 200.0,
+            },
+            max_iter: 100,
+            min_gain: 12.0,
+            merge_radius_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn joint_fit_undoes_the_strength_inflation_of_two_close_sources() {
+        let truth = [
+            Source::ground(8.0, 10.0, 54.0),
+            Source::ground(11.4, 10.0, 40.0),
+        ];
+        let sites = noisy_sites(&truth, 3, 1);
+        // Start as the particle filter would: each candidate explains both, strengths inflated.
+        let init = [
+            Source::ground(8.5, 10.4, 74.0),
+            Source::ground(11.0, 9.6, 70.0),
+        ];
+        let (fitted, _) = fit(&sites, DET, &init, &params());
+        for (f, t) in fitted.iter().zip(&truth) {
+            assert!(f.horizontal_distance(t) < 0.15, "{f:?} vs {t:?}");
+            assert!(
+                (f.strength_uci / t.strength_uci - 1.0).abs() < 0.05,
+                "{f:?} vs {t:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn selection_removes_ghosts_and_merges_duplicates() {
+        let truth = [
+            Source::ground(4.0, 4.0, 30.0),
+            Source::ground(15.0, 12.0, 60.0),
+        ];
+        let sites = noisy_sites(&truth, 2, 2);
+        let init = [
+            Source::ground(4.2, 3.9, 20.0),
+            Source::ground(4.1, 4.3, 15.0), // duplicate of the first
+            Source::ground(15.3, 12.2, 60.0),
+            Source::ground(18.0, 2.0, 4.0), // background ghost at the edge
+            Source::ground(10.0, 17.0, 3.0), // another ghost
+        ];
+        let sel = fit_and_select(&sites, DET, &init, &params());
+        assert_eq!(sel.sources.len(), 2, "{:?}", sel.sources);
+        assert!(sel.dispersion < 2.0);
+        for t in &truth {
+            assert!(
+                sel.sources.iter().any(|s| s.horizontal_distance(t) < 0.3),
+                "{t:?} missing in {:?}",
+                sel.sources
+            );
+        }
+    }
+
+    #[test]
+    fn a_real_weak_source_is_kept() {
+        let truth = [
+            Source::ground(5.0, 5.0, 80.0),
+            Source::ground(14.0, 14.0, 5.0),
+        ];
+        let sites = noisy_sites(&truth, 1, 3);
+        let sel = fit_and_select(&sites, DET, &truth, &params());
+        assert_eq!(sel.sources.len(), 2, "{:?}", sel.sources);
+    }
+
+    #[test]
+    fn the_fit_never_makes_the_likelihood_worse() {
+        let truth = [Source::ground(7.0, 7.0, 50.0)];
+        let sites = noisy_sites(&truth, 1, 4);
+        let init = [Source::ground(12.0, 3.0, 5.0)];
+        let start = nll(&sites, DET, &init);
+        let (_, end) = fit(&sites, DET, &init, &params());
+        assert!(end <= start);
+    }
+}

@@ -1,0 +1,136 @@
+//! Readings pooled by position: the "distinct positions" that `c_k` and the refit work on.
+//!
+//! With several passes, the k nearest readings of a candidate are the same spot read k times
+//! (DESIGN.md); `c_k` therefore takes the k nearest distinct sites. Counts at one site add up
+//! to one Poisson observation, which makes the refit cost independent of the pass count.
+
+use std::collections::BTreeMap;
+
+use crate::model::physics::sources_rate;
+use crate::model::{Detector, Source};
+use crate::readings::Reading;
+
+/// Readings at one position (to the millimetre) with one efficiency.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Site {
+    pub position: [f64; 3],
+    pub efficiency: f64,
+    /// Sum of counts and of dwell times over the site's readings.
+    pub counts: f64,
+    pub dwell_s: f64,
+    /// Each reading's (counts, dwell) for per-reading scores.
+    pub readings: Vec<(f64, f64)>,
+}
+
+impl Site {
+    /// Expected counts over the whole site for a set of sources (plus background).
+    pub fn expected(&self, detector: Detector, sources: &[Source]) -> f64 {
+        self.dwell_s
+            * (detector.background_cps + sources_rate(self.efficiency, sources, self.position))
+    }
+}
+
+/// Pool readings into sites, in order of first appearance.
+pub fn pool(readings: &[&Reading], detector: Detector) -> Vec<Site> {
+    let mut index: BTreeMap<(i64, i64, i64, u64), usize> = BTreeMap::new();
+    let mut sites: Vec<Site> = Vec::new();
+    for r in readings {
+        let efficiency = r.efficiency.unwrap_or(detector.efficiency);
+        let mm = |v: f64| (v * 1000.0).round() as i64;
+        let key = (mm(r.x), mm(r.y), mm(r.z), efficiency.to_bits());
+        let i = *index.entry(key).or_insert_with(|| {
+            sites.push(Site {
+                position: r.position(),
+                efficiency,
+                counts: 0.0,
+                dwell_s: 0.0,
+                readings: Vec::new(),
+            });
+            sites.len() - 1
+        });
+        let site = &mut sites[i];
+        site.counts += r.counts as f64;
+        site.dwell_s += r.dwell_s;
+        site.readings.push((r.counts as f64, r.dwell_s));
+    }
+    sites
+}
+
+/// Indices of the `k` sites nearest to a source (3-D distance to the detector), nearest first.
+pub fn nearest(sites: &[Site], source: &Source, k: usize) -> Vec<usize> {
+    let mut order: Vec<(f64, usize)> = sites
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let p = s.position;
+            let d2 = (p[0] - source.x()).powi(2)
+                + (p[1] - source.y()).powi(2)
+                + (p[2] - source.z()).powi(2);
+            (d2, i)
+        })
+        .collect();
+    let k = k.min(order.len());
+    if k == 0 {
+        return Vec::new();
+    }
+    order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    order.truncate(k);
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    order.into_iter().map(|(_, i)| i).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reading(x: f64, counts: u64) -> Reading {
+        Reading {
+            t: 0.0,
+            x,
+            y: 0.0,
+            z: 1.0,
+            counts,
+            dwell_s: 1.0,
+            pass: None,
+            sensor: None,
+            efficiency: None,
+        }
+    }
+
+    #[test]
+    fn repeated_positions_pool_into_one_site() {
+        let rs = [reading(0.0, 3), reading(1.0, 4), reading(0.0, 5)];
+        let refs: Vec<&Reading> = rs.iter().collect();
+        let sites = pool(
+            &refs,
+            Detector {
+                efficiency: 1e-3,
+                background_cps: 1.0,
+            },
+        );
+        assert_eq!(sites.len(), 2);
+        assert_eq!(
+            (sites[0].counts, sites[0].dwell_s, sites[0].readings.len()),
+            (8.0, 2.0, 2)
+        );
+    }
+
+    #[test]
+    fn nearest_sites_are_distinct_positions_in_distance_order() {
+        let rs: Vec<Reading> = [5.0, 0.0, 3.0, 0.0, 1.0, 0.0]
+            .iter()
+            .map(|&x| reading(x, 1))
+            .collect();
+        let refs: Vec<&Reading> = rs.iter().collect();
+        let sites = pool(
+            &refs,
+            Detector {
+                efficiency: 1e-3,
+                background_cps: 1.0,
+            },
+        );
+        let near = nearest(&sites, &Source::ground(0.2, 0.0, 1.0), 3);
+        let xs: Vec<f64> = near.iter().map(|&i| sites[i].position[0]).collect();
+        assert_eq!(xs, vec![0.0, 1.0, 3.0]);
+    }
+}

@@ -1,0 +1,9 @@
+//! The particle filter: store, initialization, spatial index, fusion-range update.
+pub mod index;
+pub mod init;
+pub mod store;
+pub mod update;
+
+pub use index::GridIndex;
+pub use init::{ParamBounds, PositionPrior};
+pub use store::ParticleStore;

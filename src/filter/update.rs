@@ -1,0 +1,442 @@
+//! One reading's effect on the particles: fusion-range reweighting (eq. 9 and 11), resampling
+//! within the same subset with Gaussian jitter, and, once per time step, random re-injection.
+
+use rand::{Rng, RngExt};
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+
+use super::index::GridIndex;
+use super::init::ParamBounds;
+use super::store::ParticleStore;
+use crate::model::Geometry;
+use crate::model::physics::{distance_sq, source_rate};
+use crate::model::poisson::{LnFactorial, ln_pstar_fast};
+
+/// Subsets larger than this are weighed on all cores.
+const PARALLEL_SUBSET: usize = 16_384;
+
+/// What one reading tells the filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    pub position: [f64; 3],
+    pub counts: f64,
+    pub dwell_s: f64,
+    pub efficiency: f64,
+    /// Rate already explained at this position: background plus resolved sources (eq. 11), cps.
+    pub known_rate_cps: f64,
+}
+
+/// Resampling noise: zero-mean Gaussian on each position coordinate (metres) and log-normal
+/// on the strength (relative), so a 2 uCi and a 200 uCi hypothesis move by the same share.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jitter {
+    pub position_m: f64,
+    pub strength_rel: f64,
+}
+
+/// How a reading is assimilated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateSettings {
+    pub fusion_range_m: f64,
+    pub jitter: Jitter,
+    /// Relative model error: `ln p*` is divided by `1 + alpha^2 I`, as in `c_k`.
+    pub model_error: f64,
+    /// Resample the subset only when its effective sample size falls below this share of
+    /// its size (1 = after every reading, as the paper describes).
+    pub resample_below_ess: f64,
+    /// Keep each subset's total weight through an update (density carries the posterior)
+    /// rather than multiplying it by the likelihood (weights carry it).
+    pub preserve_mass: bool,
+}
+
+/// The particle set with its spatial index and the buffers the update reuses.
+#[derive(Debug, Clone)]
+pub struct ParticleFilter {
+    geometry: Geometry,
+    bounds: ParamBounds,
+    store: ParticleStore,
+    index: GridIndex,
+    ln_fact: LnFactorial,
+    subset: Vec<u32>,
+    log_weights: Vec<f64>,
+    parents: Vec<f64>,
+}
+
+impl ParticleFilter {
+    /// Wrap particles; the index cell is the fusion range.
+    pub fn new(
+        store: ParticleStore,
+        geometry: Geometry,
+        bounds: ParamBounds,
+        fusion_range_m: f64,
+    ) -> Self {
+        let index = Self::index_for(&store, &bounds, fusion_range_m);
+        ParticleFilter {
+            geometry,
+            bounds,
+            store,
+            index,
+            ln_fact: LnFactorial::new(1 << 16),
+            subset: Vec::new(),
+            log_weights: Vec::new(),
+            parents: Vec::new(),
+        }
+    }
+
+    fn index_for(store: &ParticleStore, bounds: &ParamBounds, cell: f64) -> GridIndex {
+        GridIndex::build(
+            store.column(0),
+            store.column(1),
+            [bounds.min[0], bounds.min[1]],
+            [bounds.max[0], bounds.max[1]],
+            cell,
+        )
+    }
+
+    pub fn store(&self) -> &ParticleStore {
+        &self.store
+    }
+
+    pub fn geometry(&self) -> Geometry {
+        self.geometry
+    }
+
+    pub fn bounds(&self) -> &ParamBounds {
+        &self.bounds
+    }
+
+    /// Scale weights to sum to one.
+    pub fn normalize(&mut self) {
+        self.store.normalize();
+    }
+
+    /// Re-index when the fusion range changed enough for the grid to be a poor fit.
+    pub fn fit_index_to(&mut self, fusion_range_m: f64) {
+        let cell = self.index.cell_size();
+        if fusion_range_m > 0.0 && !(0.5 * cell..=2.0 * cell).contains(&fusion_range_m) {
+            self.index = Self::index_for(&self.store, &self.bounds, fusion_range_m);
+        }
+    }
+
+    /// Particles within the fusion range of a position (horizontal distance).
+    pub fn in_range(&self, position: [f64; 3], fusion_range_m: f64, out: &mut Vec<u32>) {
+        self.index.within(
+            self.store.column(0),
+            self.store.column(1),
+            position[0],
+            position[1],
+            fusion_range_m,
+            out,
+        );
+    }
+
+    /// Assimilate one reading: weigh the particles in its fusion range by `p*` (eq. 9/11),
+    /// then resample that subset in place. The subset keeps its total weight, so regions the
+    /// reading does not reach are untouched and the particle density carries the posterior.
+    /// Returns the subset size (0: the reading changed nothing).
+    pub fn assimilate<R: Rng + ?Sized>(
+        &mut self,
+        obs: &Observation,
+        settings: &UpdateSettings,
+        rng: &mut R,
+    ) -> usize {
+        let mut subset = std::mem::take(&mut self.subset);
+        self.in_range(obs.position, settings.fusion_range_m, &mut subset);
+        let n = subset.len();
+        if n > 0 {
+            self.weigh(&subset, obs, settings.model_error);
+            let max = self
+                .log_weights
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max);
+            if max.is_finite() {
+                let mass: f64 = subset
+                    .iter()
+                    .map(|&i| self.store.weights()[i as usize])
+                    .sum();
+                let (mut sum, mut sum2) = (0.0, 0.0);
+                for lw in &self.log_weights {
+                    let w = (lw - max).exp();
+                    sum += w;
+                    sum2 += w * w;
+                }
+                let ess = sum * sum / sum2;
+                // Without mass preservation the subset's weight is multiplied by the
+                // likelihood: sum_i w_i p*_i = exp(max) * sum.
+                let new_mass = if settings.preserve_mass {
+                    mass
+                } else {
+                    max.exp() * sum
+                };
+                if ess < settings.resample_below_ess * n as f64 {
+                    self.resample(&subset, settings.jitter, new_mass, rng);
+                } else {
+                    let weights = self.store.weights_mut();
+                    for (&i, &lw) in subset.iter().zip(&self.log_weights) {
+                        weights[i as usize] = new_mass * (lw - max).exp() / sum;
+                    }
+                }
+            }
+        }
+        self.subset = subset;
+        n
+    }
+
+    /// `log_weights[j] = ln w + ln p*(m | I)` for each particle of the subset.
+    fn weigh(&mut self, subset: &[u32], obs: &Observation, model_error: f64) {
+        let alpha2 = model_error * model_error;
+        let store = &self.store;
+        let ln_fact = &self.ln_fact;
+        let strength = self.geometry.strength_index();
+        let volume = self.geometry == Geometry::Volume;
+        let (xs, ys, a) = (store.column(0), store.column(1), store.column(strength));
+        let zs = if volume { Some(store.column(2)) } else { None };
+        let w = store.weights();
+        let [px, py, pz] = obs.position;
+        let ln_m_fact = ln_fact.get(obs.counts);
+        let known = obs.known_rate_cps;
+        let one = |&i: &u32| {
+            let i = i as usize;
+            let sz = zs.map_or(0.0, |z| z[i]);
+            let r2 = distance_sq(px, py, pz, xs[i], ys[i], sz);
+            let mean = obs.dwell_s * (known + source_rate(obs.efficiency, a[i], r2));
+            w[i].ln() + ln_pstar_fast(obs.counts, ln_m_fact, mean, ln_fact) / (1.0 + alpha2 * mean)
+        };
+        self.log_weights.clear();
+        if subset.len() >= PARALLEL_SUBSET {
+            subset
+                .par_iter()
+                .map(one)
+                .collect_into_vec(&mut self.log_weights);
+        } else {
+            self.log_weights.extend(subset.iter().map(one));
+        }
+    }
+
+    /// Systematic resampling of the subset by `log_weights`, with jitter; `mass` is shared
+    /// equally by the new particles.
+    fn resample<R: Rng + ?Sized>(
+        &mut self,
+        subset: &[u32],
+        jitter: Jitter,
+        mass: f64,
+        rng: &mut R,
+    ) {
+        let n = subset.len();
+        let max = self
+            .log_weights
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let mut total = 0.0;
+        for lw in &mut self.log_weights {
+            total += (*lw - max).exp();
+            *lw = total; // now the running sum
+        }
+        let dims = self.store.dims();
+        self.parents.clear();
+        self.parents.resize(n * dims, 0.0);
+        for (j, &i) in subset.iter().enumerate() {
+            self.store
+                .params_into(i as usize, &mut self.parents[j * dims..(j + 1) * dims]);
+        }
+        let parent_ids: Vec<u32> = subset
+            .iter()
+            .map(|&i| self.store.ids()[i as usize])
+            .collect();
+        let step = total / n as f64;
+        let mut target = rng.random_range(0.0..step);
+        let mut k = 0usize;
+        let new_weight = mass / n as f64;
+        let positions = self.geometry.position_dims();
+        let strength = self.geometry.strength_index();
+        for &slot in subset {
+            while k + 1 < n && self.log_weights[k] < target {
+                k += 1;
+            }
+            target += step;
+            let slot = slot as usize;
+            let parent = &self.parents[k * dims..(k + 1) * dims];
+            for (d, &value) in parent.iter().enumerate().take(positions) {
+                let noise: f64 = rng.sample(StandardNormal);
+                let v = reflect(
+                    value + jitter.position_m * noise,
+                    self.bounds.min[d],
+                    self.bounds.max[d],
+                );
+                self.store.set(d, slot, v);
+            }
+            let noise: f64 = rng.sample(StandardNormal);
+            let a = self
+                .bounds
+                .clamp_strength(parent[strength] * (jitter.strength_rel * noise).exp());
+            self.store.set(strength, slot, a);
+            for (d, &value) in parent.iter().enumerate().skip(strength + 1) {
+                self.store.set(d, slot, value);
+            }
+            self.store.set_id(slot, parent_ids[k]);
+            self.store.weights_mut()[slot] = new_weight;
+            self.index
+                .moved(slot, self.store.get(0, slot), self.store.get(1, slot));
+        }
+    }
+
+    /// Replace `fraction` of the particles, picked at random, by uniform draws with the mean
+    /// weight, so a source the filter has lost (or that appeared later) can still be found.
+    pub fn reinject<R: Rng + ?Sized>(&mut self, fraction: f64, rng: &mut R) -> usize {
+        let n = self.store.len();
+        let count = ((fraction.clamp(0.0, 1.0) * n as f64).round() as usize).min(n);
+        if count == 0 {
+            return 0;
+        }
+        let mean_weight = self.store.total_weight() / n as f64;
+        let mut p = vec![0.0; self.store.dims()];
+        for _ in 0..count {
+            let i = rng.random_range(0..n);
+            self.store.params_into(i, &mut p);
+            self.bounds.sample_uniform(self.geometry, rng, &mut p);
+            for (d, &v) in p.iter().enumerate() {
+                self.store.set(d, i, v);
+            }
+            self.store.set_id(i, (n + i) as u32);
+            self.store.weights_mut()[i] = mean_weight;
+            self.index.moved(i, p[0], p[1]);
+        }
+        count
+    }
+}
+
+/// Mirror a coordinate that jitter pushed outside `lo..hi` back inside (clamping would pile
+/// particles up on the border).
+fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
+    let v = if v < lo {
+        2.0 * lo - v
+    } else if v > hi {
+        2.0 * hi - v
+    } else {
+        v
+    };
+    v.clamp(lo, hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filter::init::uniform;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn setup(n: usize) -> (ParticleFilter, ChaCha8Rng) {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let bounds = ParamBounds {
+            min: vec![0.0, 0.0],
+            max: vec![20.0, 20.0],
+            strength_min: 1.0,
+            strength_max: 200.0,
+        };
+        let store = uniform(n, Geometry::Ground, &bounds, &mut rng);
+        (
+            ParticleFilter::new(store, Geometry::Ground, bounds, 3.0),
+            rng,
+        )
+    }
+
+    const SETTINGS: UpdateSettings = UpdateSettings {
+        fusion_range_m: 3.0,
+        jitter: Jitter {
+            position_m: 0.1,
+            strength_rel: 0.05,
+        },
+        model_error: 0.0,
+        resample_below_ess: 1.0,
+        preserve_mass: true,
+    };
+
+    fn obs(x: f64, y: f64, counts: f64) -> Observation {
+        Observation {
+            position: [x, y, 1.0],
+            counts,
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+        }
+    }
+
+    #[test]
+    fn a_reading_far_from_every_particle_changes_nothing() {
+        let (mut f, mut rng) = setup(500);
+        let before = f.store().clone();
+        assert_eq!(
+            f.assimilate(&obs(100.0, 100.0, 500.0), &SETTINGS, &mut rng),
+            0
+        );
+        assert_eq!(f.store(), &before);
+    }
+
+    #[test]
+    fn only_particles_inside_the_fusion_range_change_and_total_weight_is_kept() {
+        let (mut f, mut rng) = setup(2000);
+        let before = f.store().clone();
+        let touched = f.assimilate(&obs(5.0, 5.0, 900.0), &SETTINGS, &mut rng);
+        assert!(touched > 50);
+        let mut changed = 0;
+        for i in 0..before.len() {
+            let moved = (0..3).any(|d| before.get(d, i) != f.store().get(d, i));
+            if moved {
+                changed += 1;
+                // A new particle descends from a parent in range, so it stays near the range.
+                let d = (before.get(0, i) - 5.0).hypot(before.get(1, i) - 5.0);
+                assert!(d <= 3.0 + 1e-9, "particle {i} moved but was {d} m away");
+            }
+        }
+        assert!(changed > 0 && changed <= touched);
+        assert!((f.store().total_weight() - before.total_weight()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn repeated_readings_pull_particles_towards_the_true_source() {
+        // Source of 50 uCi at (10, 10); readings around it with exact expected counts.
+        let (mut f, mut rng) = setup(4000);
+        let truth = crate::model::Source::ground(10.0, 10.0, 50.0);
+        let det = crate::model::Detector {
+            efficiency: 1e-3,
+            background_cps: 2.0,
+        };
+        for _pass in 0..6 {
+            for gx in 0..10 {
+                for gy in 0..10 {
+                    let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
+                    let counts =
+                        crate::model::physics::expected_rate(det, std::slice::from_ref(&truth), p)
+                            .round();
+                    f.assimilate(&obs(p[0], p[1], counts), &SETTINGS, &mut rng);
+                }
+            }
+        }
+        let s = f.store();
+        let near = (0..s.len())
+            .filter(|&i| (s.get(0, i) - 10.0).hypot(s.get(1, i) - 10.0) < 1.0)
+            .count();
+        assert!(
+            near > s.len() / 10,
+            "only {near} of {} particles within 1 m",
+            s.len()
+        );
+    }
+
+    #[test]
+    fn reinjection_replaces_the_requested_share() {
+        let (mut f, mut rng) = setup(1000);
+        assert_eq!(f.reinject(0.05, &mut rng), 50);
+        assert!((f.store().total_weight() - 1.0).abs() < 1e-9);
+        assert_eq!(f.reinject(0.0, &mut rng), 0);
+    }
+
+    #[test]
+    fn reflect_keeps_values_inside() {
+        assert_eq!(reflect(-0.5, 0.0, 10.0), 0.5);
+        assert_eq!(reflect(10.5, 0.0, 10.0), 9.5);
+        assert_eq!(reflect(-50.0, 0.0, 10.0), 10.0);
+    }
+}

@@ -1,0 +1,701 @@
+//! Mission files (TOML): parsing, `--set` overrides, validation, and what follows from them.
+//!
+//! Every table denies unknown keys, so a typo is an error naming the key rather than a
+//! silent fallback to a default. Engine parameters left out are derived from the survey
+//! (`Params::derive`).
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::engine::{Params, SurveyShape};
+use crate::error::bad_input;
+use crate::estimate::labeling::Method;
+use crate::model::{Detector, Geometry, Source};
+use crate::readings::Reading;
+use crate::readings::record::ReadingDefaults;
+use crate::sim::{Pattern, Survey, derive_seed, random_scene, simulate};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MissionFile {
+    name: Option<String>,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default)]
+    geometry: Geometry,
+    area: Option<AreaSection>,
+    detector: DetectorSection,
+    #[serde(default)]
+    filter: FilterSection,
+    #[serde(default)]
+    estimate: EstimateSection,
+    readings: Option<ReadingsSection>,
+    simulate: Option<SimulateSection>,
+    #[serde(default)]
+    score: ScoreSection,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AreaSection {
+    min: Vec<f64>,
+    max: Vec<f64>,
+}
+
+/// The detector: eq. 2's E and B, and defaults for readings that omit z or dwell.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorSection {
+    #[serde(default = "default_height")]
+    pub height_m: f64,
+    pub efficiency: f64,
+    #[serde(default)]
+    pub background_cps: f64,
+    #[serde(default = "default_dwell")]
+    pub dwell_s: f64,
+}
+
+fn default_height() -> f64 {
+    1.0
+}
+
+fn default_dwell() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FilterSection {
+    particles: Option<usize>,
+    fusion_range_m: Option<f64>,
+    jitter_m: Option<f64>,
+    jitter_strength_rel: Option<f64>,
+    reinject_fraction: Option<f64>,
+    resample_below_ess: Option<f64>,
+    model_error: Option<f64>,
+    strength_min_uci: Option<f64>,
+    strength_max_uci: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EstimateSection {
+    method: Option<Method>,
+    clustering: Option<String>,
+    bandwidth_m: Option<f64>,
+    bandwidth_uci: Option<f64>,
+    min_support_fraction: Option<f64>,
+    source_thresh_uci: Option<f64>,
+    confidence_thresh: Option<f64>,
+    k: Option<usize>,
+    confidence_weights: Option<Vec<f64>>,
+    model_error: Option<f64>,
+    bg_thresh: Option<f64>,
+    max_iterations: Option<usize>,
+    steps_per_estimate: Option<usize>,
+    min_gain: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReadingsSection {
+    file: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SimulateSection {
+    #[serde(default)]
+    pattern: Pattern,
+    spacing_m: f64,
+    #[serde(default = "default_passes")]
+    passes: usize,
+    #[serde(default)]
+    source: Vec<SourceSpec>,
+    random: Option<RandomSources>,
+}
+
+fn default_passes() -> usize {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SourceSpec {
+    position: Vec<f64>,
+    strength_uci: f64,
+}
+
+/// Random ground truth drawn from the seed (the Table I protocol).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RandomSources {
+    count: usize,
+    strength_uci: [f64; 2],
+    #[serde(default = "default_separation")]
+    min_separation_m: f64,
+    #[serde(default = "default_margin")]
+    margin_m: f64,
+}
+
+fn default_separation() -> f64 {
+    3.0
+}
+
+fn default_margin() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScoreSection {
+    #[serde(default = "default_match_radius")]
+    match_radius_m: f64,
+}
+
+impl Default for ScoreSection {
+    fn default() -> Self {
+        ScoreSection {
+            match_radius_m: default_match_radius(),
+        }
+    }
+}
+
+fn default_match_radius() -> f64 {
+    1.0
+}
+
+/// Where the readings of a mission come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReadingsSource {
+    File(PathBuf),
+    Simulated,
+}
+
+/// A validated mission.
+#[derive(Debug, Clone)]
+pub struct Mission {
+    pub path: PathBuf,
+    pub name: String,
+    pub seed: u64,
+    pub geometry: Geometry,
+    /// `None` when the mission leaves the area to the readings' bounding box.
+    pub area: Option<(Vec<f64>, Vec<f64>)>,
+    pub detector: DetectorSection,
+    pub readings: Option<ReadingsSource>,
+    pub match_radius_m: f64,
+    simulate: Option<SimulateSection>,
+    filter: FilterSection,
+    estimate: EstimateSection,
+}
+
+/// Set `key` (dotted) in a TOML table to `value` (TOML syntax; a bare word is a string).
+fn apply_override(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
+    let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(format!("--set {key}: not a key"));
+    }
+    let mut node = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry
+            .as_table_mut()
+            .ok_or_else(|| format!("--set {key}: `{part}` is not a table"))?;
+    }
+    node.insert(parts[parts.len() - 1].to_string(), parsed);
+    Ok(())
+}
+
+/// Split `KEY=VALUE`.
+pub fn parse_set(arg: &str) -> Result<(String, String), String> {
+    match arg.split_once('=') {
+        Some((k, v)) if !k.trim().is_empty() => Ok((k.trim().to_string(), v.trim().to_string())),
+        _ => Err(format!("--set takes KEY=VALUE (got `{arg}`)")),
+    }
+}
+
+fn finite_vec(key: &str, v: &[f64]) -> Result<(), String> {
+    match v.iter().find(|x| !x.is_finite()) {
+        Some(x) => Err(format!("`{key}` must hold finite numbers (got {x})")),
+        None => Ok(()),
+    }
+}
+
+impl Mission {
+    /// Read, override and validate a mission file.
+    pub fn load(path: &Path, overrides: &[(String, String)]) -> anyhow::Result<Mission> {
+        let name = path.display();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| bad_input(format!("{name}: cannot read mission: {e}")))?;
+        let file: MissionFile = if overrides.is_empty() {
+            toml::from_str(&text)
+                .map_err(|e| bad_input(format!("{name}: {}", e.to_string().trim_end())))?
+        } else {
+            let mut table: toml::Table = toml::from_str(&text)
+                .map_err(|e| bad_input(format!("{name}: {}", e.to_string().trim_end())))?;
+            for (k, v) in overrides {
+                apply_override(&mut table, k, v).map_err(|e| bad_input(format!("{name}: {e}")))?;
+            }
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    bad_input(format!("{name} (with --set): {}", e.to_string().trim_end()))
+                })?
+        };
+        Mission::from_file(path, file).map_err(|e| bad_input(format!("{name}: {e}")))
+    }
+
+    fn from_file(path: &Path, f: MissionFile) -> Result<Mission, String> {
+        let dims = f.geometry.position_dims();
+        let area = match &f.area {
+            Some(a) => {
+                if a.min.len() != dims || a.max.len() != dims {
+                    return Err(format!(
+                        "`area.min` and `area.max` need {dims} coordinates for geometry {:?}",
+                        f.geometry
+                    ));
+                }
+                finite_vec("area.min", &a.min)?;
+                finite_vec("area.max", &a.max)?;
+                if let Some(d) = (0..dims).find(|&d| a.max[d] <= a.min[d]) {
+                    return Err(format!(
+                        "`area` is empty or inverted in coordinate {d}: min {} >= max {}",
+                        a.min[d], a.max[d]
+                    ));
+                }
+                Some((a.min.clone(), a.max.clone()))
+            }
+            None => None,
+        };
+        let d = &f.detector;
+        if !(d.efficiency.is_finite() && d.efficiency > 0.0) {
+            return Err(format!(
+                "`detector.efficiency` must be positive (got {})",
+                d.efficiency
+            ));
+        }
+        if !(d.background_cps.is_finite() && d.background_cps >= 0.0) {
+            return Err(format!(
+                "`detector.background_cps` must be non-negative (got {})",
+                d.background_cps
+            ));
+        }
+        if !(d.dwell_s.is_finite() && d.dwell_s > 0.0) {
+            return Err(format!(
+                "`detector.dwell_s` must be positive (got {})",
+                d.dwell_s
+            ));
+        }
+        if !d.height_m.is_finite() {
+            return Err(format!(
+                "`detector.height_m` must be finite (got {})",
+                d.height_m
+            ));
+        }
+        if let Some(c) = &f.estimate.clustering
+            && c != "mean-shift"
+        {
+            return Err(format!(
+                "`estimate.clustering` = \"{c}\": this version clusters with \"mean-shift\" only (hierarchical and particle-id are not built yet)"
+            ));
+        }
+        if let Some(s) = &f.simulate {
+            if !(s.spacing_m.is_finite() && s.spacing_m > 0.0) {
+                return Err(format!(
+                    "`simulate.spacing_m` must be positive (got {})",
+                    s.spacing_m
+                ));
+            }
+            if s.passes == 0 {
+                return Err("`simulate.passes` must be at least 1".into());
+            }
+            if area.is_none() {
+                return Err("a mission with [simulate] needs an [area]".into());
+            }
+            if f.geometry != Geometry::Ground {
+                return Err("[simulate] supports geometry = \"ground\" only".into());
+            }
+            for (i, src) in s.source.iter().enumerate() {
+                if src.position.len() != dims {
+                    return Err(format!(
+                        "`simulate.source[{i}].position` needs {dims} coordinates"
+                    ));
+                }
+                finite_vec(&format!("simulate.source[{i}].position"), &src.position)?;
+                if !(src.strength_uci.is_finite() && src.strength_uci >= 0.0) {
+                    return Err(format!(
+                        "`simulate.source[{i}].strength_uci` must be non-negative"
+                    ));
+                }
+            }
+            if let Some(r) = &s.random {
+                if !(r.strength_uci[0] > 0.0 && r.strength_uci[1] >= r.strength_uci[0]) {
+                    return Err(
+                        "`simulate.random.strength_uci` must be [low, high] with 0 < low <= high"
+                            .into(),
+                    );
+                }
+                if !s.source.is_empty() {
+                    return Err(
+                        "use either [[simulate.source]] or [simulate.random], not both".into(),
+                    );
+                }
+            }
+        }
+        if !(f.score.match_radius_m.is_finite() && f.score.match_radius_m > 0.0) {
+            return Err(format!(
+                "`score.match_radius_m` must be positive (got {})",
+                f.score.match_radius_m
+            ));
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        let readings = match (&f.readings, &f.simulate) {
+            (Some(r), _) => Some(ReadingsSource::File(base.join(&r.file))),
+            (None, Some(_)) => Some(ReadingsSource::Simulated),
+            (None, None) => None,
+        };
+        let name = f.name.clone().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "mission".into())
+        });
+        Ok(Mission {
+            path: path.to_path_buf(),
+            name,
+            seed: f.seed,
+            geometry: f.geometry,
+            area,
+            detector: f.detector,
+            readings,
+            match_radius_m: f.score.match_radius_m,
+            simulate: f.simulate,
+            filter: f.filter,
+            estimate: f.estimate,
+        })
+    }
+
+    pub fn detector(&self) -> Detector {
+        Detector {
+            efficiency: self.detector.efficiency,
+            background_cps: self.detector.background_cps,
+        }
+    }
+
+    pub fn reading_defaults(&self) -> ReadingDefaults {
+        ReadingDefaults {
+            height_m: self.detector.height_m,
+            dwell_s: self.detector.dwell_s,
+        }
+    }
+
+    /// The ground truth, when the mission knows it: listed sources, or the random scene of
+    /// this seed.
+    pub fn truth(&self, seed: u64) -> Option<Vec<Source>> {
+        let s = self.simulate.as_ref()?;
+        if let Some(r) = &s.random {
+            let (min, max) = self.area.as_ref()?;
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1));
+            return random_scene(
+                r.count,
+                [min[0], min[1]],
+                [max[0], max[1]],
+                r.margin_m,
+                r.min_separation_m,
+                r.strength_uci,
+                &mut rng,
+            );
+        }
+        if s.source.is_empty() {
+            return None;
+        }
+        Some(
+            s.source
+                .iter()
+                .map(|src| Source {
+                    position: src.position.clone(),
+                    strength_uci: src.strength_uci,
+                })
+                .collect(),
+        )
+    }
+
+    /// Simulate the mission's survey for this seed (None without a [simulate] table).
+    pub fn simulate(&self, seed: u64) -> Option<Result<Vec<Reading>, String>> {
+        let s = self.simulate.as_ref()?;
+        let (min, max) = self.area.as_ref()?;
+        let Some(truth) = self
+            .truth(seed)
+            .or_else(|| s.random.is_none().then(Vec::new))
+        else {
+            return Some(Err("`simulate.random`: cannot place that many sources with that separation in the area".into()));
+        };
+        let survey = Survey {
+            pattern: s.pattern,
+            area_min: [min[0], min[1]],
+            area_max: [max[0], max[1]],
+            spacing_m: s.spacing_m,
+            passes: s.passes,
+            height_m: self.detector.height_m,
+            dwell_s: self.detector.dwell_s,
+            detector: self.detector(),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 3));
+        Some(Ok(simulate(&survey, &truth, &mut rng)))
+    }
+
+    /// The area to localize in: the mission's, or the readings' bounding box plus a margin
+    /// of one fusion range (or 10 % of the extent, whichever is larger).
+    pub fn area_for(&self, readings: &[Reading]) -> (Vec<f64>, Vec<f64>) {
+        if let Some(a) = &self.area {
+            return a.clone();
+        }
+        let dims = self.geometry.position_dims();
+        let coord = |r: &Reading, d: usize| [r.x, r.y, 0.0][d];
+        let mut min = vec![f64::INFINITY; dims];
+        let mut max = vec![f64::NEG_INFINITY; dims];
+        for r in readings {
+            for d in 0..dims {
+                min[d] = min[d].min(coord(r, d));
+                max[d] = max[d].max(coord(r, d));
+            }
+        }
+        for d in 0..dims {
+            let extent = (max[d] - min[d]).max(1.0);
+            let margin = (0.1 * extent).max(self.filter.fusion_range_m.unwrap_or(0.0));
+            min[d] -= margin;
+            max[d] += margin;
+        }
+        (min, max)
+    }
+
+    /// The survey's shape as the defaults see it.
+    pub fn survey_shape(&self, readings: &[Reading], passes: usize) -> SurveyShape {
+        let (min, max) = self.area_for(readings);
+        let area_m2 = (max[0] - min[0]) * (max[1] - min[1]);
+        let spacing = self
+            .simulate
+            .as_ref()
+            .map(|s| s.spacing_m)
+            .unwrap_or_else(|| typical_spacing(readings));
+        let bg = self.detector.background_cps;
+        let peak = readings
+            .iter()
+            .map(|r| r.counts as f64 / r.dwell_s - bg)
+            .fold(f64::NEG_INFINITY, f64::max);
+        SurveyShape {
+            area_m2,
+            spacing_m: spacing,
+            height_m: self.detector.height_m,
+            peak_excess_cps: peak.is_finite().then_some(peak),
+            efficiency: self.detector.efficiency,
+            passes,
+        }
+    }
+
+    /// Engine parameters: derived defaults, then what the mission sets. Errors name the key.
+    pub fn params(&self, shape: SurveyShape) -> Result<Params, String> {
+        let mut p = Params::derive(shape);
+        let (f, e) = (&self.filter, &self.estimate);
+        macro_rules! set {
+            ($src:expr => $dst:expr) => {
+                if let Some(v) = $src.clone() {
+                    $dst = v;
+                }
+            };
+        }
+        set!(f.particles => p.particles);
+        set!(f.fusion_range_m => p.fusion_range_m);
+        set!(f.jitter_m => p.jitter_m);
+        set!(f.jitter_strength_rel => p.jitter_strength_rel);
+        set!(f.reinject_fraction => p.reinject_fraction);
+        set!(f.resample_below_ess => p.resample_below_ess);
+        set!(f.model_error => p.filter_model_error);
+        set!(f.strength_min_uci => p.strength_min_uci);
+        set!(f.strength_max_uci => p.strength_max_uci);
+        set!(e.method => p.method);
+        set!(e.bandwidth_m => p.bandwidth_m);
+        set!(e.bandwidth_uci => p.bandwidth_uci);
+        set!(e.min_support_fraction => p.min_support_fraction);
+        set!(e.source_thresh_uci => p.source_thresh_uci);
+        set!(e.confidence_thresh => p.confidence_thresh);
+        set!(e.k => p.k);
+        set!(e.confidence_weights => p.confidence_weights);
+        set!(e.model_error => p.model_error);
+        set!(e.max_iterations => p.max_iterations);
+        set!(e.steps_per_estimate => p.steps_per_estimate);
+        set!(e.min_gain => p.min_gain);
+        if e.bg_thresh.is_some() {
+            p.bg_thresh = e.bg_thresh;
+        }
+        if p.method == Method::Naive {
+            p.max_iterations = 1;
+        }
+        p.validate()?;
+        Ok(p)
+    }
+}
+
+/// Median distance from each distinct reading position to its nearest neighbour.
+pub fn typical_spacing(readings: &[Reading]) -> f64 {
+    let mut pts: Vec<(f64, f64)> = readings.iter().map(|r| (r.x, r.y)).collect();
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    pts.dedup_by(|a, b| (a.0 - b.0).abs() < 1e-3 && (a.1 - b.1).abs() < 1e-3);
+    if pts.len() < 2 {
+        return 1.0;
+    }
+    // A sample keeps this O(n * 512) on long logs.
+    let step = (pts.len() / 512).max(1);
+    let mut nearest: Vec<f64> = pts
+        .iter()
+        .step_by(step)
+        .map(|a| {
+            pts.iter()
+                .filter(|b| *b != a)
+                .map(|b| (a.0 - b.0).hypot(a.1 - b.1))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    nearest.sort_by(f64::total_cmp);
+    nearest[nearest.len() / 2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.toml");
+        std::fs::write(&path, text).unwrap();
+        (dir, path)
+    }
+
+    const MINIMAL: &str = "[area]\nmin = [0.0, 0.0]\nmax = [10.0, 10.0]\n[detector]\nefficiency = 1e-3\n[readings]\nfile = \"r.ndjson\"\n";
+
+    fn err(text: &str) -> String {
+        let (_d, p) = write(text);
+        Mission::load(&p, &[]).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_minimal_mission_gets_derived_defaults() {
+        let (_d, p) = write(MINIMAL);
+        let m = Mission::load(&p, &[]).unwrap();
+        assert_eq!(m.name, "m");
+        assert_eq!(
+            m.readings,
+            Some(ReadingsSource::File(p.parent().unwrap().join("r.ndjson")))
+        );
+        let shape = SurveyShape {
+            area_m2: 100.0,
+            spacing_m: 1.0,
+            height_m: 1.0,
+            peak_excess_cps: Some(500.0),
+            efficiency: 1e-3,
+            passes: 1,
+        };
+        let params = m.params(shape).unwrap();
+        assert_eq!(params.fusion_range_m, 1.5);
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_naming_the_key() {
+        let e = err(&MINIMAL.replace("efficiency = 1e-3", "efficiency = 1e-3\nefficency = 2"));
+        assert!(e.contains("efficency"), "{e}");
+        let e = err(&format!("{MINIMAL}[filter]\nfusion_rang_m = 3.0\n"));
+        assert!(e.contains("fusion_rang_m"), "{e}");
+    }
+
+    #[test]
+    fn wrong_types_and_bad_values_name_the_key() {
+        let e = err(&format!("{MINIMAL}[filter]\nparticles = \"many\"\n"));
+        assert!(e.contains("particles"), "{e}");
+        let e = err(&MINIMAL.replace("max = [10.0, 10.0]", "max = [10.0, -1.0]"));
+        assert!(e.contains("area") && e.contains("inverted"), "{e}");
+        let e = err(&MINIMAL.replace("efficiency = 1e-3", "efficiency = 0.0"));
+        assert!(e.contains("detector.efficiency"), "{e}");
+        let e = err("[area\nmin = 1");
+        assert!(e.contains("m.toml"), "{e}");
+    }
+
+    #[test]
+    fn zero_particles_is_refused_by_params() {
+        let (_d, p) = write(&format!("{MINIMAL}[filter]\nparticles = 0\n"));
+        let m = Mission::load(&p, &[]).unwrap();
+        let shape = SurveyShape {
+            area_m2: 100.0,
+            spacing_m: 1.0,
+            height_m: 1.0,
+            peak_excess_cps: None,
+            efficiency: 1e-3,
+            passes: 1,
+        };
+        assert!(m.params(shape).unwrap_err().contains("particles"));
+    }
+
+    #[test]
+    fn set_overrides_a_key_and_rejects_unknown_ones() {
+        let (_d, p) = write(MINIMAL);
+        let m = Mission::load(
+            &p,
+            &[
+                ("filter.fusion_range_m".into(), "4".into()),
+                ("seed".into(), "9".into()),
+            ],
+        )
+        .unwrap();
+        assert_eq!(m.seed, 9);
+        let shape = SurveyShape {
+            area_m2: 100.0,
+            spacing_m: 1.0,
+            height_m: 1.0,
+            peak_excess_cps: None,
+            efficiency: 1e-3,
+            passes: 1,
+        };
+        assert_eq!(m.params(shape).unwrap().fusion_range_m, 4.0);
+        let e = Mission::load(&p, &[("filter.fusion".into(), "4".into())])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fusion"), "{e}");
+        assert!(parse_set("novalue").is_err());
+    }
+
+    #[test]
+    fn random_truth_depends_on_the_seed_only() {
+        let text = "[area]\nmin = [0.0, 0.0]\nmax = [20.0, 20.0]\n[detector]\nefficiency = 1e-3\n[simulate]\nspacing_m = 2.0\n[simulate.random]\ncount = 3\nstrength_uci = [20.0, 100.0]\n";
+        let (_d, p) = write(text);
+        let m = Mission::load(&p, &[]).unwrap();
+        assert_eq!(m.truth(1), m.truth(1));
+        assert_ne!(m.truth(1), m.truth(2));
+        assert_eq!(m.truth(1).unwrap().len(), 3);
+        assert_eq!(m.simulate(1).unwrap().unwrap().len(), 100);
+    }
+
+    #[test]
+    fn typical_spacing_of_a_grid_is_its_step() {
+        let rs: Vec<Reading> = (0..25)
+            .map(|i| Reading {
+                t: 0.0,
+                x: (i % 5) as f64 * 2.0,
+                y: (i / 5) as f64 * 2.0,
+                z: 1.0,
+                counts: 0,
+                dwell_s: 1.0,
+                pass: None,
+                sensor: None,
+                efficiency: None,
+            })
+            .collect();
+        assert_eq!(typical_spacing(&rs), 2.0);
+    }
+}

@@ -1,0 +1,285 @@
+//! Reading a whole readings file (NDJSON or CSV) with per-line rejection.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+
+use super::Reading;
+use super::record::{RawRecord, ReadingDefaults, Record, parse_json_line};
+use crate::error::bad_input;
+
+/// Longest accepted input line; a longer one is rejected without being held in memory.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// How many rejected lines are named individually in warnings.
+pub const NAMED_REJECTIONS: usize = 5;
+
+/// A rejected input line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    pub line: u64,
+    pub reason: String,
+}
+
+/// Everything read from one file.
+#[derive(Debug, Clone, Default)]
+pub struct LoadedReadings {
+    pub readings: Vec<Reading>,
+    /// Non-blank, non-comment lines read.
+    pub lines: u64,
+    pub rejected: u64,
+    /// The first `NAMED_REJECTIONS` rejections.
+    pub first_rejections: Vec<Rejection>,
+}
+
+impl LoadedReadings {
+    fn reject(&mut self, line: u64, reason: String) {
+        self.rejected += 1;
+        if self.first_rejections.len() < NAMED_REJECTIONS {
+            self.first_rejections.push(Rejection { line, reason });
+        }
+    }
+
+    fn accept(&mut self, record: Record, end_passes: &mut u32) {
+        match record {
+            Record::Reading(mut r) => {
+                if r.pass.is_none() && *end_passes > 0 {
+                    r.pass = Some(*end_passes);
+                }
+                self.readings.push(r);
+            }
+            Record::EndPass => *end_passes += 1,
+        }
+    }
+}
+
+/// One line of at most `limit` bytes. `Ok(None)` at end of input; `Err(len)` for a line that
+/// was longer than the limit (its rest is skipped, never buffered).
+pub fn read_bounded_line<R: BufRead>(
+    reader: &mut R,
+    buf: &mut Vec<u8>,
+    limit: usize,
+) -> std::io::Result<Option<Result<(), usize>>> {
+    buf.clear();
+    let mut total = 0usize;
+    let mut too_long = false;
+    loop {
+        let chunk = reader.fill_buf()?;
+        if chunk.is_empty() {
+            return Ok(if total == 0 {
+                None
+            } else if too_long {
+                Some(Err(total))
+            } else {
+                Some(Ok(()))
+            });
+        }
+        let (take, done) = match chunk.iter().position(|&b| b == b'\n') {
+            Some(i) => (i + 1, true),
+            None => (chunk.len(), false),
+        };
+        total += take;
+        if !too_long {
+            if buf.len() + take > limit + 1 {
+                too_long = true;
+                buf.clear();
+            } else {
+                buf.extend_from_slice(&chunk[..take]);
+            }
+        }
+        reader.consume(take);
+        if done {
+            return Ok(Some(if too_long { Err(total) } else { Ok(()) }));
+        }
+    }
+}
+
+/// Parse NDJSON from a reader.
+pub fn parse_ndjson<R: Read>(
+    input: R,
+    defaults: ReadingDefaults,
+) -> std::io::Result<LoadedReadings> {
+    let mut reader = BufReader::new(input);
+    let mut out = LoadedReadings::default();
+    let mut buf = Vec::new();
+    let mut line_no = 0u64;
+    let mut end_passes = 0u32;
+    while let Some(line) = read_bounded_line(&mut reader, &mut buf, MAX_LINE_BYTES)? {
+        line_no += 1;
+        if let Err(len) = line {
+            out.lines += 1;
+            out.reject(
+                line_no,
+                format!("line too long ({len} bytes, limit {MAX_LINE_BYTES})"),
+            );
+            continue;
+        }
+        let Ok(text) = std::str::from_utf8(&buf) else {
+            out.lines += 1;
+            out.reject(line_no, "not UTF-8".into());
+            continue;
+        };
+        let text = text.trim();
+        if text.is_empty() || text.starts_with('#') {
+            continue;
+        }
+        out.lines += 1;
+        match parse_json_line(text, defaults, out.readings.len() as u64) {
+            Ok(record) => out.accept(record, &mut end_passes),
+            Err(reason) => out.reject(line_no, reason),
+        }
+    }
+    Ok(out)
+}
+
+/// Parse CSV (a header row with the NDJSON field names) from a reader.
+pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedReadings, String> {
+    let mut reader = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(input);
+    let headers = reader
+        .headers()
+        .map_err(|e| format!("bad CSV header: {e}"))?
+        .clone();
+    for needed in ["x", "y", "counts"] {
+        if !headers.iter().any(|h| h == needed) {
+            return Err(format!("CSV header has no `{needed}` column"));
+        }
+    }
+    let mut out = LoadedReadings::default();
+    let mut end_passes = 0u32;
+    let mut record = csv::StringRecord::new();
+    loop {
+        let line_no = reader.position().line() + 1;
+        match reader.read_record(&mut record) {
+            Ok(false) => break,
+            Ok(true) => {}
+            Err(e) => {
+                out.lines += 1;
+                out.reject(line_no, format!("bad CSV row: {e}"));
+                continue;
+            }
+        }
+        let line_no = record.position().map_or(line_no, |p| p.line());
+        if record.iter().all(str::is_empty) {
+            continue;
+        }
+        out.lines += 1;
+        let parsed = record
+            .deserialize::<RawRecord>(Some(&headers))
+            .map_err(|e| format!("bad CSV row: {e}"))
+            .and_then(|raw| raw.validate(defaults, out.readings.len() as u64));
+        match parsed {
+            Ok(rec) => out.accept(rec, &mut end_passes),
+            Err(reason) => out.reject(line_no, reason),
+        }
+    }
+    Ok(out)
+}
+
+/// Load a readings file; its format follows from the extension (`.csv`, otherwise NDJSON).
+/// A file that cannot be read, or has no valid reading, is an error naming it.
+pub fn load(path: &Path, defaults: ReadingDefaults) -> anyhow::Result<LoadedReadings> {
+    let name = path.display();
+    let file = std::fs::File::open(path)
+        .map_err(|e| bad_input(format!("{name}: cannot open readings: {e}")))?;
+    let is_csv = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    let loaded = if is_csv {
+        parse_csv(file, defaults).map_err(|e| bad_input(format!("{name}: {e}")))?
+    } else {
+        parse_ndjson(file, defaults).map_err(|e| bad_input(format!("{name}: cannot read: {e}")))?
+    };
+    if loaded.readings.is_empty() {
+        let first = loaded
+            .first_rejections
+            .first()
+            .map(|r| format!("; line {}: {}", r.line, r.reason))
+            .unwrap_or_default();
+        return Err(bad_input(format!(
+            "{name}: no valid reading ({} lines, {} rejected{first})",
+            loaded.lines, loaded.rejected
+        )));
+    }
+    Ok(loaded)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const D: ReadingDefaults = ReadingDefaults {
+        height_m: 1.0,
+        dwell_s: 1.0,
+    };
+
+    #[test]
+    fn ndjson_with_bad_lines_keeps_the_good_ones_and_names_the_bad() {
+        let text = "{\"x\":0,\"y\":0,\"counts\":3}\n\n# comment\n{\"x\":1,\"y\":0,\"counts\":-1}\nnope\n{\"x\":2,\"y\":0,\"counts\":4}\n";
+        let got = parse_ndjson(text.as_bytes(), D).unwrap();
+        assert_eq!(got.readings.len(), 2);
+        assert_eq!((got.lines, got.rejected), (4, 2));
+        assert_eq!(got.first_rejections[0].line, 4);
+        assert_eq!(got.first_rejections[1].line, 5);
+    }
+
+    #[test]
+    fn end_pass_events_number_the_passes_that_follow() {
+        let text = "{\"x\":0,\"y\":0,\"counts\":3}\n{\"event\":\"end_pass\"}\n{\"x\":0,\"y\":0,\"counts\":3}\n";
+        let got = parse_ndjson(text.as_bytes(), D).unwrap();
+        assert_eq!(got.readings[0].pass, None);
+        assert_eq!(got.readings[1].pass, Some(1));
+        assert_eq!(crate::readings::group_into_passes(got.readings).len(), 2);
+    }
+
+    #[test]
+    fn an_over_long_line_is_rejected_and_the_next_line_still_reads() {
+        let long = format!(
+            "{{\"x\":0,\"pad\":\"{}\"}}\n",
+            "a".repeat(MAX_LINE_BYTES * 2)
+        );
+        let text = format!("{long}{{\"x\":1,\"y\":0,\"counts\":4}}\n");
+        let got = parse_ndjson(text.as_bytes(), D).unwrap();
+        assert_eq!(got.readings.len(), 1);
+        assert_eq!(got.rejected, 1);
+        assert!(got.first_rejections[0].reason.contains("too long"));
+    }
+
+    #[test]
+    fn bounded_reader_reads_a_last_line_without_newline() {
+        let mut r = BufReader::new(&b"abc\ndef"[..]);
+        let mut buf = Vec::new();
+        assert_eq!(
+            read_bounded_line(&mut r, &mut buf, 10).unwrap(),
+            Some(Ok(()))
+        );
+        assert_eq!(buf, b"abc\n");
+        assert_eq!(
+            read_bounded_line(&mut r, &mut buf, 10).unwrap(),
+            Some(Ok(()))
+        );
+        assert_eq!(buf, b"def");
+        assert_eq!(read_bounded_line(&mut r, &mut buf, 10).unwrap(), None);
+    }
+
+    #[test]
+    fn csv_uses_the_same_column_names_and_rejects_bad_rows() {
+        let text = "t,x,y,counts,pass\n0,1,2,10,0\n1,2,2,-4,0\n2,3,2,,0\n3,4,2,7,1\n";
+        let got = parse_csv(text.as_bytes(), D).unwrap();
+        assert_eq!(got.readings.len(), 2);
+        assert_eq!(got.rejected, 2);
+        assert_eq!(got.first_rejections[0].line, 3);
+        assert_eq!(got.readings[1].pass, Some(1));
+    }
+
+    #[test]
+    fn csv_without_a_counts_column_is_an_error() {
+        assert!(
+            parse_csv("x,y\n1,2\n".as_bytes(), D)
+                .unwrap_err()
+                .contains("counts")
+        );
+    }
+}

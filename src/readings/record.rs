@@ -1,0 +1,172 @@
+//! One input line -> a validated `Reading`, or the reason it was rejected.
+//!
+//! NDJSON and CSV rows share this: both deserialize into `RawRecord`, then `validate` applies
+//! the readings contract of DESIGN.md.
+
+use serde::Deserialize;
+
+use super::Reading;
+
+/// Defaults that the mission supplies for fields a reading may omit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReadingDefaults {
+    pub height_m: f64,
+    pub dwell_s: f64,
+}
+
+/// A record as written, before validation. Unknown fields are ignored so that producers can
+/// add fields without breaking older radloc versions.
+#[derive(Debug, Deserialize)]
+pub struct RawRecord {
+    pub t: Option<f64>,
+    pub x: Option<f64>,
+    pub y: Option<f64>,
+    pub z: Option<f64>,
+    pub counts: Option<f64>,
+    pub dwell_s: Option<f64>,
+    pub pass: Option<f64>,
+    pub sensor: Option<String>,
+    pub efficiency: Option<f64>,
+    /// Control lines such as `{"event": "end_pass"}`.
+    pub event: Option<String>,
+}
+
+/// What a valid line says.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    Reading(Reading),
+    /// `{"event": "end_pass"}`: the current time step is over.
+    EndPass,
+}
+
+fn finite(name: &str, v: Option<f64>) -> Result<Option<f64>, String> {
+    match v {
+        Some(v) if !v.is_finite() => Err(format!("`{name}` is not a finite number")),
+        other => Ok(other),
+    }
+}
+
+fn required(name: &str, v: Option<f64>) -> Result<f64, String> {
+    finite(name, v)?.ok_or_else(|| format!("missing field `{name}`"))
+}
+
+impl RawRecord {
+    /// Apply the readings contract. `index` numbers the reading when `t` is absent.
+    pub fn validate(self, defaults: ReadingDefaults, index: u64) -> Result<Record, String> {
+        if let Some(event) = self.event {
+            return match event.as_str() {
+                "end_pass" => Ok(Record::EndPass),
+                other => Err(format!("unknown event `{other}`")),
+            };
+        }
+        let x = required("x", self.x)?;
+        let y = required("y", self.y)?;
+        let counts = required("counts", self.counts)?;
+        if counts < 0.0 || counts.fract() != 0.0 || counts > 1e15 {
+            return Err(format!(
+                "`counts` must be a non-negative integer (got {counts})"
+            ));
+        }
+        let z = finite("z", self.z)?.unwrap_or(defaults.height_m);
+        let dwell_s = finite("dwell_s", self.dwell_s)?.unwrap_or(defaults.dwell_s);
+        if dwell_s <= 0.0 {
+            return Err(format!("`dwell_s` must be positive (got {dwell_s})"));
+        }
+        let t = finite("t", self.t)?.unwrap_or(index as f64 * dwell_s);
+        let pass = match finite("pass", self.pass)? {
+            Some(p) if p < 0.0 || p.fract() != 0.0 || p > f64::from(u32::MAX) => {
+                return Err(format!("`pass` must be a non-negative integer (got {p})"));
+            }
+            Some(p) => Some(p as u32),
+            None => None,
+        };
+        let efficiency = match finite("efficiency", self.efficiency)? {
+            Some(e) if e <= 0.0 => return Err(format!("`efficiency` must be positive (got {e})")),
+            other => other,
+        };
+        Ok(Record::Reading(Reading {
+            t,
+            x,
+            y,
+            z,
+            counts: counts as u64,
+            dwell_s,
+            pass,
+            sensor: self.sensor,
+            efficiency,
+        }))
+    }
+}
+
+/// Parse one NDJSON line.
+pub fn parse_json_line(
+    line: &str,
+    defaults: ReadingDefaults,
+    index: u64,
+) -> Result<Record, String> {
+    let raw: RawRecord = serde_json::from_str(line).map_err(|e| format!("bad JSON: {e}"))?;
+    raw.validate(defaults, index)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const D: ReadingDefaults = ReadingDefaults {
+        height_m: 1.5,
+        dwell_s: 2.0,
+    };
+
+    fn reading(line: &str) -> Result<Reading, String> {
+        match parse_json_line(line, D, 3)? {
+            Record::Reading(r) => Ok(r),
+            Record::EndPass => Err("end pass".into()),
+        }
+    }
+
+    #[test]
+    fn the_contract_example_parses() {
+        let r = reading(r#"{"t": 12.0, "x": 3.0, "y": 5.0, "z": 1.0, "counts": 187, "dwell_s": 1.0, "pass": 0}"#)
+            .unwrap();
+        assert_eq!(
+            (r.t, r.x, r.y, r.z, r.counts, r.dwell_s, r.pass),
+            (12.0, 3.0, 5.0, 1.0, 187, 1.0, Some(0))
+        );
+    }
+
+    #[test]
+    fn omitted_fields_take_the_mission_defaults() {
+        let r =
+            reading(r#"{"x": 1, "y": 2, "counts": 5, "sensor": "nai", "extra": true}"#).unwrap();
+        assert_eq!((r.z, r.dwell_s, r.t, r.pass), (1.5, 2.0, 6.0, None));
+        assert_eq!(r.sensor.as_deref(), Some("nai"));
+    }
+
+    #[test]
+    fn bad_values_are_rejected_with_a_reason() {
+        let cases = [
+            (r#"{"x": 1, "y": 2, "counts": -3}"#, "non-negative integer"),
+            (r#"{"x": 1, "y": 2, "counts": 2.5}"#, "non-negative integer"),
+            (r#"{"x": 1, "counts": 2}"#, "missing field `y`"),
+            (r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 0}"#, "dwell_s"),
+            (r#"{"x": 1e999, "y": 2, "counts": 2}"#, ""),
+            (r#"{"x": NaN, "y": 2, "counts": 2}"#, "bad JSON"),
+            (r#"{"x": "a", "y": 2, "counts": 2}"#, "bad JSON"),
+            (r#"{"x": 1, "y": 2, "counts": 2, "pass": -1}"#, "pass"),
+            ("not json", "bad JSON"),
+        ];
+        for (line, why) in cases {
+            let err = reading(line).expect_err(line);
+            assert!(err.contains(why), "{line}: {err}");
+        }
+    }
+
+    #[test]
+    fn end_pass_events_are_control_records() {
+        assert_eq!(
+            parse_json_line(r#"{"event": "end_pass"}"#, D, 0),
+            Ok(Record::EndPass)
+        );
+        assert!(parse_json_line(r#"{"event": "reboot"}"#, D, 0).is_err());
+    }
+}

@@ -1,0 +1,196 @@
+//! The report JSON of DESIGN.md, and the human summary printed after a run.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::engine::{Outcome, Params};
+use crate::estimate::labeling::Candidate;
+use crate::model::Source;
+use crate::score::Score;
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SourceEntry {
+    pub position: Vec<f64>,
+    pub strength_uci: f64,
+    pub confidence: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CandidateEntry {
+    pub position: Vec<f64>,
+    pub strength_uci: f64,
+    pub confidence: f64,
+    pub support: usize,
+    pub status: String,
+}
+
+/// `{"lines": n, "readings": n, "rejected": n}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct InputCounts {
+    pub lines: u64,
+    pub readings: u64,
+    pub rejected: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    pub mission: String,
+    pub method: String,
+    pub seed: u64,
+    pub sources: Vec<SourceEntry>,
+    pub candidates: Vec<CandidateEntry>,
+    pub iterations: usize,
+    pub time_steps: usize,
+    pub readings: usize,
+    pub passes: usize,
+    pub runtime_s: f64,
+    pub checksum: f64,
+    pub bg_thresh: f64,
+    pub input: InputCounts,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub score: Option<Score>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth: Option<Vec<Source>>,
+    pub params: Params,
+}
+
+fn round(v: f64, digits: i32) -> f64 {
+    let f = 10f64.powi(digits);
+    (v * f).round() / f
+}
+
+fn entry(c: &Candidate) -> CandidateEntry {
+    CandidateEntry {
+        position: c.source.position.iter().map(|&v| round(v, 4)).collect(),
+        strength_uci: round(c.source.strength_uci, 4),
+        confidence: round(c.confidence, 4),
+        support: c.support,
+        status: c.status.name().to_string(),
+    }
+}
+
+/// What a run produced, as written to `--report`.
+pub struct RunFacts<'a> {
+    pub mission: &'a str,
+    pub seed: u64,
+    pub params: &'a Params,
+    pub outcome: &'a Outcome,
+    pub passes: usize,
+    pub runtime_s: f64,
+    pub input: InputCounts,
+    pub score: Option<Score>,
+    pub truth: Option<Vec<Source>>,
+}
+
+impl Report {
+    pub fn new(f: RunFacts<'_>) -> Report {
+        let o = f.outcome;
+        Report {
+            mission: f.mission.to_string(),
+            method: f.params.method.name().to_string(),
+            seed: f.seed,
+            sources: o
+                .resolved
+                .iter()
+                .map(|c| {
+                    let e = entry(c);
+                    SourceEntry {
+                        position: e.position,
+                        strength_uci: e.strength_uci,
+                        confidence: e.confidence,
+                    }
+                })
+                .collect(),
+            candidates: o.candidates.iter().map(entry).collect(),
+            iterations: o.stats.iteration,
+            time_steps: o.stats.time_steps,
+            readings: o.stats.readings,
+            passes: f.passes,
+            runtime_s: round(f.runtime_s, 6),
+            checksum: round(o.stats.checksum, 3),
+            bg_thresh: round(o.stats.bg_thresh, 3),
+            input: f.input,
+            score: f.score,
+            truth: f.truth,
+            params: f.params.clone(),
+        }
+    }
+
+    /// The table printed after a headless run.
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "radloc: {} (method {}, seed {})",
+            self.mission, self.method, self.seed
+        );
+        let _ = writeln!(
+            s,
+            "input: {} readings from {} lines ({} rejected), {} pass{}",
+            self.input.readings,
+            self.input.lines,
+            self.input.rejected,
+            self.passes,
+            if self.passes == 1 { "" } else { "es" }
+        );
+        let _ = writeln!(
+            s,
+            "{:>3} {:>8} {:>8} {:>14} {:>6} {:>8}  status",
+            "#", "x (m)", "y (m)", "strength (uCi)", "c_k", "support"
+        );
+        for (i, c) in self
+            .candidates
+            .iter()
+            .filter(|c| c.status != "rejected")
+            .enumerate()
+        {
+            let y = c.position.get(1).copied().unwrap_or(f64::NAN);
+            let _ = writeln!(
+                s,
+                "{:>3} {:>8.2} {:>8.2} {:>14.1} {:>6.2} {:>8}  {}",
+                i + 1,
+                c.position[0],
+                y,
+                c.strength_uci,
+                c.confidence,
+                c.support,
+                c.status
+            );
+        }
+        let rejected = self
+            .candidates
+            .iter()
+            .filter(|c| c.status == "rejected")
+            .count();
+        let _ = writeln!(
+            s,
+            "resolved {} source{} ({} candidate{} rejected); iterations {}, time steps {}, checksum {:.1} (bg_thresh {:.1}), runtime {:.3} s",
+            self.sources.len(),
+            if self.sources.len() == 1 { "" } else { "s" },
+            rejected,
+            if rejected == 1 { "" } else { "s" },
+            self.iterations,
+            self.time_steps,
+            self.checksum,
+            self.bg_thresh,
+            self.runtime_s
+        );
+        if let Some(sc) = &self.score {
+            let _ = write!(
+                s,
+                "score vs truth: precision {:.2}, recall {:.2}, F1 {:.2} ({} of {} matched)",
+                sc.precision, sc.recall, sc.f1, sc.matched, sc.truth
+            );
+            if let (Some(r), Some(e)) = (sc.position_rmse_m, sc.strength_rel_error) {
+                let _ = write!(
+                    s,
+                    ", position RMSE {r:.3} m, strength error {:.1} %",
+                    e * 100.0
+                );
+            }
+            s.push('\n');
+        }
+        s
+    }
+}

@@ -1,0 +1,284 @@
+//! `radloc replay` and `radloc simulate` end to end: the report contract, determinism, and
+//! what bad input does.
+
+mod common;
+
+use common::{mission, radloc, read_json, stderr, stdout};
+
+#[test]
+fn replay_of_fig5_resolves_its_three_sources_and_writes_the_contract_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--no-tui",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("resolved 3 sources"),
+        "{}",
+        stdout(&out)
+    );
+    let r = read_json(&report);
+    for key in [
+        "sources",
+        "candidates",
+        "iterations",
+        "time_steps",
+        "readings",
+        "runtime_s",
+        "score",
+        "input",
+    ] {
+        assert!(r.get(key).is_some(), "report lacks `{key}`: {r}");
+    }
+    let sources = r["sources"].as_array().unwrap();
+    assert_eq!(sources.len(), 3);
+    for s in sources {
+        assert_eq!(s["position"].as_array().unwrap().len(), 2);
+        assert!(s["strength_uci"].as_f64().unwrap() > 0.0);
+        assert!(s["confidence"].as_f64().unwrap() >= 0.3);
+    }
+    let c = &r["candidates"][0];
+    assert!(c["support"].as_u64().is_some() && c["status"].as_str().is_some());
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+    assert!(r["score"]["position_rmse_m"].as_f64().unwrap() < 0.2);
+    assert_eq!(
+        r["input"],
+        serde_json::json!({"lines": 300, "readings": 300, "rejected": 0})
+    );
+    assert_eq!(r["readings"].as_u64(), Some(300));
+    assert_eq!(r["time_steps"].as_u64(), Some(3));
+}
+
+#[test]
+fn the_same_mission_and_seed_give_identical_reports_but_for_the_runtime() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut reports = Vec::new();
+    for i in 0..2 {
+        let path = dir.path().join(format!("r{i}.json"));
+        let out = radloc(&[
+            "replay",
+            mission("table1-4src.toml").to_str().unwrap(),
+            "--report",
+            path.to_str().unwrap(),
+            "--seed",
+            "5",
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let mut r = read_json(&path);
+        r.as_object_mut().unwrap().remove("runtime_s");
+        reports.push(serde_json::to_string(&r).unwrap());
+    }
+    assert_eq!(reports[0], reports[1]);
+    let other = dir.path().join("other.json");
+    radloc(&[
+        "replay",
+        mission("table1-4src.toml").to_str().unwrap(),
+        "--report",
+        other.to_str().unwrap(),
+        "--seed",
+        "6",
+    ]);
+    assert_ne!(
+        read_json(&other)["truth"],
+        serde_json::from_str::<serde_json::Value>(&reports[0]).unwrap()["truth"]
+    );
+}
+
+#[test]
+fn simulate_then_replay_from_the_file_matches_the_in_memory_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fig5.ndjson");
+    let m = mission("fig5-three-sources.toml");
+    let out = radloc(&[
+        "simulate",
+        m.to_str().unwrap(),
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("300 readings (3 passes)"));
+    let (a, b) = (dir.path().join("a.json"), dir.path().join("b.json"));
+    radloc(&[
+        "replay",
+        m.to_str().unwrap(),
+        "--report",
+        a.to_str().unwrap(),
+    ]);
+    radloc(&[
+        "replay",
+        m.to_str().unwrap(),
+        "--readings",
+        file.to_str().unwrap(),
+        "--report",
+        b.to_str().unwrap(),
+    ]);
+    assert_eq!(read_json(&a)["sources"], read_json(&b)["sources"]);
+}
+
+#[test]
+fn csv_readings_with_the_same_column_names_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let ndjson = dir.path().join("r.ndjson");
+    radloc(&[
+        "simulate",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--out",
+        ndjson.to_str().unwrap(),
+    ]);
+    let mut csv = String::from("t,x,y,z,counts,dwell_s,pass\n");
+    for line in std::fs::read_to_string(&ndjson).unwrap().lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            v["t"], v["x"], v["y"], v["z"], v["counts"], v["dwell_s"], v["pass"]
+        ));
+    }
+    let csv_path = dir.path().join("r.csv");
+    std::fs::write(&csv_path, csv).unwrap();
+    let report = dir.path().join("c.json");
+    let out = radloc(&[
+        "replay",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--readings",
+        csv_path.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(read_json(&report)["score"]["f1"].as_f64(), Some(1.0));
+}
+
+#[test]
+fn bad_lines_are_skipped_counted_and_named_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(mission("recorded-survey.ndjson")).unwrap();
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+    lines.insert(3, r#"{"x": 1.0, "y": 2.0, "counts": -5}"#.into());
+    lines.insert(10, "garbage".into());
+    lines.insert(20, r#"{"x": 1.0, "y": 2.0, "counts": 2.5}"#.into());
+    let file = dir.path().join("dirty.ndjson");
+    std::fs::write(&file, lines.join("\n")).unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission("recorded-survey.toml").to_str().unwrap(),
+        "--readings",
+        file.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    for n in ["line 4", "line 11", "line 21"] {
+        assert!(err.contains(n), "stderr does not name {n}: {err}");
+    }
+    let r = read_json(&report);
+    assert_eq!(
+        r["input"],
+        serde_json::json!({"lines": 163, "readings": 160, "rejected": 3})
+    );
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+}
+
+/// Run with a mission text and readings text; expect exit status 2 and a one-line message.
+fn expect_bad(mission_text: &str, readings_text: Option<&str>, extra: &[&str], needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("bad.toml");
+    std::fs::write(&m, mission_text).unwrap();
+    if let Some(r) = readings_text {
+        std::fs::write(dir.path().join("r.ndjson"), r).unwrap();
+    }
+    let mut args = vec!["replay", m.to_str().unwrap(), "--no-tui"];
+    args.extend_from_slice(extra);
+    let out = radloc(&args);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "stderr lacks `{n}`: {err}");
+    }
+}
+
+const GOOD: &str = "[area]\nmin = [0.0, 0.0]\nmax = [10.0, 10.0]\n[detector]\nefficiency = 1e-3\nbackground_cps = 2.0\n[readings]\nfile = \"r.ndjson\"\n";
+const READINGS: &str =
+    "{\"x\": 1.0, \"y\": 1.0, \"counts\": 5}\n{\"x\": 2.0, \"y\": 1.0, \"counts\": 7}\n";
+
+#[test]
+fn a_missing_mission_file_is_exit_2_naming_it() {
+    let out = radloc(&["replay", "missions/no-such-mission.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("no-such-mission.toml"));
+}
+
+#[test]
+fn malformed_toml_unknown_keys_and_wrong_types_are_exit_2_naming_the_key() {
+    expect_bad(
+        "[area\nmin = [0.0]",
+        Some(READINGS),
+        &[],
+        &["bad.toml", "line"],
+    );
+    expect_bad(
+        &GOOD.replace("[detector]", "[detector]\nefficency = 1.0"),
+        Some(READINGS),
+        &[],
+        &["bad.toml", "efficency"],
+    );
+    expect_bad(
+        &format!("{GOOD}[filter]\nparticles = \"lots\"\n"),
+        Some(READINGS),
+        &[],
+        &["bad.toml", "particles"],
+    );
+    expect_bad(
+        GOOD,
+        Some(READINGS),
+        &["--set", "filter.fusion_rnge_m=3"],
+        &["fusion_rnge_m"],
+    );
+}
+
+#[test]
+fn empty_or_inverted_areas_and_zero_particles_are_exit_2() {
+    expect_bad(
+        &GOOD.replace("max = [10.0, 10.0]", "max = [0.0, 10.0]"),
+        Some(READINGS),
+        &[],
+        &["bad.toml", "area"],
+    );
+    expect_bad(
+        &GOOD.replace("max = [10.0, 10.0]", "max = [-5.0, 10.0]"),
+        Some(READINGS),
+        &[],
+        &["area", "inverted"],
+    );
+    expect_bad(
+        GOOD,
+        Some(READINGS),
+        &["--set", "filter.particles=0"],
+        &["bad.toml", "filter.particles"],
+    );
+}
+
+#[test]
+fn a_readings_file_without_a_valid_line_is_exit_2_naming_the_file_and_line() {
+    let bad = "{\"x\": 1.0, \"y\": 1.0, \"counts\": -1}\n{\"x\": NaN, \"y\": 1.0, \"counts\": 3}\n{\"x\": 1e999, \"y\": 1.0, \"counts\": 3}\n";
+    expect_bad(
+        GOOD,
+        Some(bad),
+        &[],
+        &[
+            "r.ndjson",
+            "no valid reading",
+            "line 1",
+            "non-negative integer",
+        ],
+    );
+    expect_bad(GOOD, Some(""), &[], &["r.ndjson", "no valid reading"]);
+    expect_bad(GOOD, None, &[], &["r.ndjson", "cannot open"]);
+}
