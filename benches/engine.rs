@@ -1,1 +1,239 @@
-fn main() {}
+//! Speed of the engine's stages and of whole runs (issue: "Benchmarks").
+//! `cargo bench` runs them all; `cargo bench -- NAME` one group.
+
+use std::hint::black_box;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use radloc::bench::scene::{Protocol, scene, trial_params};
+use radloc::engine::{EngineConfig, Localizer};
+use radloc::estimate::labeling::Method;
+use radloc::estimate::mean_shift::{MeanShiftParams, mean_shift};
+use radloc::filter::ParamBounds;
+use radloc::filter::init::uniform;
+use radloc::filter::update::{Jitter, Observation, ParticleFilter, UpdateSettings};
+use radloc::model::{Detector, Geometry, Source};
+use radloc::readings::{Reading, group_into_passes};
+use radloc::sim::{Pattern, Survey, simulate};
+
+fn settings() -> UpdateSettings {
+    UpdateSettings {
+        fusion_range_m: 3.0,
+        jitter: Jitter {
+            position_m: 0.3,
+            strength_rel: 0.1,
+        },
+        model_error: 0.25,
+        resample_below_ess: 1.0,
+        preserve_mass: true,
+    }
+}
+
+fn filter(n: usize, side: f64) -> ParticleFilter {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let bounds = ParamBounds {
+        min: vec![0.0, 0.0],
+        max: vec![side, side],
+        strength_min: 0.3,
+        strength_max: 300.0,
+    };
+    let store = uniform(n, Geometry::Ground, &bounds, &mut rng);
+    ParticleFilter::new(store, Geometry::Ground, bounds, 3.0)
+}
+
+/// Reweight + resample of one reading, as particle updates per second.
+fn reweight(c: &mut Criterion) {
+    let mut g = c.benchmark_group("reweight");
+    for n in [1_000usize, 100_000, 1_000_000] {
+        let mut f = filter(n, 20.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut subset = Vec::new();
+        f.in_range([10.0, 10.0, 1.0], 3.0, &mut subset);
+        g.throughput(Throughput::Elements(subset.len() as u64));
+        let obs = Observation {
+            position: [10.0, 10.0, 1.0],
+            counts: 400.0,
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+        };
+        g.bench_function(BenchmarkId::from_parameter(n), |b| {
+            b.iter(|| f.assimilate(black_box(&obs), &settings(), &mut rng))
+        });
+    }
+    g.finish();
+}
+
+/// A converged-looking particle cloud: 70 % in four source clusters, 30 % uniform.
+fn cloud(n: usize) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let pos = Normal::new(0.0, 0.3).unwrap();
+    let rel = Normal::new(0.0, 0.1).unwrap();
+    let sources = [
+        (4.0, 5.0, 40.0),
+        (15.0, 4.0, 80.0),
+        (10.0, 14.0, 25.0),
+        (16.0, 17.0, 60.0),
+    ];
+    let mut cols = vec![Vec::with_capacity(n); 3];
+    for i in 0..n {
+        let (x, y, a) = if i % 10 < 7 {
+            let (sx, sy, sa) = sources[i % 4];
+            (
+                sx + pos.sample(&mut rng),
+                sy + pos.sample(&mut rng),
+                sa * (1.0 + rel.sample(&mut rng)),
+            )
+        } else {
+            (
+                rng.random_range(0.0..20.0),
+                rng.random_range(0.0..20.0),
+                rng.random_range(0.3..300.0),
+            )
+        };
+        cols[0].push(x);
+        cols[1].push(y);
+        cols[2].push(a);
+    }
+    cols
+}
+
+fn weighted_mean_shift(c: &mut Criterion) {
+    let mut g = c.benchmark_group("mean_shift");
+    g.sample_size(20);
+    for n in [1_000usize, 10_000, 100_000] {
+        let cols = cloud(n);
+        let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
+        let w = vec![1.0 / n as f64; n];
+        let params = MeanShiftParams {
+            cluster_all: false,
+            ..MeanShiftParams::new(vec![1.0, 1.0, 60.0])
+        };
+        g.bench_function(BenchmarkId::from_parameter(n), |b| {
+            b.iter(|| mean_shift(black_box(&refs), &w, &params))
+        });
+    }
+    g.finish();
+}
+
+fn engine_for(
+    protocol: &Protocol,
+    readings: &[Reading],
+    steps: usize,
+    method: Method,
+    particles: usize,
+    side: f64,
+) -> (EngineConfig, Vec<Vec<Reading>>) {
+    let mut params = trial_params(protocol, readings, steps, method);
+    params.particles = particles;
+    let config = EngineConfig {
+        geometry: Geometry::Ground,
+        area_min: vec![0.0, 0.0],
+        area_max: vec![side, side],
+        detector: protocol.detector(),
+        params,
+        seed: 5,
+    };
+    (config, group_into_passes(readings.to_vec()))
+}
+
+/// Table I size: 100 readings x 4 time steps, 1000 particles, clustering and labeling.
+fn table1_run(c: &mut Criterion) {
+    let mut g = c.benchmark_group("table1_run");
+    let p = Protocol::table1();
+    let (_, readings) = scene(&p, 4, 4, 7).unwrap();
+    for method in [Method::Naive, Method::Paper, Method::Refit] {
+        let (config, passes) = engine_for(&p, &readings, 4, method, 1000, 20.0);
+        g.bench_function(method.name(), |b| {
+            b.iter(|| Localizer::new(config.clone()).solve(black_box(&passes)))
+        });
+    }
+    g.finish();
+}
+
+/// The paper's timing setup: 196 readings, 2000 particles, 3 time steps, one clustering.
+fn paper_timing(c: &mut Criterion) {
+    let mut g = c.benchmark_group("paper_timing_196x2000x3");
+    let p = Protocol::table1();
+    let truth = vec![
+        Source::ground(5.0, 6.0, 50.0),
+        Source::ground(14.0, 13.0, 70.0),
+        Source::ground(15.0, 4.0, 30.0),
+    ];
+    let survey = Survey {
+        pattern: Pattern::Lawnmower,
+        area_min: [0.0, 0.0],
+        area_max: [20.0, 20.0],
+        spacing_m: 20.0 / 14.0,
+        passes: 1,
+        height_m: 1.0,
+        dwell_s: 1.0,
+        detector: Detector {
+            efficiency: 1e-3,
+            background_cps: 2.0,
+        },
+    };
+    let readings = simulate(&survey, &truth, &mut ChaCha8Rng::seed_from_u64(8));
+    assert_eq!(readings.len(), 196);
+    for method in [Method::Paper, Method::Refit] {
+        let (mut config, passes) = engine_for(&p, &readings, 3, method, 2000, 20.0);
+        config.params.max_iterations = 1;
+        g.bench_function(method.name(), |b| {
+            b.iter(|| Localizer::new(config.clone()).solve(black_box(&passes)))
+        });
+    }
+    g.finish();
+}
+
+/// Streaming: readings assimilated per second with 1e6 particles, on the Table I square
+/// (dense: ~7 % of the particles in each fusion range) and on a 100 m survey (~0.3 %).
+fn streaming(c: &mut Criterion) {
+    let mut g = c.benchmark_group("stream_1e6_particles");
+    g.sample_size(10);
+    for side in [20.0, 100.0] {
+        let p = Protocol {
+            side_m: side,
+            ..Protocol::table1()
+        };
+        let survey = Survey {
+            pattern: Pattern::Lawnmower,
+            area_min: [0.0, 0.0],
+            area_max: [side, side],
+            spacing_m: 2.0,
+            passes: 1,
+            height_m: 1.0,
+            dwell_s: 1.0,
+            detector: p.detector(),
+        };
+        let readings = simulate(
+            &survey,
+            &[Source::ground(side / 2.0, side / 3.0, 60.0)],
+            &mut ChaCha8Rng::seed_from_u64(9),
+        );
+        let batch: Vec<Reading> = readings.into_iter().take(200).collect();
+        let (config, _) = engine_for(&p, &batch, 1, Method::Refit, 1_000_000, side);
+        let mut engine = Localizer::new(config);
+        g.throughput(Throughput::Elements(batch.len() as u64));
+        g.bench_function(BenchmarkId::new("side_m", side as u64), |b| {
+            b.iter(|| {
+                for r in &batch {
+                    engine.refilter(black_box(r));
+                }
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    reweight,
+    weighted_mean_shift,
+    table1_run,
+    paper_timing,
+    streaming
+);
+criterion_main!(benches);

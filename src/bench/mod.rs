@@ -1,2 +1,3 @@
 //! Reproducing the paper's Table I: scenes, trials, the comparison table.
 pub mod scene;
+pub mod table1;

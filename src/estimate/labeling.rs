@@ -183,14 +183,19 @@ fn label_refit(
     detector: Detector,
     params: &LabelParams,
 ) -> (Vec<Candidate>, Vec<Source>) {
+    // Resolved sources first, then clusters by support: forward selection takes the most
+    // credible first.
     let mut pool: Vec<Source> = resolved.to_vec();
-    let mut pooled = Vec::new();
-    for (k, c) in clusters.iter().enumerate() {
-        if supported(c, params) {
-            pool.push(c.source.clone());
-            pooled.push(k);
-        }
-    }
+    let mut pooled: Vec<usize> = (0..clusters.len())
+        .filter(|&k| supported(&clusters[k], params))
+        .collect();
+    pooled.sort_by(|&a, &b| {
+        clusters[b]
+            .support
+            .cmp(&clusters[a].support)
+            .then(a.cmp(&b))
+    });
+    pool.extend(pooled.iter().map(|&k| clusters[k].source.clone()));
     let selection = fit_and_select(sites, detector, &pool, &params.refit);
     let support_near = |s: &Source| -> usize {
         clusters
@@ -312,6 +317,7 @@ mod tests {
                 max_iter: 100,
                 min_gain: 12.0,
                 merge_radius_m: 0.5,
+                interaction_radius_m: 6.0,
             },
         }
     }

@@ -30,14 +30,46 @@ pub struct RefitParams {
     pub min_gain: f64,
     /// Sources closer than this (metres) are merged into one.
     pub merge_radius_m: f64,
+    /// A candidate this close to a model source shares readings with it: it is judged by a
+    /// joint refit, not by a fit on top of the model.
+    pub interaction_radius_m: f64,
 }
 
 /// Negative Poisson log-likelihood (without the `ln m!` constant): `sum I - m ln I`.
 pub fn nll(sites: &[Site], detector: Detector, sources: &[Source]) -> f64 {
+    nll_with(sites, detector, None, sources)
+}
+
+/// Expected counts at each site from fixed sources and background: the baseline that a fit
+/// of further sources adds to.
+fn baseline(sites: &[Site], detector: Detector, fixed: &[Source]) -> Vec<f64> {
+    sites.iter().map(|s| s.expected(detector, fixed)).collect()
+}
+
+/// Site `k`'s expected counts from `sources`, on top of `base` (which holds the background)
+/// or of the background alone.
+fn expected_at(
+    site: &Site,
+    k: usize,
+    detector: Detector,
+    base: Option<&[f64]>,
+    sources: &[Source],
+) -> f64 {
+    match base {
+        Some(b) => {
+            b[k] + site.dwell_s
+                * crate::model::physics::sources_rate(site.efficiency, sources, site.position)
+        }
+        None => site.expected(detector, sources),
+    }
+}
+
+fn nll_with(sites: &[Site], detector: Detector, base: Option<&[f64]>, sources: &[Source]) -> f64 {
     sites
         .iter()
-        .map(|s| {
-            let i = s.expected(detector, sources).max(MIN_EXPECTED);
+        .enumerate()
+        .map(|(k, s)| {
+            let i = expected_at(s, k, detector, base, sources).max(MIN_EXPECTED);
             i - s.counts * i.ln()
         })
         .sum()
@@ -105,13 +137,24 @@ pub fn fit(
     init: &[Source],
     params: &RefitParams,
 ) -> (Vec<Source>, f64) {
+    fit_with(sites, detector, None, init, params)
+}
+
+/// `fit` on top of a fixed baseline of expected counts per site (`None`: background only).
+fn fit_with(
+    sites: &[Site],
+    detector: Detector,
+    base: Option<&[f64]>,
+    init: &[Source],
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
     let geometry = params.geometry;
     let d = geometry.param_dims();
     let pd = geometry.position_dims();
     let mut theta = to_params(init, geometry);
     project(&mut theta, params);
     let p = theta.len();
-    let mut current = nll(sites, detector, &to_sources(&theta, geometry));
+    let mut current = nll_with(sites, detector, base, &to_sources(&theta, geometry));
     if p == 0 {
         return (Vec::new(), current);
     }
@@ -120,10 +163,10 @@ pub fn fit(
     for _ in 0..params.max_iter {
         let mut grad = DVector::<f64>::zeros(p);
         let mut fisher = DMatrix::<f64>::zeros(p, p);
-        for site in sites {
+        for (n, site) in sites.iter().enumerate() {
             let [px, py, pz] = site.position;
             let k = site.dwell_s * BQ_PER_UCI * site.efficiency;
-            let mut expected = site.dwell_s * detector.background_cps;
+            let mut expected = base.map_or(site.dwell_s * detector.background_cps, |b| b[n]);
             for (j, c) in theta.chunks(d).enumerate() {
                 let diff = [px - c[0], py - c[1], pz - if pd == 3 { c[2] } else { 0.0 }];
                 let raw = diff.iter().map(|v| v * v).sum::<f64>();
@@ -169,7 +212,7 @@ pub fn fit(
             };
             let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
             project(&mut trial, params);
-            let value = nll(sites, detector, &to_sources(&trial, geometry));
+            let value = nll_with(sites, detector, base, &to_sources(&trial, geometry));
             if value < current {
                 let gain = current - value;
                 theta = trial;
@@ -224,58 +267,108 @@ pub struct Selection {
     pub dispersion: f64,
 }
 
-/// Fit `init` jointly, merge sources that meet, and remove sources that the data do not need.
+/// Build a model from candidate sources, most important first: forward selection, then
+/// backward elimination.
+///
+/// Each candidate (in the given order) is fitted alone on top of the current model; it joins
+/// when it raises the log-likelihood by at least `min_gain` (per unit dispersion), and then
+/// the whole model is refitted jointly. Candidates turned down get a second chance once all
+/// others are in (the dispersion is lower then). Last, any source whose removal costs less
+/// than `min_gain` after a refit is removed. A joint fit of every candidate at once costs
+/// O(candidates^2) per site and iteration; this keeps every fit small.
 pub fn fit_and_select(
     sites: &[Site],
     detector: Detector,
     init: &[Source],
     params: &RefitParams,
 ) -> Selection {
-    let (mut sources, mut value) = fit(sites, detector, init, params);
     let per = params.geometry.param_dims();
+    let mut model: Vec<Source> = Vec::new();
+    // Where each model source started (its candidate): joint fits restart from there, since
+    // a source fitted alone may have slid between two real ones and absorbed both.
+    let mut origins: Vec<Source> = Vec::new();
+    let mut value = nll(sites, detector, &model);
+    let mut queue: Vec<Source> = init.to_vec();
+    for round in 0..2 {
+        let mut turned_down = Vec::new();
+        for candidate in queue {
+            if model
+                .iter()
+                .any(|s| s.horizontal_distance(&candidate) < params.merge_radius_m)
+            {
+                continue;
+            }
+            let base = baseline(sites, detector, &model);
+            let (alone, alone_value) = fit_with(
+                sites,
+                detector,
+                Some(&base),
+                std::slice::from_ref(&candidate),
+                params,
+            );
+            let mut trial = model.clone();
+            trial.extend(alone);
+            let mut gain = (value - alone_value) / dispersion(sites, detector, &trial, per);
+            let near = model
+                .iter()
+                .any(|s| s.horizontal_distance(&candidate) < params.interaction_radius_m);
+            if gain < params.min_gain && near {
+                let mut joint_init: Vec<Source> = model
+                    .iter()
+                    .zip(&origins)
+                    .map(|(s, o)| {
+                        if s.horizontal_distance(&candidate) < params.interaction_radius_m {
+                            o.clone()
+                        } else {
+                            s.clone()
+                        }
+                    })
+                    .collect();
+                joint_init.push(candidate.clone());
+                let (joint, joint_value) = fit(sites, detector, &joint_init, params);
+                let joint_gain = (value - joint_value) / dispersion(sites, detector, &joint, per);
+                if joint_gain > gain {
+                    (gain, trial) = (joint_gain, joint);
+                }
+            }
+            if gain >= params.min_gain {
+                origins.push(candidate);
+                (model, value) = fit(sites, detector, &trial, params);
+                if merge_close(&mut model, params.merge_radius_m) {
+                    (model, value) = fit(sites, detector, &model, params);
+                    origins = model.clone();
+                }
+            } else if round == 0 {
+                turned_down.push(candidate);
+            }
+        }
+        queue = turned_down;
+    }
     loop {
-        let before = sources.len();
-        let merged = merge_close(&mut sources, params.merge_radius_m);
-        sources.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
-        if merged || sources.len() != before {
-            (sources, value) = fit(sites, detector, &sources, params);
-        }
-        if sources.is_empty() {
+        model.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
+        if model.is_empty() {
+            value = nll(sites, detector, &model);
             break;
         }
-        let phi = dispersion(sites, detector, &sources, per);
-        // Cheap upper bounds on each source's gain (remove it, refit nothing) order the tests.
-        let mut order: Vec<(f64, usize)> = (0..sources.len())
+        let phi = dispersion(sites, detector, &model, per);
+        let weakest = (0..model.len())
             .map(|j| {
-                let mut without = sources.clone();
+                let mut without = model.clone();
                 without.remove(j);
-                (nll(sites, detector, &without) - value, j)
+                let (refit, refit_value) = fit(sites, detector, &without, params);
+                ((refit_value - value) / phi, refit, refit_value)
             })
-            .collect();
-        order.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut removed = false;
-        for (upper, j) in order {
-            let mut without = sources.clone();
-            without.remove(j);
-            if upper / phi < params.min_gain {
-                (sources, value) = fit(sites, detector, &without, params);
-                removed = true;
-                break;
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        match weakest {
+            Some((gain, refit, refit_value)) if gain < params.min_gain => {
+                (model, value) = (refit, refit_value)
             }
-            let (refit, refit_value) = fit(sites, detector, &without, params);
-            if (refit_value - value) / phi < params.min_gain {
-                (sources, value) = (refit, refit_value);
-                removed = true;
-                break;
-            }
-        }
-        if !removed {
-            break;
+            _ => break,
         }
     }
-    let dispersion = dispersion(sites, detector, &sources, per);
+    let dispersion = dispersion(sites, detector, &model, per);
     Selection {
-        sources,
+        sources: model,
         nll: value,
         dispersion,
     }
@@ -335,6 +428,7 @@ mod tests {
             max_iter: 100,
             min_gain: 12.0,
             merge_radius_m: 0.5,
+            interaction_radius_m: 6.0,
         }
     }
 

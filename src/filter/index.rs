@@ -1,9 +1,9 @@
 //! Spatial index of particle positions for fusion-range queries.
 //!
-//! A uniform grid over the area, cell size about the fusion range, with each particle's cell
-//! kept up to date as it moves. Chosen over a k-d tree (kiddo) because every reading moves
-//! the particles it touches: the grid moves a particle in O(1), a tree would need a rebuild
-//! or a remove-and-insert with rebalancing per particle.
+//! A uniform grid over the area (cells of half the fusion range). Chosen over a k-d tree
+//! (kiddo) because every reading moves the particles it touches: the grid re-files them by
+//! rewriting only the cells that the reading's query scanned, where a tree would need a
+//! rebuild or a remove-and-insert with rebalancing per particle.
 
 /// Particle index by horizontal position.
 #[derive(Debug, Clone)]
@@ -13,8 +13,6 @@ pub struct GridIndex {
     nx: usize,
     ny: usize,
     cells: Vec<Vec<u32>>,
-    /// For particle i: (cell, slot within the cell).
-    location: Vec<(u32, u32)>,
 }
 
 impl GridIndex {
@@ -36,11 +34,9 @@ impl GridIndex {
             nx,
             ny,
             cells: vec![Vec::new(); nx * ny],
-            location: Vec::with_capacity(xs.len()),
         };
         for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
             let c = index.cell_of(x, y);
-            index.location.push((c as u32, index.cells[c].len() as u32));
             index.cells[c].push(i as u32);
         }
         index
@@ -48,6 +44,10 @@ impl GridIndex {
 
     pub fn cell_size(&self) -> f64 {
         self.cell
+    }
+
+    pub fn cell_count(&self) -> usize {
+        self.cells.len()
     }
 
     #[inline]
@@ -64,37 +64,69 @@ impl GridIndex {
         (clamp(cx, self.nx), clamp(cy, self.ny))
     }
 
+    /// Index of the cell holding `(x, y)` (row-major).
     #[inline]
-    fn cell_of(&self, x: f64, y: f64) -> usize {
+    pub fn cell_of(&self, x: f64, y: f64) -> usize {
         let (cx, cy) = self.cell_coords(x, y);
         cy * self.nx + cx
     }
 
-    /// Particle i is now at `(x, y)`.
-    pub fn moved(&mut self, i: usize, x: f64, y: f64) {
-        let new_cell = self.cell_of(x, y);
-        let (old_cell, slot) = self.location[i];
-        if old_cell as usize == new_cell {
-            return;
+    /// The particles `moved` (all found by `within(.., x, y, radius, ..)`) have new
+    /// positions: re-file them. `mark` is scratch of one flag per particle, all false.
+    pub fn refile(
+        &mut self,
+        xs: &[f64],
+        ys: &[f64],
+        x: f64,
+        y: f64,
+        radius: f64,
+        moved: &[u32],
+        mark: &mut [bool],
+    ) {
+        for &i in moved {
+            mark[i as usize] = true;
         }
-        let old = &mut self.cells[old_cell as usize];
-        old.swap_remove(slot as usize);
-        if let Some(&other) = old.get(slot as usize) {
-            self.location[other as usize].1 = slot;
+        let (x0, y0) = self.cell_coords(x - radius, y - radius);
+        let (x1, y1) = self.cell_coords(x + radius, y + radius);
+        for cy in y0..=y1 {
+            for cx in x0..=x1 {
+                self.cells[cy * self.nx + cx].retain(|&i| !mark[i as usize]);
+            }
         }
-        self.location[i] = (new_cell as u32, self.cells[new_cell].len() as u32);
-        self.cells[new_cell].push(i as u32);
+        for &i in moved {
+            mark[i as usize] = false;
+            let c = self.cell_of(xs[i as usize], ys[i as usize]);
+            self.cells[c].push(i);
+        }
     }
 
     /// Indices of particles within horizontal distance `radius` of `(x, y)`, into `out`.
+    /// Cells wholly inside the circle are taken without a distance test.
     pub fn within(&self, xs: &[f64], ys: &[f64], x: f64, y: f64, radius: f64, out: &mut Vec<u32>) {
         out.clear();
         let r2 = radius * radius;
         let (x0, y0) = self.cell_coords(x - radius, y - radius);
         let (x1, y1) = self.cell_coords(x + radius, y + radius);
         for cy in y0..=y1 {
+            let (ylo, yhi) = (
+                self.origin[1] + cy as f64 * self.cell,
+                self.origin[1] + (cy + 1) as f64 * self.cell,
+            );
+            let dy_far = (y - ylo).abs().max((y - yhi).abs());
             for cx in x0..=x1 {
-                for &i in &self.cells[cy * self.nx + cx] {
+                let members = &self.cells[cy * self.nx + cx];
+                let (xlo, xhi) = (
+                    self.origin[0] + cx as f64 * self.cell,
+                    self.origin[0] + (cx + 1) as f64 * self.cell,
+                );
+                let dx_far = (x - xlo).abs().max((x - xhi).abs());
+                // Border cells may hold particles clamped into them from outside; test those.
+                let interior = cx > 0 && cy > 0 && cx + 1 < self.nx && cy + 1 < self.ny;
+                if interior && dx_far * dx_far + dy_far * dy_far <= r2 {
+                    out.extend_from_slice(members);
+                    continue;
+                }
+                for &i in members {
                     let (dx, dy) = (xs[i as usize] - x, ys[i as usize] - y);
                     if dx * dx + dy * dy <= r2 {
                         out.push(i);
@@ -118,16 +150,23 @@ mod tests {
     }
 
     #[test]
-    fn radius_queries_match_brute_force_after_moves() {
+    fn radius_queries_match_brute_force_after_refiling() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut xs: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
         let mut ys: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
-        let mut index = GridIndex::build(&xs, &ys, [0.0, 0.0], [20.0, 20.0], 3.0);
-        for i in (0..2000).step_by(3) {
-            xs[i] = rng.random_range(0.0..20.0);
-            ys[i] = rng.random_range(0.0..20.0);
-            index.moved(i, xs[i], ys[i]);
+        let mut index = GridIndex::build(&xs, &ys, [0.0, 0.0], [20.0, 20.0], 1.5);
+        let mut mark = vec![false; 2000];
+        let mut moved = Vec::new();
+        for &(cx, cy) in &[(5.0, 5.0), (10.0, 12.0), (0.5, 19.0)] {
+            index.within(&xs, &ys, cx, cy, 3.0, &mut moved);
+            for &i in &moved {
+                // Anywhere near the circle, some outside the scanned block.
+                xs[i as usize] = (cx + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
+                ys[i as usize] = (cy + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
+            }
+            index.refile(&xs, &ys, cx, cy, 3.0, &moved, &mut mark);
         }
+        assert!(mark.iter().all(|m| !m));
         let mut out = Vec::new();
         for &(x, y) in &[(0.0, 0.0), (10.0, 10.0), (19.9, 3.0), (25.0, 25.0)] {
             index.within(&xs, &ys, x, y, 3.0, &mut out);

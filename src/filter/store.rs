@@ -83,6 +83,19 @@ impl ParticleStore {
         }
     }
 
+    /// Reorder particles: new position k holds old particle `order[k]`.
+    pub fn permute(&mut self, order: &[u32]) {
+        debug_assert_eq!(order.len(), self.len());
+        for col in &mut self.columns {
+            let old = std::mem::take(col);
+            *col = order.iter().map(|&i| old[i as usize]).collect();
+        }
+        let w = std::mem::take(&mut self.weights);
+        self.weights = order.iter().map(|&i| w[i as usize]).collect();
+        let ids = std::mem::take(&mut self.ids);
+        self.ids = order.iter().map(|&i| ids[i as usize]).collect();
+    }
+
     /// Scale weights to sum to one (no-op when they sum to zero).
     pub fn normalize(&mut self) {
         let total: f64 = self.weights.iter().sum();
@@ -118,5 +131,8 @@ mod tests {
         assert_eq!(p, [5.0, 6.0, 7.0, 8.0]);
         s.normalize();
         assert_eq!(s.weights(), &[0.25, 0.75]);
+        s.permute(&[1, 0]);
+        assert_eq!(s.column(0), &[5.0, 1.0]);
+        assert_eq!((s.weights(), s.ids()), (&[0.75, 0.25][..], &[1, 0][..]));
     }
 }
