@@ -78,7 +78,7 @@ fn cloud(n: usize) -> Vec<Vec<f64>> {
         (10.0, 14.0, 25.0),
         (16.0, 17.0, 60.0),
     ];
-    let mut cols = vec![Vec::with_capacity(n); 3];
+    let mut cols: Vec<Vec<f64>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
     for i in 0..n {
         let (x, y, a) = if i % 10 < 7 {
             let (sx, sy, sa) = sources[i % 4];

@@ -71,21 +71,20 @@ impl GridIndex {
         cy * self.nx + cx
     }
 
-    /// The particles `moved` (all found by `within(.., x, y, radius, ..)`) have new
+    /// The particles `moved` (all found by `within` around `center` and `radius`) have new
     /// positions: re-file them. `mark` is scratch of one flag per particle, all false.
     pub fn refile(
         &mut self,
         xs: &[f64],
         ys: &[f64],
-        x: f64,
-        y: f64,
-        radius: f64,
+        (center, radius): ([f64; 2], f64),
         moved: &[u32],
         mark: &mut [bool],
     ) {
         for &i in moved {
             mark[i as usize] = true;
         }
+        let [x, y] = center;
         let (x0, y0) = self.cell_coords(x - radius, y - radius);
         let (x1, y1) = self.cell_coords(x + radius, y + radius);
         for cy in y0..=y1 {
@@ -164,7 +163,7 @@ mod tests {
                 xs[i as usize] = (cx + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
                 ys[i as usize] = (cy + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
             }
-            index.refile(&xs, &ys, cx, cy, 3.0, &moved, &mut mark);
+            index.refile(&xs, &ys, ([cx, cy], 3.0), &moved, &mut mark);
         }
         assert!(mark.iter().all(|m| !m));
         let mut out = Vec::new();

@@ -261,7 +261,6 @@ impl ParticleFilter {
 
     /// Systematic resampling of the subset by the linear weights in `log_weights` (summing
     /// to `total`), with jitter; `mass` is shared equally by the new particles.
-    #[allow(clippy::too_many_arguments)]
     fn resample<R: Rng + ?Sized>(
         &mut self,
         subset: &[u32],
@@ -323,8 +322,8 @@ impl ParticleFilter {
         }
         self.mark.resize(self.store.len(), false);
         let (xs, ys) = (self.store.column(0), self.store.column(1));
-        self.index
-            .refile(xs, ys, center[0], center[1], radius, subset, &mut self.mark);
+        let region = ([center[0], center[1]], radius);
+        self.index.refile(xs, ys, region, subset, &mut self.mark);
     }
 
     /// Replace `fraction` of the particles, picked at random, by uniform draws with the mean
