@@ -228,12 +228,43 @@ fn streaming(c: &mut Criterion) {
     g.finish();
 }
 
+/// Console frame time: building the whole screen (120x40) from a view of 1e5 particles.
+fn console_frame(c: &mut Criterion) {
+    use radloc::tui::app::App;
+    use radloc::tui::state::UiState;
+    use radloc::tui::theme::{MarkerKind, Theme, ThemeKind};
+    use ratatui::buffer::Buffer;
+    use ratatui::layout::Rect;
+    use ratatui::widgets::Widget;
+    let mut g = c.benchmark_group("console_1e5_particles");
+    g.sample_size(20);
+    let view = radloc::tui::testing::view_with(100_000);
+    let ui = UiState::default();
+    let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, false);
+    let area = Rect::new(0, 0, 120, 40);
+    g.bench_function("render_120x40", |b| {
+        b.iter(|| {
+            let mut buf = Buffer::empty(area);
+            (&App {
+                view: &view,
+                ui: &ui,
+                theme: &theme,
+                fps: 25.0,
+            })
+                .render(area, &mut buf);
+            black_box(buf)
+        })
+    });
+    g.finish();
+}
+
 criterion_group!(
     benches,
     reweight,
     weighted_mean_shift,
     table1_run,
     paper_timing,
-    streaming
+    streaming,
+    console_frame
 );
 criterion_main!(benches);

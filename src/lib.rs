@@ -12,3 +12,4 @@ pub mod readings;
 pub mod report;
 pub mod score;
 pub mod sim;
+pub mod tui;

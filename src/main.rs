@@ -29,9 +29,21 @@ enum Command {
         /// Readings file (NDJSON or .csv) instead of the mission's.
         #[arg(long)]
         readings: Option<PathBuf>,
-        /// Run headless (the default until the console exists; accepted for scripts).
+        /// Run headless even on a terminal (it always is when stdout is not a terminal).
         #[arg(long)]
         no_tui: bool,
+        /// Console: replay speed factor (0 = as fast as the engine goes).
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
+        /// Console: frames per second at most.
+        #[arg(long, default_value_t = 25.0)]
+        fps: f64,
+        /// Console: colour theme.
+        #[arg(long, value_enum, default_value_t = radloc::tui::theme::ThemeKind::Default)]
+        theme: radloc::tui::theme::ThemeKind,
+        /// Console: particle marker, for fonts without braille.
+        #[arg(long, value_enum, default_value_t = radloc::tui::theme::MarkerKind::Braille)]
+        marker: radloc::tui::theme::MarkerKind,
         /// Write the report JSON here.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -89,7 +101,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay {
             mission,
             readings,
-            no_tui: _,
+            no_tui,
+            speed,
+            fps,
+            theme,
+            marker,
             report,
             seed,
             sets,
@@ -101,7 +117,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 sets: parse_sets(&sets)?,
             };
-            let result = replay(&opts)?;
+            let result = if no_tui || !radloc::tui::available() {
+                replay(&opts)?
+            } else {
+                let console = radloc::tui::TuiOptions { fps, theme, marker };
+                console_replay(&opts, speed, &console)?
+            };
             print!("{}", result.summary());
             if let Some(path) = report {
                 println!("report: {}", path.display());
@@ -127,6 +148,59 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `radloc replay` in the console: the engine on its thread, the TUI on this one.
+fn console_replay(
+    opts: &ReplayOptions,
+    speed: f64,
+    console: &radloc::tui::TuiOptions,
+) -> anyhow::Result<radloc::report::Report> {
+    use radloc::app::session::{ReplaySetup, Session};
+    use radloc::app::view::Event;
+    if !(speed.is_finite() && speed >= 0.0) {
+        return Err(bad_input(format!(
+            "--speed must be a non-negative number (got {speed})"
+        )));
+    }
+    let prep = radloc::app::replay::prepare(opts)?;
+    let mut events = Vec::new();
+    if prep.input.rejected > 0 {
+        events.push(Event {
+            t: 0.0,
+            text: format!(
+                "input: {} of {} lines rejected",
+                prep.input.rejected, prep.input.lines
+            ),
+        });
+        for r in &prep.first_rejections {
+            events.push(Event {
+                t: 0.0,
+                text: format!("input line {}: {}", r.line, r.reason),
+            });
+        }
+    }
+    let started = std::time::Instant::now();
+    let session = Session::start_replay(ReplaySetup {
+        engine: radloc::engine::Localizer::new(prep.config.clone()),
+        passes: prep.passes.clone(),
+        mission: prep.mission.name.clone(),
+        truth: prep.truth.clone(),
+        speed: if speed == 0.0 { f64::INFINITY } else { speed },
+        rejected: prep.input.rejected,
+        events,
+        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+    });
+    let shown = radloc::tui::run(&session, console);
+    let engine = session
+        .finish()
+        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    shown?;
+    let report = radloc::app::replay::report_for(&prep, &engine, started.elapsed().as_secs_f64());
+    if let Some(path) = &opts.report {
+        radloc::app::replay::write_json(path, &report)?;
+    }
+    Ok(report)
 }
 
 fn bench_table1(

@@ -1,2 +1,4 @@
 //! The runtime around the engine: loading inputs, running, writing outputs.
 pub mod replay;
+pub mod session;
+pub mod view;

@@ -76,8 +76,21 @@ pub fn warn_rejections(loaded: &LoadedReadings, name: &str) {
     }
 }
 
-/// Run the whole algorithm on a mission's readings; returns the report.
-pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
+/// A replay ready to run: the engine's configuration, the readings, and what the report
+/// needs besides the engine.
+pub struct Prepared {
+    pub mission: Mission,
+    pub seed: u64,
+    pub config: EngineConfig,
+    pub passes: Vec<Vec<crate::readings::Reading>>,
+    pub input: InputCounts,
+    pub truth: Option<Vec<crate::model::Source>>,
+    /// The first rejected input lines, for the console's event log.
+    pub first_rejections: Vec<crate::readings::file::Rejection>,
+}
+
+/// Load the mission and readings, derive the parameters, warn about rejected lines.
+pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     let mission = Mission::load(&opts.mission, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
     let loaded = mission_readings(&mission, opts.readings.as_deref(), seed)?;
@@ -93,6 +106,7 @@ pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
         rejected: loaded.rejected,
     };
     let (area_min, area_max) = mission.area_for(&loaded.readings);
+    let first_rejections = loaded.first_rejections.clone();
     let passes = group_into_passes(loaded.readings);
     let all: Vec<_> = passes.iter().flatten().cloned().collect();
     let shape = mission.survey_shape(&all, passes.len());
@@ -104,29 +118,49 @@ pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
         area_min,
         area_max,
         detector: mission.detector(),
-        params: params.clone(),
+        params,
         seed,
     };
-    let started = Instant::now();
-    let mut engine = Localizer::new(config);
-    let outcome = engine.solve(&passes);
-    let runtime_s = started.elapsed().as_secs_f64();
     let truth = mission.truth(seed);
-    let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
-    let score = truth
-        .as_ref()
-        .map(|t| score(&found, t, mission.match_radius_m));
-    let report = Report::new(RunFacts {
-        mission: &mission.name,
+    Ok(Prepared {
+        mission,
         seed,
-        params: &params,
-        outcome: &outcome,
-        passes: passes.len(),
-        runtime_s,
+        config,
+        passes,
         input,
-        score,
         truth,
-    });
+        first_rejections,
+    })
+}
+
+/// The report of a run, from the engine's final state.
+pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report {
+    let outcome = engine.outcome();
+    let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
+    let score = prep
+        .truth
+        .as_ref()
+        .map(|t| score(&found, t, prep.mission.match_radius_m));
+    Report::new(RunFacts {
+        mission: &prep.mission.name,
+        seed: prep.seed,
+        params: engine.params(),
+        outcome: &outcome,
+        passes: prep.passes.len(),
+        runtime_s,
+        input: prep.input,
+        score,
+        truth: prep.truth.clone(),
+    })
+}
+
+/// Run the whole algorithm headless; returns the report (and writes it with `--report`).
+pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
+    let prep = prepare(opts)?;
+    let started = Instant::now();
+    let mut engine = Localizer::new(prep.config.clone());
+    engine.solve(&prep.passes);
+    let report = report_for(&prep, &engine, started.elapsed().as_secs_f64());
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }

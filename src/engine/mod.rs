@@ -6,6 +6,7 @@
 //! with `solve` for a recorded survey.
 
 pub mod params;
+pub mod replay;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -408,35 +409,15 @@ impl Localizer {
         self.evidence = evidence;
     }
 
-    /// Run the whole algorithm on a recorded survey. Time step t of an iteration uses pass
-    /// `t mod passes.len()`: a one-pass file is reused for each time step; a pass is
-    /// evidence the first time it is read.
+    /// Run the whole algorithm on a recorded survey (see `replay::Replay`).
     pub fn solve(&mut self, passes: &[Vec<Reading>]) -> Outcome {
-        let mut seen = vec![false; passes.len()];
-        if !passes.is_empty() {
-            loop {
-                for step in 0..self.params.steps_per_estimate {
-                    let k = step % passes.len();
-                    let new = !seen[k];
-                    for r in &passes[k] {
-                        if new {
-                            self.observe(r)
-                        } else {
-                            self.refilter(r)
-                        };
-                    }
-                    seen[k] = true;
-                    self.end_time_step(new);
-                }
-                self.estimate();
-                if !self.needs_another_iteration()
-                    || self.stats.iteration >= self.params.max_iterations
-                {
-                    break;
-                }
-                self.next_iteration();
-            }
-        }
+        let mut replay = replay::Replay::new(passes.to_vec());
+        while replay.advance(self) != replay::Progress::Finished {}
+        self.outcome()
+    }
+
+    /// The resolved sources, candidates and counters as they stand.
+    pub fn outcome(&self) -> Outcome {
         Outcome {
             resolved: self.resolved_records.clone(),
             candidates: self.candidates.clone(),

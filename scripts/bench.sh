@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Reproduces README's "Measured" section: speed benchmarks (criterion medians), peak memory
+# at 1e6 particles, and the Table I comparison. Takes ~5 minutes on 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=${1:-target/bench-results}
+mkdir -p "$out"
+cargo build --release
+cargo bench --bench engine -- --warm-up-time 2 --measurement-time 5 | tee "$out/criterion.txt"
+/usr/bin/time -v ./target/release/radloc replay missions/table1-4src.toml --no-tui \
+  --set filter.particles=1000000 2> "$out/time-1e6.txt" | tee "$out/replay-1e6.txt"
+grep -E "Maximum resident|Elapsed" "$out/time-1e6.txt"
+./target/release/radloc bench table1 --runs 100 --json "$out/table1.json" | tee "$out/table1.txt"

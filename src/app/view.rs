@@ -1,0 +1,192 @@
+//! The engine's state as a view sees it: one immutable snapshot that the console, logs and
+//! reports all read. Built on the engine thread, so the UI never touches the particle store.
+
+use std::collections::VecDeque;
+
+use crate::engine::{Localizer, Params, Stats};
+use crate::estimate::labeling::Candidate;
+use crate::model::Source;
+use crate::readings::Reading;
+
+/// Weighted particle density on a regular grid over the area (row 0 at `min` y).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DensityGrid {
+    pub nx: usize,
+    pub ny: usize,
+    /// Normalised so the densest cell is 1.
+    pub values: Vec<f32>,
+}
+
+impl DensityGrid {
+    /// Bin `(x, y, w)` into `nx * ny` cells over `min..max`.
+    pub fn build(
+        xs: &[f64],
+        ys: &[f64],
+        ws: &[f64],
+        min: [f64; 2],
+        max: [f64; 2],
+        nx: usize,
+        ny: usize,
+    ) -> DensityGrid {
+        let (nx, ny) = (nx.max(1), ny.max(1));
+        let mut values = vec![0f32; nx * ny];
+        let (sx, sy) = (
+            nx as f64 / (max[0] - min[0]).max(1e-9),
+            ny as f64 / (max[1] - min[1]).max(1e-9),
+        );
+        for ((&x, &y), &w) in xs.iter().zip(ys).zip(ws) {
+            let cx = (((x - min[0]) * sx) as usize).min(nx - 1);
+            let cy = (((y - min[1]) * sy) as usize).min(ny - 1);
+            values[cy * nx + cx] += w as f32;
+        }
+        let peak = values.iter().copied().fold(0f32, f32::max);
+        if peak > 0.0 {
+            values.iter_mut().for_each(|v| *v /= peak);
+        }
+        DensityGrid { nx, ny, values }
+    }
+
+    /// Density at fractional position `(u, v)` in `0..1` of the area.
+    pub fn at(&self, u: f64, v: f64) -> f32 {
+        if self.values.is_empty() {
+            return 0.0;
+        }
+        let cx = ((u * self.nx as f64) as usize).min(self.nx - 1);
+        let cy = ((v * self.ny as f64) as usize).min(self.ny - 1);
+        self.values[cy * self.nx + cx]
+    }
+}
+
+/// Where readings come from, as the status line names it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Feed {
+    Replay { speed: f64 },
+    Live,
+}
+
+/// One line of the event log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    /// Survey time (seconds) when it happened.
+    pub t: f64,
+    pub text: String,
+}
+
+/// Everything the console draws, at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineView {
+    pub mission: String,
+    pub area_min: [f64; 2],
+    pub area_max: [f64; 2],
+    pub density: DensityGrid,
+    /// Up to `MAX_DRAWN_PARTICLES` particle positions, heaviest first.
+    pub particles: Vec<(f64, f64)>,
+    pub candidates: Vec<Candidate>,
+    pub resolved: Vec<Source>,
+    pub truth: Option<Vec<Source>>,
+    /// Readings so far: position and count rate (cps), oldest first, at most `MAX_PATH`.
+    pub path: Vec<(f64, f64, f64)>,
+    pub stats: Stats,
+    pub params: Params,
+    pub feed: Feed,
+    pub paused: bool,
+    pub finished: bool,
+    /// Survey time of the last reading (seconds).
+    pub time_s: f64,
+    pub rejected: u64,
+    /// Readings assimilated per second of engine time, recently.
+    pub engine_rate: f64,
+    pub particle_count: usize,
+    pub events: Vec<Event>,
+    /// Where the run's log is written, if it is.
+    pub log_path: Option<String>,
+}
+
+/// Particles drawn on the map at most: enough to show the shape of the cloud at 200x60
+/// braille dots, and cheap to copy 30 times a second.
+pub const MAX_DRAWN_PARTICLES: usize = 4000;
+/// Readings kept for the path and reading overlay.
+pub const MAX_PATH: usize = 5000;
+/// Density grid resolution: finer than any terminal cell grid the map gets.
+pub const DENSITY_CELLS: usize = 160;
+
+/// What the engine thread knows besides the engine.
+pub struct ViewContext<'a> {
+    pub mission: &'a str,
+    pub truth: Option<&'a [Source]>,
+    pub path: &'a VecDeque<Reading>,
+    pub feed: Feed,
+    pub paused: bool,
+    pub finished: bool,
+    pub rejected: u64,
+    pub engine_rate: f64,
+    pub events: &'a VecDeque<Event>,
+    pub log_path: Option<&'a str>,
+}
+
+impl EngineView {
+    /// Snapshot the engine for drawing.
+    pub fn capture(engine: &Localizer, ctx: &ViewContext<'_>) -> EngineView {
+        let config = engine.config();
+        let store = engine.particles();
+        let (min, max) = (
+            [config.area_min[0], config.area_min[1]],
+            [config.area_max[0], config.area_max[1]],
+        );
+        let (xs, ys, ws) = (store.column(0), store.column(1), store.weights());
+        let density = DensityGrid::build(xs, ys, ws, min, max, DENSITY_CELLS, DENSITY_CELLS);
+        let step = (store.len() / MAX_DRAWN_PARTICLES).max(1);
+        let particles = (0..store.len())
+            .step_by(step)
+            .map(|i| (xs[i], ys[i]))
+            .collect();
+        let path = ctx
+            .path
+            .iter()
+            .map(|r| (r.x, r.y, r.counts as f64 / r.dwell_s))
+            .collect();
+        EngineView {
+            mission: ctx.mission.to_string(),
+            area_min: min,
+            area_max: max,
+            density,
+            particles,
+            candidates: engine.candidates().to_vec(),
+            resolved: engine.resolved().to_vec(),
+            truth: ctx.truth.map(<[Source]>::to_vec),
+            path,
+            stats: engine.stats().clone(),
+            params: engine.params().clone(),
+            feed: ctx.feed,
+            paused: ctx.paused,
+            finished: ctx.finished,
+            time_s: ctx.path.back().map_or(0.0, |r| r.t),
+            rejected: ctx.rejected,
+            engine_rate: ctx.engine_rate,
+            particle_count: store.len(),
+            events: ctx.events.iter().cloned().collect(),
+            log_path: ctx.log_path.map(str::to_string),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn density_is_normalised_and_located() {
+        let g = DensityGrid::build(
+            &[1.0, 1.1, 9.0],
+            &[1.0, 1.0, 9.0],
+            &[1.0, 1.0, 1.0],
+            [0.0, 0.0],
+            [10.0, 10.0],
+            10,
+            10,
+        );
+        assert_eq!(g.at(0.15, 0.15), 1.0);
+        assert_eq!(g.at(0.95, 0.95), 0.5);
+        assert_eq!(g.at(0.5, 0.5), 0.0);
+    }
+}

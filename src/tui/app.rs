@@ -1,0 +1,182 @@
+//! The whole screen as a pure function of state: `impl Widget for &App`.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::Line;
+use ratatui::widgets::{Paragraph, Widget, Wrap};
+
+use super::map::MapWidget;
+use super::panels;
+use super::state::UiState;
+use super::theme::Theme;
+use crate::app::view::EngineView;
+
+/// Smallest screen the layout fits.
+pub const MIN_WIDTH: u16 = 80;
+pub const MIN_HEIGHT: u16 = 24;
+
+pub struct App<'a> {
+    pub view: &'a EngineView,
+    pub ui: &'a UiState,
+    pub theme: &'a Theme,
+    /// Frames drawn per second, for the status line.
+    pub fps: f64,
+}
+
+impl Widget for &App<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        if area.width < MIN_WIDTH || area.height < MIN_HEIGHT {
+            let text = format!(
+                "terminal too small: radloc needs {MIN_WIDTH}x{MIN_HEIGHT}, this one is {}x{}. Enlarge it, or press q to quit.",
+                area.width, area.height
+            );
+            Paragraph::new(Line::raw(text))
+                .wrap(Wrap { trim: true })
+                .render(area, buf);
+            return;
+        }
+        let events_rows = if area.height >= 36 { 8 } else { 5 };
+        let [main, events, status] = Layout::vertical([
+            Constraint::Min(10),
+            Constraint::Length(events_rows),
+            Constraint::Length(1),
+        ])
+        .areas(area);
+        let side_width = if area.width >= 120 { 48 } else { 44 };
+        let [map, side] =
+            Layout::horizontal([Constraint::Min(30), Constraint::Length(side_width)]).areas(main);
+        let [cands, params] =
+            Layout::vertical([Constraint::Min(4), Constraint::Length(10)]).areas(side);
+        MapWidget {
+            view: self.view,
+            ui: self.ui,
+            theme: self.theme,
+        }
+        .render(map, buf);
+        panels::candidates(self.view, self.ui, self.theme, cands, buf);
+        panels::params(self.view, self.ui, self.theme, params, buf);
+        panels::events(self.view, self.theme, events, buf);
+        panels::status(self.view, self.theme, self.fps, status, buf);
+        if self.ui.help {
+            panels::help(self.theme, area, buf);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tui::state::UiState;
+    use crate::tui::testing::sample_view;
+    use crate::tui::theme::{MarkerKind, ThemeKind};
+    use ratatui::Terminal;
+    use ratatui::backend::TestBackend;
+
+    fn render(width: u16, height: u16, ui: &UiState, theme: &Theme) -> Terminal<TestBackend> {
+        let view = sample_view();
+        let mut terminal = Terminal::new(TestBackend::new(width, height)).unwrap();
+        terminal
+            .draw(|f| {
+                f.render_widget(
+                    &App {
+                        view: &view,
+                        ui,
+                        theme,
+                        fps: 25.0,
+                    },
+                    f.area(),
+                )
+            })
+            .unwrap();
+        terminal
+    }
+
+    fn theme() -> Theme {
+        Theme::new(ThemeKind::Default, MarkerKind::Braille, false)
+    }
+
+    #[test]
+    fn renders_the_fig5_state_at_80x24() {
+        let t = render(80, 24, &UiState::default(), &theme());
+        insta::assert_snapshot!(t.backend().to_string());
+    }
+
+    #[test]
+    fn renders_the_fig5_state_at_120x40_with_a_selected_candidate() {
+        let ui = UiState {
+            selected_candidate: Some(1),
+            selected_param: 2,
+            ..UiState::default()
+        };
+        let t = render(120, 40, &ui, &theme());
+        insta::assert_snapshot!(t.backend().to_string());
+    }
+
+    #[test]
+    fn help_overlay_lists_every_binding_of_the_keymap() {
+        let ui = UiState {
+            help: true,
+            ..UiState::default()
+        };
+        let screen = render(100, 32, &ui, &theme()).backend().to_string();
+        for b in crate::tui::keymap::KEYMAP {
+            assert!(screen.contains(b.help), "help lacks `{}`", b.help);
+        }
+    }
+
+    #[test]
+    fn a_small_terminal_gets_a_note_instead_of_a_broken_layout() {
+        let screen = render(60, 20, &UiState::default(), &theme())
+            .backend()
+            .to_string();
+        assert!(screen.contains("terminal too small"), "{screen}");
+    }
+
+    #[test]
+    fn density_is_coloured_and_no_color_drops_it() {
+        let coloured = render(120, 40, &UiState::default(), &theme());
+        let plain = render(
+            120,
+            40,
+            &UiState::default(),
+            &Theme::new(ThemeKind::Default, MarkerKind::Braille, true),
+        );
+        let bgs = |t: &Terminal<TestBackend>| {
+            t.backend()
+                .buffer()
+                .content()
+                .iter()
+                .filter(|c| c.bg != ratatui::style::Color::Reset)
+                .count()
+        };
+        assert!(bgs(&coloured) > 50, "{}", bgs(&coloured));
+        let fgs = plain
+            .backend()
+            .buffer()
+            .content()
+            .iter()
+            .filter(|c| {
+                c.fg != ratatui::style::Color::Reset || c.bg != ratatui::style::Color::Reset
+            })
+            .count();
+        assert_eq!(fgs, 0);
+    }
+
+    #[test]
+    fn block_markers_replace_braille_for_fonts_without_it() {
+        let braille = render(120, 40, &UiState::default(), &theme())
+            .backend()
+            .to_string();
+        let block = render(
+            120,
+            40,
+            &UiState::default(),
+            &Theme::new(ThemeKind::Default, MarkerKind::Block, false),
+        )
+        .backend()
+        .to_string();
+        let has_braille = |s: &str| s.chars().any(|c| ('\u{2801}'..='\u{28FF}').contains(&c));
+        assert!(has_braille(&braille));
+        assert!(!has_braille(&block));
+    }
+}

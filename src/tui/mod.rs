@@ -1,0 +1,301 @@
+//! The mission console: a ratatui TUI over an engine session.
+//!
+//! The main loop is generic over the ratatui backend (tests drive it with `TestBackend`
+//! and scripted keys); rendering is a pure function of the latest engine view and the UI
+//! state. The screen is redrawn at most `fps` times a second, and only when the view or
+//! the UI state changed, so an idle console sends nothing over a slow SSH link.
+
+pub mod app;
+pub mod keymap;
+pub mod map;
+pub mod panels;
+pub mod state;
+pub mod testing;
+pub mod theme;
+
+use std::io::IsTerminal;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use ratatui::Terminal;
+use ratatui::backend::{Backend, CrosstermBackend};
+use ratatui::crossterm::event::{self, Event, KeyEventKind};
+use ratatui::crossterm::{cursor, execute, terminal};
+
+use crate::app::session::{Command, Session};
+use app::App;
+use state::UiState;
+use theme::{MarkerKind, Theme, ThemeKind};
+
+/// Console settings from the command line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TuiOptions {
+    pub fps: f64,
+    pub theme: ThemeKind,
+    pub marker: MarkerKind,
+}
+
+/// Where key presses and resizes come from.
+pub trait EventSource {
+    /// The next event, waiting at most `timeout`.
+    fn next(&mut self, timeout: Duration) -> std::io::Result<Option<Event>>;
+}
+
+struct TerminalEvents;
+
+impl EventSource for TerminalEvents {
+    fn next(&mut self, timeout: Duration) -> std::io::Result<Option<Event>> {
+        if event::poll(timeout)? {
+            event::read().map(Some)
+        } else {
+            Ok(None)
+        }
+    }
+}
+
+/// What the loop measured.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LoopStats {
+    pub frames: u64,
+    /// Mean time to build and flush a frame (milliseconds).
+    pub mean_frame_ms: f64,
+}
+
+/// Run the console until the operator quits or `stop` is raised (a signal).
+pub fn run_loop<B: Backend, E: EventSource>(
+    terminal: &mut Terminal<B>,
+    session: &Session,
+    ui: &mut UiState,
+    theme: &Theme,
+    fps_cap: f64,
+    events: &mut E,
+    stop: &AtomicBool,
+) -> anyhow::Result<LoopStats> {
+    let frame = Duration::from_secs_f64(1.0 / fps_cap.clamp(1.0, 120.0));
+    let mut last_version = u64::MAX;
+    let mut dirty = true;
+    let mut last_draw: Option<Instant> = None;
+    let (mut frames, mut frame_time) = (0u64, Duration::ZERO);
+    let (mut window_start, mut window_frames, mut fps) = (Instant::now(), 0u32, 0.0);
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let (version, view) = session.latest();
+        dirty |= version != last_version;
+        let due = last_draw.is_none_or(|t| t.elapsed() >= frame);
+        if dirty && due {
+            let started = Instant::now();
+            terminal
+                .draw(|f| {
+                    f.render_widget(
+                        &App {
+                            view: &view,
+                            ui,
+                            theme,
+                            fps,
+                        },
+                        f.area(),
+                    )
+                })
+                .map_err(|e| anyhow::anyhow!("drawing: {e}"))?;
+            frame_time += started.elapsed();
+            frames += 1;
+            window_frames += 1;
+            last_draw = Some(Instant::now());
+            last_version = version;
+            dirty = false;
+        }
+        if window_start.elapsed() >= Duration::from_secs(1) {
+            fps = f64::from(window_frames) / window_start.elapsed().as_secs_f64();
+            window_start = Instant::now();
+            window_frames = 0;
+        }
+        // Idle: wake ten times a second to look for a new view; nothing is drawn unless it changed.
+        let timeout = if dirty {
+            last_draw.map_or(Duration::ZERO, |t| frame.saturating_sub(t.elapsed()))
+        } else {
+            Duration::from_millis(100)
+        };
+        match events.next(timeout).context("reading the terminal")? {
+            Some(Event::Key(key)) if key.kind != KeyEventKind::Release => {
+                for cmd in ui.handle_key(key, &view) {
+                    session.send(cmd);
+                }
+                dirty = true;
+            }
+            Some(Event::Resize(..)) => dirty = true,
+            _ => {}
+        }
+        if ui.quit {
+            break;
+        }
+    }
+    session.send(Command::Quit);
+    let mean_frame_ms = if frames > 0 {
+        frame_time.as_secs_f64() * 1e3 / frames as f64
+    } else {
+        0.0
+    };
+    Ok(LoopStats {
+        frames,
+        mean_frame_ms,
+    })
+}
+
+/// Put the terminal back as it was: raw mode off, main screen, cursor shown. Errors are
+/// ignored: after SIGHUP there is no terminal left to restore.
+fn restore_terminal() {
+    let _ = terminal::disable_raw_mode();
+    let _ = execute!(
+        std::io::stdout(),
+        terminal::LeaveAlternateScreen,
+        cursor::Show
+    );
+}
+
+/// Restores the terminal when dropped, however the console ends.
+struct TerminalGuard;
+
+impl TerminalGuard {
+    fn enter() -> anyhow::Result<TerminalGuard> {
+        terminal::enable_raw_mode().context("entering raw mode")?;
+        let guard = TerminalGuard;
+        execute!(
+            std::io::stdout(),
+            terminal::EnterAlternateScreen,
+            cursor::Hide
+        )
+        .context("entering the alternate screen")?;
+        Ok(guard)
+    }
+}
+
+impl Drop for TerminalGuard {
+    fn drop(&mut self) {
+        restore_terminal();
+    }
+}
+
+/// Whether the console can run here: stdout and stdin are terminals.
+pub fn available() -> bool {
+    std::io::stdout().is_terminal() && std::io::stdin().is_terminal()
+}
+
+/// Run the console on the real terminal. The terminal is restored on quit, on error, on
+/// panic, and on SIGTERM, SIGHUP and SIGINT.
+pub fn run(session: &Session, opts: &TuiOptions) -> anyhow::Result<LoopStats> {
+    let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
+    let theme = Theme::new(opts.theme, opts.marker, no_color);
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+        signal_hook::consts::SIGINT,
+    ] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
+    }
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        restore_terminal();
+        previous(info);
+    }));
+    let _guard = TerminalGuard::enter()?;
+    let mut terminal =
+        Terminal::new(CrosstermBackend::new(std::io::stdout())).context("opening the terminal")?;
+    let mut ui = UiState::default();
+    run_loop(
+        &mut terminal,
+        session,
+        &mut ui,
+        &theme,
+        opts.fps,
+        &mut TerminalEvents,
+        &stop,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ratatui::backend::TestBackend;
+    use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+    use std::collections::VecDeque;
+
+    /// Keys to press, each after a pause so the engine can publish in between.
+    struct Script(VecDeque<Option<Event>>);
+
+    impl EventSource for Script {
+        fn next(&mut self, timeout: Duration) -> std::io::Result<Option<Event>> {
+            std::thread::sleep(timeout.min(Duration::from_millis(20)));
+            Ok(self.0.pop_front().flatten())
+        }
+    }
+
+    fn press(c: KeyCode) -> Option<Event> {
+        Some(Event::Key(KeyEvent::new(c, KeyModifiers::NONE)))
+    }
+
+    #[test]
+    fn the_loop_draws_takes_keys_and_quits() {
+        let session = Session::start_replay(testing::replay_setup(f64::INFINITY));
+        let backend = TestBackend::new(100, 30);
+        let mut terminal = Terminal::new(backend).unwrap();
+        let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, false);
+        let mut ui = UiState::default();
+        let mut keys: VecDeque<Option<Event>> = std::iter::repeat_with(|| None).take(40).collect();
+        keys.extend([
+            press(KeyCode::Char('?')),
+            None,
+            press(KeyCode::Esc),
+            press(KeyCode::Char('r')),
+            None,
+            None,
+            press(KeyCode::Char('q')),
+        ]);
+        let stop = AtomicBool::new(false);
+        let stats = run_loop(
+            &mut terminal,
+            &session,
+            &mut ui,
+            &theme,
+            30.0,
+            &mut Script(keys),
+            &stop,
+        )
+        .unwrap();
+        assert!(ui.quit);
+        assert!(stats.frames >= 2);
+        let screen = terminal.backend().to_string();
+        assert!(screen.contains("candidates"), "{screen}");
+        assert!(screen.contains("REPLAY"), "{screen}");
+        let engine = session.finish().unwrap();
+        assert!(
+            engine.stats().estimates >= 2,
+            "relabel ran: {:?}",
+            engine.stats()
+        );
+    }
+
+    #[test]
+    fn a_raised_stop_flag_ends_the_loop() {
+        let session = Session::start_replay(testing::replay_setup(1.0));
+        let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, true);
+        let stop = AtomicBool::new(true);
+        let stats = run_loop(
+            &mut terminal,
+            &session,
+            &mut UiState::default(),
+            &theme,
+            30.0,
+            &mut Script(VecDeque::new()),
+            &stop,
+        )
+        .unwrap();
+        assert_eq!(stats.frames, 0);
+        assert!(session.finish().is_some());
+    }
+}

@@ -1,0 +1,228 @@
+//! The side and bottom panels: candidates, parameters, event log, status line, help.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Constraint, Rect};
+use ratatui::style::Style;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Cell, Clear, Paragraph, Row, Table, Widget, Wrap};
+
+use super::keymap::KEYMAP;
+use super::state::{PARAMS, UiState, shown};
+use super::theme::Theme;
+use crate::app::session::speed_label;
+use crate::app::view::{EngineView, Feed};
+use crate::estimate::labeling::Status;
+
+fn titled<'a>(title: &'a str, theme: &Theme) -> Block<'a> {
+    Block::bordered().title(Span::styled(title, theme.title))
+}
+
+pub fn candidates(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, buf: &mut Buffer) {
+    let list = shown(view);
+    let rejected = view.candidates.len() - list.len();
+    let title = format!(
+        " candidates ({} resolved, {} rejected) ",
+        view.resolved.len(),
+        rejected
+    );
+    let header = Row::new(["#", "x", "y", "uCi", "supp", "c_k", "status"]).style(theme.title);
+    let rows = list.iter().enumerate().map(|(n, c)| {
+        let style = if Some(n) == ui.selected_candidate {
+            theme.selected
+        } else if c.status == Status::Resolved {
+            theme.candidate
+        } else {
+            Style::default()
+        };
+        Row::new(vec![
+            Cell::from(format!(
+                "{}{}",
+                if c.status == Status::Resolved {
+                    "*"
+                } else {
+                    ""
+                },
+                n + 1
+            )),
+            Cell::from(format!("{:.2}", c.source.x())),
+            Cell::from(format!("{:.2}", c.source.y())),
+            Cell::from(format!("{:.1}", c.source.strength_uci)),
+            Cell::from(format!("{}", c.support)),
+            Cell::from(format!("{:.2}", c.confidence)),
+            Cell::from(c.status.name()),
+        ])
+        .style(style)
+    });
+    let widths = [
+        Constraint::Length(3),
+        Constraint::Length(6),
+        Constraint::Length(6),
+        Constraint::Length(6),
+        Constraint::Length(6),
+        Constraint::Length(4),
+        Constraint::Min(8),
+    ];
+    let table = Table::new(rows, widths)
+        .header(header)
+        .column_spacing(1)
+        .block(Block::bordered().title(Span::styled(title, theme.title)));
+    Widget::render(table, area, buf);
+}
+
+fn format_value(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e6 {
+        format!("{v:.0}")
+    } else if v.abs() >= 100.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+pub fn params(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, buf: &mut Buffer) {
+    let mut lines: Vec<Line> = PARAMS
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            let selected = i == ui.selected_param;
+            let value = match (&ui.editing, selected) {
+                (Some(text), true) => format!("{text}_"),
+                _ => {
+                    let auto = if spec.is_auto(&view.params) {
+                        " (auto)"
+                    } else {
+                        ""
+                    };
+                    format!(
+                        "{} {}{auto}",
+                        format_value(spec.value(&view.params, view.stats.bg_thresh)),
+                        spec.unit
+                    )
+                }
+            };
+            let style = if selected {
+                theme.selected
+            } else {
+                Style::default()
+            };
+            Line::from(vec![
+                Span::styled(format!("{:<19}", spec.name), style),
+                Span::raw(" "),
+                Span::styled(value, style),
+            ])
+        })
+        .collect();
+    if let Some(msg) = &ui.message {
+        lines.push(Line::styled(msg.clone(), theme.candidate));
+    }
+    let p = Paragraph::new(lines)
+        .block(titled(" parameters (Up/Down, Left/Right, Enter) ", theme))
+        .wrap(Wrap { trim: true });
+    p.render(area, buf);
+}
+
+pub fn events(view: &EngineView, theme: &Theme, area: Rect, buf: &mut Buffer) {
+    let rows = area.height.saturating_sub(2) as usize;
+    let lines: Vec<Line> = view
+        .events
+        .iter()
+        .rev()
+        .take(rows)
+        .rev()
+        .map(|e| {
+            Line::from(vec![
+                Span::styled(format!("{:>7.1}s ", e.t), theme.dim),
+                Span::raw(e.text.clone()),
+            ])
+        })
+        .collect();
+    Paragraph::new(lines)
+        .block(titled(" events ", theme))
+        .render(area, buf);
+}
+
+/// `REPLAY x20 | ... | 25 fps`, one line; `compact` for terminals under 130 columns.
+pub fn status_text(view: &EngineView, fps: f64, compact: bool) -> String {
+    let mode = match view.feed {
+        Feed::Replay { speed } => format!("REPLAY {}", speed_label(speed)),
+        Feed::Live => "LIVE".to_string(),
+    };
+    let state = if view.paused {
+        " PAUSED"
+    } else if view.finished {
+        " DONE"
+    } else {
+        ""
+    };
+    let log = view
+        .log_path
+        .as_deref()
+        .map_or("log off".to_string(), |p| format!("log {p}"));
+    let s = &view.stats;
+    if compact {
+        let log = if view.log_path.is_some() {
+            "REC"
+        } else {
+            "log off"
+        };
+        return format!(
+            "{mode}{state} {log} t{:.0}s st{} it{} rd {} rej {} chk {:.0}/{:.0} {}p {:.0}r/s {:.0}fps ?",
+            view.time_s,
+            s.time_steps,
+            s.iteration,
+            s.readings,
+            view.rejected,
+            s.checksum,
+            s.bg_thresh,
+            view.particle_count,
+            view.engine_rate,
+            fps
+        );
+    }
+    format!(
+        "{mode}{state} | {log} | t {:.0}s | step {} it {} | readings {} rej {} | checksum {:.0}/{:.0} | particles {} | {:.0} r/s | {:.0} fps | ? help",
+        view.time_s,
+        s.time_steps,
+        s.iteration,
+        s.readings,
+        view.rejected,
+        s.checksum,
+        s.bg_thresh,
+        view.particle_count,
+        view.engine_rate,
+        fps
+    )
+}
+
+pub fn status(view: &EngineView, theme: &Theme, fps: f64, area: Rect, buf: &mut Buffer) {
+    let text = status_text(view, fps, area.width < 130);
+    Paragraph::new(Line::styled(text, theme.selected)).render(area, buf);
+}
+
+pub fn help(theme: &Theme, area: Rect, buf: &mut Buffer) {
+    let width = 72.min(area.width);
+    let height = (KEYMAP.len() as u16 + 4).min(area.height);
+    let popup = Rect {
+        x: area.x + (area.width - width) / 2,
+        y: area.y + (area.height - height) / 2,
+        width,
+        height,
+    };
+    Clear.render(popup, buf);
+    let mut lines: Vec<Line> = KEYMAP
+        .iter()
+        .map(|b| {
+            Line::from(vec![
+                Span::styled(format!("{:<12}", b.label), theme.title),
+                Span::raw(b.help),
+            ])
+        })
+        .collect();
+    lines.push(Line::styled(
+        "map: *n resolved, n candidate, x truth, @ robot",
+        theme.dim,
+    ));
+    Paragraph::new(lines)
+        .block(titled(" keys (Esc closes) ", theme))
+        .render(popup, buf);
+}

@@ -1,0 +1,434 @@
+//! The console's own state and what keys do to it. Pure: a key and the current view in,
+//! commands for the engine out.
+
+use ratatui::crossterm::event::{KeyCode, KeyEvent};
+
+use super::keymap::{Action, lookup};
+use crate::app::session::Command;
+use crate::app::view::{EngineView, Feed};
+use crate::engine::Params;
+use crate::estimate::labeling::Status;
+
+/// Replay speeds `[` and `]` step through.
+pub const SPEEDS: [f64; 10] = [
+    0.5,
+    1.0,
+    2.0,
+    5.0,
+    10.0,
+    20.0,
+    50.0,
+    100.0,
+    1000.0,
+    f64::INFINITY,
+];
+
+/// How a parameter changes with Left/Right (fine) and Shift-Left/Right (coarse).
+#[derive(Debug, Clone, Copy)]
+enum Step {
+    /// Multiply by the factor (scale parameters).
+    Times(f64, f64),
+    /// Add (thresholds in 0..1).
+    Plus(f64, f64),
+    /// Integer steps.
+    Count(f64, f64),
+}
+
+/// A parameter the panel shows and edits.
+pub struct ParamSpec {
+    pub name: &'static str,
+    pub unit: &'static str,
+    get: fn(&Params, f64) -> f64,
+    set: fn(&mut Params, f64),
+    step: Step,
+}
+
+impl ParamSpec {
+    /// The value; `auto_bg` is the `bg_thresh` in force when it is automatic.
+    pub fn value(&self, p: &Params, auto_bg: f64) -> f64 {
+        (self.get)(p, auto_bg)
+    }
+
+    pub fn is_auto(&self, p: &Params) -> bool {
+        self.name == "bg_thresh" && p.bg_thresh.is_none()
+    }
+}
+
+pub const PARAMS: &[ParamSpec] = &[
+    ParamSpec {
+        name: "fusion_range",
+        unit: "m",
+        get: |p, _| p.fusion_range_m,
+        set: |p, v| p.fusion_range_m = v,
+        step: Step::Times(1.1, 1.5),
+    },
+    ParamSpec {
+        name: "bandwidth_pos",
+        unit: "m",
+        get: |p, _| p.bandwidth_m,
+        set: |p, v| p.bandwidth_m = v,
+        step: Step::Times(1.1, 1.5),
+    },
+    ParamSpec {
+        name: "bandwidth_str",
+        unit: "uCi",
+        get: |p, _| p.bandwidth_uci,
+        set: |p, v| p.bandwidth_uci = v,
+        step: Step::Times(1.1, 1.5),
+    },
+    ParamSpec {
+        name: "source_thresh",
+        unit: "uCi",
+        get: |p, _| p.source_thresh_uci,
+        set: |p, v| p.source_thresh_uci = v,
+        step: Step::Times(1.1, 1.5),
+    },
+    ParamSpec {
+        name: "confidence_thresh",
+        unit: "",
+        get: |p, _| p.confidence_thresh,
+        set: |p, v| p.confidence_thresh = v,
+        step: Step::Plus(0.05, 0.2),
+    },
+    ParamSpec {
+        name: "bg_thresh",
+        unit: "counts",
+        get: |p, auto| p.bg_thresh.unwrap_or(auto),
+        set: |p, v| p.bg_thresh = Some(v),
+        step: Step::Times(1.1, 1.5),
+    },
+    ParamSpec {
+        name: "k",
+        unit: "",
+        get: |p, _| p.k as f64,
+        set: |p, v| p.k = v.round().max(0.0) as usize,
+        step: Step::Count(1.0, 5.0),
+    },
+    ParamSpec {
+        name: "steps_per_estimate",
+        unit: "",
+        get: |p, _| p.steps_per_estimate as f64,
+        set: |p, v| p.steps_per_estimate = v.round().max(0.0) as usize,
+        step: Step::Count(1.0, 5.0),
+    },
+];
+
+/// The console state that is not the engine's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UiState {
+    pub help: bool,
+    pub show_truth: bool,
+    pub color_readings: bool,
+    pub selected_param: usize,
+    /// Text typed for the selected parameter, while editing.
+    pub editing: Option<String>,
+    /// Index into the shown (non-rejected) candidates.
+    pub selected_candidate: Option<usize>,
+    /// Feedback for the operator (refused values), shown in the parameter panel.
+    pub message: Option<String>,
+    pub quit: bool,
+}
+
+impl Default for UiState {
+    fn default() -> Self {
+        UiState {
+            help: false,
+            show_truth: true,
+            color_readings: true,
+            selected_param: 0,
+            editing: None,
+            selected_candidate: None,
+            message: None,
+            quit: false,
+        }
+    }
+}
+
+fn speed_index(speed: f64) -> usize {
+    SPEEDS
+        .iter()
+        .position(|&s| s >= speed)
+        .unwrap_or(SPEEDS.len() - 1)
+}
+
+impl UiState {
+    /// Handle one key press. Returns the commands for the engine.
+    pub fn handle_key(&mut self, key: KeyEvent, view: &EngineView) -> Vec<Command> {
+        if self.editing.is_some() {
+            return self.edit_key(key, view);
+        }
+        if key.code == KeyCode::Esc {
+            self.help = false;
+            self.message = None;
+            return Vec::new();
+        }
+        let Some(action) = lookup(&key) else {
+            return Vec::new();
+        };
+        self.message = None;
+        match action {
+            Action::Help => self.help = !self.help,
+            Action::Quit => {
+                self.quit = true;
+                return vec![Command::Quit];
+            }
+            Action::Pause => return vec![Command::SetPaused(!view.paused)],
+            Action::Slower | Action::Faster => {
+                if let Feed::Replay { speed } = view.feed {
+                    let i = speed_index(speed);
+                    let j = if action == Action::Faster {
+                        (i + 1).min(SPEEDS.len() - 1)
+                    } else {
+                        i.saturating_sub(1)
+                    };
+                    return vec![Command::SetSpeed(SPEEDS[j])];
+                }
+            }
+            Action::PrevParam => {
+                self.selected_param = (self.selected_param + PARAMS.len() - 1) % PARAMS.len()
+            }
+            Action::NextParam => self.selected_param = (self.selected_param + 1) % PARAMS.len(),
+            Action::Decrease
+            | Action::Increase
+            | Action::DecreaseCoarse
+            | Action::IncreaseCoarse => {
+                let up = matches!(action, Action::Increase | Action::IncreaseCoarse);
+                let coarse = matches!(action, Action::DecreaseCoarse | Action::IncreaseCoarse);
+                return self.nudge(view, up, coarse);
+            }
+            Action::Edit => self.editing = Some(String::new()),
+            Action::Relabel => return vec![Command::Relabel],
+            Action::Refilter => return vec![Command::Refilter],
+            Action::EndStep => return vec![Command::EndTimeStep],
+            Action::ToggleTruth => self.show_truth = !self.show_truth,
+            Action::ToggleReadings => self.color_readings = !self.color_readings,
+            Action::NextCandidate | Action::PrevCandidate => {
+                let n = shown_candidates(view);
+                self.selected_candidate = match (n, self.selected_candidate) {
+                    (0, _) => None,
+                    (_, None) => Some(if action == Action::NextCandidate {
+                        0
+                    } else {
+                        n - 1
+                    }),
+                    (_, Some(i)) if action == Action::NextCandidate => Some((i + 1) % n),
+                    (_, Some(i)) => Some((i + n - 1) % n),
+                };
+            }
+        }
+        Vec::new()
+    }
+
+    fn nudge(&mut self, view: &EngineView, up: bool, coarse: bool) -> Vec<Command> {
+        let spec = &PARAMS[self.selected_param];
+        let current = spec.value(&view.params, view.stats.bg_thresh);
+        let next = match spec.step {
+            Step::Times(f, c) => {
+                let k = if coarse { c } else { f };
+                if up { current * k } else { current / k }
+            }
+            Step::Plus(f, c) | Step::Count(f, c) => {
+                let k = if coarse { c } else { f };
+                if up { current + k } else { current - k }
+            }
+        };
+        self.propose(view, spec, next)
+    }
+
+    /// Check a new value against the engine's rules; refused values are never sent.
+    fn propose(&mut self, view: &EngineView, spec: &ParamSpec, value: f64) -> Vec<Command> {
+        let mut params = view.params.clone();
+        (spec.set)(&mut params, value);
+        match params.validate() {
+            Ok(()) => vec![Command::SetParams(params)],
+            Err(why) => {
+                self.message = Some(format!("refused: {why}"));
+                Vec::new()
+            }
+        }
+    }
+
+    fn edit_key(&mut self, key: KeyEvent, view: &EngineView) -> Vec<Command> {
+        let Some(buf) = self.editing.as_mut() else {
+            return Vec::new();
+        };
+        match key.code {
+            KeyCode::Esc => self.editing = None,
+            KeyCode::Backspace => {
+                buf.pop();
+            }
+            KeyCode::Char(c)
+                if (c.is_ascii_alphanumeric() || "+-.".contains(c)) && buf.len() < 24 =>
+            {
+                buf.push(c)
+            }
+            KeyCode::Enter => {
+                let text = buf.trim().to_string();
+                self.editing = None;
+                let spec = &PARAMS[self.selected_param];
+                if spec.name == "bg_thresh" && text.eq_ignore_ascii_case("auto") {
+                    let mut params = view.params.clone();
+                    params.bg_thresh = None;
+                    return vec![Command::SetParams(params)];
+                }
+                return match text.parse::<f64>() {
+                    Ok(v) if v.is_finite() => self.propose(view, spec, v),
+                    _ => {
+                        self.message = Some(format!("refused: `{text}` is not a number"));
+                        Vec::new()
+                    }
+                };
+            }
+            _ => {}
+        }
+        Vec::new()
+    }
+}
+
+/// Candidates the table shows (not rejected), in the order shown.
+pub fn shown(view: &EngineView) -> Vec<&crate::estimate::labeling::Candidate> {
+    let mut list: Vec<_> = view
+        .candidates
+        .iter()
+        .filter(|c| c.status != Status::Rejected)
+        .collect();
+    list.sort_by(|a, b| {
+        (a.status != Status::Resolved)
+            .cmp(&(b.status != Status::Resolved))
+            .then(b.confidence.total_cmp(&a.confidence))
+    });
+    list
+}
+
+fn shown_candidates(view: &EngineView) -> usize {
+    shown(view).len()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tui::testing::sample_view;
+    use ratatui::crossterm::event::KeyModifiers;
+
+    fn key(c: KeyCode) -> KeyEvent {
+        KeyEvent::new(c, KeyModifiers::NONE)
+    }
+
+    #[test]
+    fn right_raises_the_selected_parameter_and_shift_raises_it_more() {
+        let view = sample_view();
+        let mut ui = UiState::default();
+        let fine = ui.handle_key(key(KeyCode::Right), &view);
+        let coarse = ui.handle_key(KeyEvent::new(KeyCode::Right, KeyModifiers::SHIFT), &view);
+        let (Command::SetParams(a), Command::SetParams(b)) = (&fine[0], &coarse[0]) else {
+            panic!("{fine:?} {coarse:?}")
+        };
+        assert!((a.fusion_range_m - view.params.fusion_range_m * 1.1).abs() < 1e-9);
+        assert!((b.fusion_range_m - view.params.fusion_range_m * 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn typed_values_apply_and_invalid_ones_are_refused_with_a_message() {
+        let view = sample_view();
+        let mut ui = UiState {
+            selected_param: 4,
+            ..UiState::default()
+        };
+        ui.handle_key(key(KeyCode::Enter), &view);
+        for c in "0.6".chars() {
+            ui.handle_key(key(KeyCode::Char(c)), &view);
+        }
+        let cmds = ui.handle_key(key(KeyCode::Enter), &view);
+        assert!(matches!(&cmds[..], [Command::SetParams(p)] if p.confidence_thresh == 0.6));
+        ui.handle_key(key(KeyCode::Enter), &view);
+        for c in "1.7".chars() {
+            ui.handle_key(key(KeyCode::Char(c)), &view);
+        }
+        assert!(ui.handle_key(key(KeyCode::Enter), &view).is_empty());
+        assert!(
+            ui.message
+                .as_deref()
+                .unwrap_or("")
+                .contains("confidence_thresh"),
+            "{:?}",
+            ui.message
+        );
+        ui.handle_key(key(KeyCode::Enter), &view);
+        ui.handle_key(key(KeyCode::Char('x')), &view);
+        assert!(ui.handle_key(key(KeyCode::Enter), &view).is_empty());
+        assert!(ui.message.as_deref().unwrap_or("").contains("not a number"));
+    }
+
+    #[test]
+    fn lowering_a_threshold_below_zero_is_refused() {
+        let view = sample_view();
+        let mut ui = UiState {
+            selected_param: 4,
+            ..UiState::default()
+        };
+        for _ in 0..3 {
+            ui.handle_key(KeyEvent::new(KeyCode::Left, KeyModifiers::SHIFT), &view);
+        }
+        let mut p = view.params.clone();
+        p.confidence_thresh = 0.0;
+        let v2 = EngineView {
+            params: p,
+            ..view.clone()
+        };
+        assert!(
+            ui.handle_key(KeyEvent::new(KeyCode::Left, KeyModifiers::SHIFT), &v2)
+                .is_empty()
+        );
+        assert!(ui.message.is_some());
+    }
+
+    #[test]
+    fn relabel_pause_speed_and_quit_send_commands() {
+        let view = sample_view();
+        let mut ui = UiState::default();
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char('r')), &view),
+            vec![Command::Relabel]
+        );
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char(' ')), &view),
+            vec![Command::SetPaused(true)]
+        );
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char(']')), &view),
+            vec![Command::SetSpeed(50.0)]
+        );
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char('[')), &view),
+            vec![Command::SetSpeed(10.0)]
+        );
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char('n')), &view),
+            vec![Command::EndTimeStep]
+        );
+        assert!(!ui.quit);
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char('q')), &view),
+            vec![Command::Quit]
+        );
+        assert!(ui.quit);
+    }
+
+    #[test]
+    fn toggles_and_selection_change_only_the_view() {
+        let view = sample_view();
+        let mut ui = UiState::default();
+        assert!(ui.handle_key(key(KeyCode::Char('t')), &view).is_empty());
+        assert!(!ui.show_truth);
+        ui.handle_key(key(KeyCode::Char('?')), &view);
+        assert!(ui.help);
+        ui.handle_key(key(KeyCode::Esc), &view);
+        assert!(!ui.help);
+        ui.handle_key(key(KeyCode::Tab), &view);
+        assert_eq!(ui.selected_candidate, Some(0));
+        ui.handle_key(KeyEvent::new(KeyCode::BackTab, KeyModifiers::SHIFT), &view);
+        assert_eq!(ui.selected_candidate, Some(shown(&view).len() - 1));
+        ui.handle_key(key(KeyCode::Up), &view);
+        assert_eq!(ui.selected_param, PARAMS.len() - 1);
+    }
+}

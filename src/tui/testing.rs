@@ -1,0 +1,104 @@
+//! A fixed-seed engine state for render tests and the frame-time benchmark.
+
+use std::time::Duration;
+
+use crate::app::session::ReplaySetup;
+use crate::app::view::{EngineView, Event, Feed, ViewContext};
+use crate::engine::{EngineConfig, Localizer, Params, SurveyShape};
+use crate::model::{Detector, Geometry, Source};
+use crate::readings::{Reading, group_into_passes};
+use crate::sim::{Pattern, Survey, simulate};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// The Fig. 5 scene: 10 m room, three sources, 1 m lawnmower, 3 passes.
+pub fn fig5_truth() -> Vec<Source> {
+    vec![
+        Source::ground(2.5, 3.0, 50.0),
+        Source::ground(7.2, 7.5, 30.0),
+        Source::ground(6.8, 2.2, 80.0),
+    ]
+}
+
+fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
+    let detector = Detector {
+        efficiency: 1e-3,
+        background_cps: 2.0,
+    };
+    let survey = Survey {
+        pattern: Pattern::Lawnmower,
+        area_min: [0.0, 0.0],
+        area_max: [10.0, 10.0],
+        spacing_m: 1.0,
+        passes: 3,
+        height_m: 1.0,
+        dwell_s: 1.0,
+        detector,
+    };
+    let readings = simulate(&survey, &fig5_truth(), &mut ChaCha8Rng::seed_from_u64(7));
+    let mut params = Params::derive(SurveyShape {
+        area_m2: 100.0,
+        spacing_m: 1.0,
+        height_m: 1.0,
+        peak_excess_cps: Some(3000.0),
+        efficiency: 1e-3,
+        passes: 3,
+    });
+    params.particles = particles;
+    let config = EngineConfig {
+        geometry: Geometry::Ground,
+        area_min: vec![0.0, 0.0],
+        area_max: vec![10.0, 10.0],
+        detector,
+        params,
+        seed: 7,
+    };
+    (Localizer::new(config), readings)
+}
+
+/// A replay session setup over the Fig. 5 scene.
+pub fn replay_setup(speed: f64) -> ReplaySetup {
+    let (engine, readings) = fig5(2000);
+    ReplaySetup {
+        engine,
+        passes: group_into_passes(readings),
+        mission: "fig5-three-sources".into(),
+        truth: Some(fig5_truth()),
+        speed,
+        rejected: 0,
+        events: Vec::new(),
+        publish_every: Duration::from_millis(10),
+    }
+}
+
+/// The view after the Fig. 5 survey ran to the end, with `particles` particles.
+pub fn view_with(particles: usize) -> EngineView {
+    let (mut engine, readings) = fig5(particles);
+    let passes = group_into_passes(readings.clone());
+    engine.solve(&passes);
+    let path = readings.into_iter().collect();
+    let events = [Event {
+        t: 100.0,
+        text: "estimate: 5 candidates, 3 resolved".into(),
+    }]
+    .into_iter()
+    .collect();
+    let ctx = ViewContext {
+        mission: "fig5-three-sources",
+        truth: Some(&fig5_truth()),
+        path: &path,
+        feed: Feed::Replay { speed: 20.0 },
+        paused: false,
+        finished: true,
+        rejected: 0,
+        engine_rate: 0.0,
+        events: &events,
+        log_path: None,
+    };
+    EngineView::capture(&engine, &ctx)
+}
+
+/// `view_with(2000)`.
+pub fn sample_view() -> EngineView {
+    view_with(2000)
+}

@@ -1,0 +1,159 @@
+//! The console end to end: the real binary in a real terminal (tmux), keys pressed, quit,
+//! and the terminal restored. `.ci/run` installs tmux.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+struct Tmux {
+    socket: String,
+    dir: tempfile::TempDir,
+}
+
+impl Tmux {
+    /// Start `radloc replay` on a copy of the Fig. 5 mission in a 110x32 tmux pane.
+    fn start(name: &str, extra: &str) -> Tmux {
+        let dir = tempfile::tempdir().unwrap();
+        let mission = dir.path().join("console-e2e.toml");
+        std::fs::copy(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/fig5-three-sources.toml"),
+            &mission,
+        )
+        .unwrap();
+        let socket = format!("radloc-test-{}-{name}", std::process::id());
+        let status = dir.path().join("status");
+        let stty = dir.path().join("stty");
+        let script = format!(
+            "{} replay {} {extra}; echo $? > {}; stty -a > {}; sleep 60",
+            env!("CARGO_BIN_EXE_radloc"),
+            mission.display(),
+            status.display(),
+            stty.display()
+        );
+        let ok = Command::new("tmux")
+            .args([
+                "-L",
+                &socket,
+                "new-session",
+                "-d",
+                "-x",
+                "110",
+                "-y",
+                "32",
+                &script,
+            ])
+            .env_remove("NO_COLOR")
+            .status()
+            .expect("tmux is installed (.ci/run installs it)");
+        assert!(ok.success());
+        Tmux { socket, dir }
+    }
+
+    fn screen(&self) -> String {
+        let out = Command::new("tmux")
+            .args(["-L", &self.socket, "capture-pane", "-p"])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    fn keys(&self, keys: &[&str]) {
+        for k in keys {
+            Command::new("tmux")
+                .args(["-L", &self.socket, "send-keys", k])
+                .status()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    }
+
+    fn wait_screen(&self, needle: &str) -> String {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let s = self.screen();
+            if s.contains(needle) || Instant::now() > deadline {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn file(&self, name: &str) -> Option<String> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let path: PathBuf = self.dir.path().join(name);
+        while Instant::now() < deadline {
+            if let Ok(s) = std::fs::read_to_string(&path)
+                && !s.is_empty()
+            {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        None
+    }
+
+    /// Pid of the radloc process of this session.
+    fn radloc_pid(&self) -> Option<u32> {
+        let mission = self
+            .dir
+            .path()
+            .join("console-e2e.toml")
+            .display()
+            .to_string();
+        std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+            let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+            let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+            let cmd = String::from_utf8_lossy(&cmd);
+            (cmd.starts_with(env!("CARGO_BIN_EXE_radloc")) && cmd.contains(&mission)).then_some(pid)
+        })
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .status();
+    }
+}
+
+fn assert_restored(t: &Tmux) {
+    let status = t.file("status").expect("radloc exited");
+    assert_eq!(status.trim(), "0", "exit status");
+    let stty = t.file("stty").expect("stty ran");
+    assert!(
+        stty.contains(" icanon") && stty.contains(" echo"),
+        "terminal left in raw mode: {stty}"
+    );
+}
+
+#[test]
+fn operator_watches_sources_resolve_relabels_and_quits_cleanly() {
+    let t = Tmux::start("keys", "--speed 0");
+    let screen = t.wait_screen("DONE");
+    assert!(screen.contains("candidates (3 resolved"), "{screen}");
+    // Select the position bandwidth, raise it, relabel, open and close help, quit.
+    t.keys(&["Down", "S-Right", "r"]);
+    let screen = t.wait_screen("relabel:");
+    assert!(
+        screen.contains("0.750 m"),
+        "bandwidth not changed: {screen}"
+    );
+    assert!(screen.contains("relabel:"), "{screen}");
+    t.keys(&["?"]);
+    assert!(t.wait_screen("keys (Esc closes)").contains("relabel now"));
+    t.keys(&["Escape", "q"]);
+    assert_restored(&t);
+}
+
+#[test]
+fn sigterm_ends_the_console_and_restores_the_terminal() {
+    let t = Tmux::start("sigterm", "--speed 1");
+    t.wait_screen("candidates");
+    let pid = t.radloc_pid().expect("radloc is running");
+    Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert_restored(&t);
+}
