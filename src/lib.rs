@@ -6,6 +6,7 @@ pub mod engine;
 pub mod error;
 pub mod estimate;
 pub mod filter;
+pub mod log;
 pub mod mission;
 pub mod model;
 pub mod readings;

@@ -1,13 +1,17 @@
 //! The `radloc` command line (DESIGN.md, "Command line").
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 
-use radloc::app::replay::{ReplayOptions, replay, simulate_to};
+use radloc::app::replay::{
+    LogTarget, ReplayOptions, prepare, replay_logged, report_for, simulate_to, write_json,
+};
 use radloc::error::{bad_input, exit_status};
 use radloc::mission::parse_set;
+use radloc::report::Report;
+use radloc::tui::theme::{MarkerKind, ThemeKind};
 
 #[derive(Parser)]
 #[command(
@@ -20,30 +24,42 @@ struct Cli {
     command: Command,
 }
 
+/// Where the run's MCAP log goes.
+#[derive(Args, Clone)]
+struct LogArgs {
+    /// Write the log here (default: logs/<mission>-<UTC time>.mcap).
+    #[arg(long, value_name = "FILE")]
+    log: Option<PathBuf>,
+    /// Write no log.
+    #[arg(long, conflicts_with = "log")]
+    no_log: bool,
+    /// Particles per /estimator/particles message at most (downsampled by weight).
+    #[arg(long, default_value_t = 2000)]
+    log_points: usize,
+}
+
+impl LogArgs {
+    fn target(&self) -> LogTarget {
+        match (&self.log, self.no_log) {
+            (_, true) => LogTarget::Off,
+            (Some(p), _) => LogTarget::File(p.clone()),
+            (None, false) => LogTarget::Default,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
-    /// Run the localizer over a mission's readings (recorded or simulated) and report.
+    /// Run the localizer over a mission's readings (recorded, simulated, or an MCAP log).
     Replay {
-        /// Mission file (TOML).
+        /// Mission file (TOML), or an MCAP log to replay (its attached mission and readings).
         mission: PathBuf,
-        /// Readings file (NDJSON or .csv) instead of the mission's.
+        /// Readings file (NDJSON, .csv, or an MCAP log's /rad/reading) instead of the mission's.
         #[arg(long)]
         readings: Option<PathBuf>,
         /// Run headless even on a terminal (it always is when stdout is not a terminal).
         #[arg(long)]
         no_tui: bool,
-        /// Console: replay speed factor (0 = as fast as the engine goes).
-        #[arg(long, default_value_t = 20.0)]
-        speed: f64,
-        /// Console: frames per second at most.
-        #[arg(long, default_value_t = 25.0)]
-        fps: f64,
-        /// Console: colour theme.
-        #[arg(long, value_enum, default_value_t = radloc::tui::theme::ThemeKind::Default)]
-        theme: radloc::tui::theme::ThemeKind,
-        /// Console: particle marker, for fonts without braille.
-        #[arg(long, value_enum, default_value_t = radloc::tui::theme::MarkerKind::Braille)]
-        marker: radloc::tui::theme::MarkerKind,
         /// Write the report JSON here.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -53,7 +69,26 @@ enum Command {
         /// Override a mission key, e.g. --set filter.fusion_range_m=4.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Re-apply the operator's parameter changes and commands recorded in the log.
+        #[arg(long)]
+        with_commands: bool,
+        #[command(flatten)]
+        log: LogArgs,
+        /// Console: replay speed factor (0 = as fast as the engine goes).
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
+        /// Console: frames per second at most.
+        #[arg(long, default_value_t = 25.0)]
+        fps: f64,
+        /// Console: colour theme.
+        #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
+        theme: ThemeKind,
+        /// Console: particle marker, for fonts without braille.
+        #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
+        marker: MarkerKind,
     },
+    /// Summarise an MCAP log: channels, counts, time range, resolved sources, parameter changes.
+    Inspect { log: PathBuf },
     /// Benchmarks that compare methods (see `cargo bench` for speed).
     Bench {
         #[command(subcommand)]
@@ -96,19 +131,24 @@ fn parse_sets(sets: &[String]) -> anyhow::Result<Vec<(String, String)>> {
         .collect()
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+/// Exit status of a run a signal stopped (128 + SIGINT, as shells report it).
+const INTERRUPTED: u8 = 130;
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Replay {
             mission,
             readings,
             no_tui,
+            report,
+            seed,
+            sets,
+            with_commands,
+            log,
             speed,
             fps,
             theme,
             marker,
-            report,
-            seed,
-            sets,
         } => {
             let opts = ReplayOptions {
                 mission,
@@ -116,18 +156,31 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 report: report.clone(),
                 seed,
                 sets: parse_sets(&sets)?,
+                log: log.target(),
+                log_points: log.log_points,
+                with_commands,
             };
-            let result = if no_tui || !radloc::tui::available() {
-                replay(&opts)?
+            let (result, log_path, interrupted) = if no_tui || !radloc::tui::available() {
+                let run = replay_logged(&opts)?;
+                (run.report, run.log_path, run.interrupted)
             } else {
                 let console = radloc::tui::TuiOptions { fps, theme, marker };
-                console_replay(&opts, speed, &console)?
+                let (report, log_path) = console_replay(&opts, speed, &console)?;
+                (report, log_path, false)
             };
             print!("{}", result.summary());
             if let Some(path) = report {
                 println!("report: {}", path.display());
             }
+            if let Some(path) = log_path {
+                println!("log: {path}");
+            }
+            if interrupted {
+                eprintln!("radloc: stopped by a signal; the log and report hold what was done");
+                return Ok(ExitCode::from(INTERRUPTED));
+            }
         }
+        Command::Inspect { log } => print!("{}", inspect(&log)?),
         Command::Bench {
             which:
                 BenchCommand::Table1 {
@@ -147,7 +200,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {n} readings ({passes} passes) to {}", out.display());
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `radloc replay` in the console: the engine on its thread, the TUI on this one.
@@ -155,7 +208,7 @@ fn console_replay(
     opts: &ReplayOptions,
     speed: f64,
     console: &radloc::tui::TuiOptions,
-) -> anyhow::Result<radloc::report::Report> {
+) -> anyhow::Result<(Report, Option<String>)> {
     use radloc::app::session::{ReplaySetup, Session};
     use radloc::app::view::Event;
     if !(speed.is_finite() && speed >= 0.0) {
@@ -163,8 +216,19 @@ fn console_replay(
             "--speed must be a non-negative number (got {speed})"
         )));
     }
-    let prep = radloc::app::replay::prepare(opts)?;
+    if opts.with_commands {
+        return Err(bad_input("--with-commands replays headless: add --no-tui"));
+    }
+    let prep = prepare(opts)?;
+    let recorder = radloc::app::replay::open_recorder(&prep, opts)?;
+    let log_path = recorder.as_ref().map(|r| r.path_display());
     let mut events = Vec::new();
+    if let Some(p) = &log_path {
+        events.push(Event {
+            t: 0.0,
+            text: format!("logging to {p}"),
+        });
+    }
     if prep.input.rejected > 0 {
         events.push(Event {
             t: 0.0,
@@ -190,23 +254,114 @@ fn console_replay(
         rejected: prep.input.rejected,
         events,
         publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        recorder,
     });
     let shown = radloc::tui::run(&session, console);
     let engine = session
         .finish()
         .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
     shown?;
-    let report = radloc::app::replay::report_for(&prep, &engine, started.elapsed().as_secs_f64());
+    let report = report_for(&prep, &engine, started.elapsed().as_secs_f64());
     if let Some(path) = &opts.report {
-        radloc::app::replay::write_json(path, &report)?;
+        write_json(path, &report)?;
     }
-    Ok(report)
+    Ok((report, log_path))
+}
+
+/// `radloc inspect LOG.mcap`.
+fn inspect(path: &Path) -> anyhow::Result<String> {
+    use std::fmt::Write as _;
+    let log = radloc::log::reader::read_log(path, &|t| {
+        t == "/estimator/resolved" || t == "/console/params"
+    })?;
+    let mut s = String::new();
+    let state = if log.complete {
+        "complete".to_string()
+    } else {
+        format!(
+            "INCOMPLETE (the writer did not finish it): read {}",
+            log.stopped.clone().unwrap_or_default()
+        )
+    };
+    let _ = writeln!(s, "{}: {} bytes, {state}", path.display(), log.bytes);
+    for (name, meta) in &log.metadata {
+        let keys = ["mission", "seed", "radloc_version"];
+        let shown: Vec<String> = keys
+            .iter()
+            .filter_map(|k| meta.get(*k).map(|v| format!("{k} {v}")))
+            .collect();
+        let _ = writeln!(s, "metadata {name}: {}", shown.join(", "));
+    }
+    for (name, data) in &log.attachments {
+        let _ = writeln!(s, "attachment {name} ({} bytes)", data.len());
+    }
+    let _ = writeln!(
+        s,
+        "{:<28} {:<22} {:>8} {:>10} {:>10}",
+        "channel", "schema", "messages", "first (s)", "last (s)"
+    );
+    let secs = |t: Option<u64>| t.map_or("-".to_string(), |t| format!("{:.1}", t as f64 / 1e9));
+    for (topic, c) in &log.channels {
+        let _ = writeln!(
+            s,
+            "{topic:<28} {:<22} {:>8} {:>10} {:>10}",
+            c.schema,
+            c.count,
+            secs(c.first_time),
+            secs(c.last_time)
+        );
+    }
+    let resolved = log
+        .messages
+        .iter()
+        .rev()
+        .find(|m| m.topic == "/estimator/resolved");
+    match resolved.and_then(|m| serde_json::from_slice::<serde_json::Value>(&m.data).ok()) {
+        Some(v) => {
+            let list = v["sources"].as_array().cloned().unwrap_or_default();
+            let _ = writeln!(s, "resolved sources at the end: {}", list.len());
+            for src in list {
+                let p = &src["position"];
+                let _ = writeln!(
+                    s,
+                    "  ({:.2}, {:.2}) {:.1} uCi, c_k {:.2}",
+                    p[0].as_f64().unwrap_or(f64::NAN),
+                    p[1].as_f64().unwrap_or(f64::NAN),
+                    src["strength_uci"].as_f64().unwrap_or(f64::NAN),
+                    src["confidence"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
+        None => {
+            let _ = writeln!(s, "resolved sources at the end: none recorded");
+        }
+    }
+    let changes: Vec<_> = log
+        .messages
+        .iter()
+        .filter(|m| m.topic == "/console/params")
+        .collect();
+    let _ = writeln!(s, "parameter changes: {}", changes.len());
+    for m in changes {
+        if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data) {
+            let _ = writeln!(
+                s,
+                "  t {:.1} s (step {}): {} {} -> {}",
+                m.log_time as f64 / 1e9,
+                v["at"],
+                v["name"].as_str().unwrap_or("?"),
+                v["old"],
+                v["new"]
+            );
+        }
+    }
+    Ok(s)
 }
 
 fn bench_table1(
     runs: usize,
     sources: &[usize],
-    json: Option<&std::path::Path>,
+    json: Option<&Path>,
     seed: u64,
 ) -> anyhow::Result<()> {
     if runs == 0 {
@@ -228,7 +383,7 @@ fn bench_table1(
     bar.finish_and_clear();
     print!("{}", table.render());
     if let Some(path) = json {
-        radloc::app::replay::write_json(path, &table)?;
+        write_json(path, &table)?;
         println!("json: {}", path.display());
     }
     Ok(())
@@ -237,7 +392,7 @@ fn bench_table1(
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(err) => {
             eprintln!("radloc: error: {err:#}");
             ExitCode::from(exit_status(&err) as u8)

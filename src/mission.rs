@@ -233,14 +233,23 @@ fn finite_vec(key: &str, v: &[f64]) -> Result<(), String> {
 impl Mission {
     /// Read, override and validate a mission file.
     pub fn load(path: &Path, overrides: &[(String, String)]) -> anyhow::Result<Mission> {
-        let name = path.display();
         let text = std::fs::read_to_string(path)
-            .map_err(|e| bad_input(format!("{name}: cannot read mission: {e}")))?;
+            .map_err(|e| bad_input(format!("{}: cannot read mission: {e}", path.display())))?;
+        Mission::from_text(path, &text, overrides)
+    }
+
+    /// Parse a mission's text; `path` names it in errors and anchors relative file names.
+    pub fn from_text(
+        path: &Path,
+        text: &str,
+        overrides: &[(String, String)],
+    ) -> anyhow::Result<Mission> {
+        let name = path.display();
         let file: MissionFile = if overrides.is_empty() {
-            toml::from_str(&text)
+            toml::from_str(text)
                 .map_err(|e| bad_input(format!("{name}: {}", e.to_string().trim_end())))?
         } else {
-            let mut table: toml::Table = toml::from_str(&text)
+            let mut table: toml::Table = toml::from_str(text)
                 .map_err(|e| bad_input(format!("{name}: {}", e.to_string().trim_end())))?;
             for (k, v) in overrides {
                 apply_override(&mut table, k, v).map_err(|e| bad_input(format!("{name}: {e}")))?;

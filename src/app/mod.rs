@@ -1,4 +1,5 @@
 //! The runtime around the engine: loading inputs, running, writing outputs.
+pub mod drive;
 pub mod replay;
 pub mod session;
 pub mod view;

@@ -14,14 +14,103 @@ use crate::readings::group_into_passes;
 use crate::report::{InputCounts, Report, RunFacts};
 use crate::score::score;
 
+/// Where a run's log goes.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum LogTarget {
+    /// `logs/<mission>-<UTC time>.mcap`.
+    #[default]
+    Default,
+    File(PathBuf),
+    Off,
+}
+
 /// What `replay` was asked to do.
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {
+    /// A mission file, or an MCAP log (its attached mission and recorded readings).
     pub mission: PathBuf,
+    /// Readings: NDJSON, CSV, or an MCAP log's `/rad/reading`.
     pub readings: Option<PathBuf>,
     pub report: Option<PathBuf>,
     pub seed: Option<u64>,
     pub sets: Vec<(String, String)>,
+    pub log: LogTarget,
+    /// Particles per `/estimator/particles` message at most.
+    pub log_points: usize,
+    /// Re-apply the operator commands recorded in the log being replayed.
+    pub with_commands: bool,
+}
+
+fn is_mcap(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// Readings recorded in a log's `/rad/reading` channel.
+fn log_readings(
+    path: &Path,
+    log: &crate::log::reader::LogContents,
+) -> anyhow::Result<LoadedReadings> {
+    let mut out = LoadedReadings::default();
+    for (i, m) in log
+        .messages
+        .iter()
+        .filter(|m| m.topic == "/rad/reading")
+        .enumerate()
+    {
+        out.lines += 1;
+        match serde_json::from_slice::<crate::readings::Reading>(&m.data) {
+            Ok(r) => out.readings.push(r),
+            Err(e) => {
+                out.rejected += 1;
+                if out.first_rejections.len() < crate::readings::file::NAMED_REJECTIONS {
+                    out.first_rejections.push(crate::readings::file::Rejection {
+                        line: i as u64 + 1,
+                        reason: format!("bad rad.Reading: {e}"),
+                    });
+                }
+            }
+        }
+    }
+    if out.readings.is_empty() {
+        return Err(bad_input(format!(
+            "{}: the log has no readings on /rad/reading",
+            path.display()
+        )));
+    }
+    Ok(out)
+}
+
+/// Operator commands recorded in a log, as a schedule `(engine step, command)`.
+pub fn recorded_commands(
+    log: &crate::log::reader::LogContents,
+) -> std::collections::VecDeque<(u64, crate::app::session::Command)> {
+    use crate::app::session::Command;
+    let mut out = std::collections::VecDeque::new();
+    for m in log
+        .messages
+        .iter()
+        .filter(|m| m.topic == "/console/commands")
+    {
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data) else {
+            continue;
+        };
+        let at = v["at"].as_u64().unwrap_or(0);
+        let cmd = match v["command"].as_str() {
+            Some("set_params") => {
+                match serde_json::from_value::<crate::engine::Params>(v["params"].clone()) {
+                    Ok(p) => Command::SetParams(p),
+                    Err(_) => continue,
+                }
+            }
+            Some("relabel") => Command::Relabel,
+            Some("refilter") => Command::Refilter,
+            Some("end_time_step") => Command::EndTimeStep,
+            _ => continue,
+        };
+        out.push_back((at, cmd));
+    }
+    out
 }
 
 /// Load the readings a run uses: `--readings`, the mission's file, or its simulation.
@@ -80,6 +169,10 @@ pub fn warn_rejections(loaded: &LoadedReadings, name: &str) {
 /// needs besides the engine.
 pub struct Prepared {
     pub mission: Mission,
+    /// The mission file's text, attached to the log.
+    pub mission_text: String,
+    /// Commands to re-apply (`--with-commands`).
+    pub schedule: std::collections::VecDeque<(u64, crate::app::session::Command)>,
     pub seed: u64,
     pub config: EngineConfig,
     pub passes: Vec<Vec<crate::readings::Reading>>,
@@ -91,9 +184,58 @@ pub struct Prepared {
 
 /// Load the mission and readings, derive the parameters, warn about rejected lines.
 pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
-    let mission = Mission::load(&opts.mission, &opts.sets)?;
+    use crate::log::reader::read_log;
+    let wanted = |t: &str| t == "/rad/reading" || t == "/console/commands";
+    // A log as the mission: its attached mission file, and its readings unless overridden.
+    let mission_log = if is_mcap(&opts.mission) {
+        Some(read_log(&opts.mission, &wanted)?)
+    } else {
+        None
+    };
+    let (mission_text, mission_path) = match &mission_log {
+        Some(log) => {
+            let text = log.attachment("mission.toml").ok_or_else(|| {
+                bad_input(format!(
+                    "{}: the log has no attached mission; replay it as `radloc replay MISSION --readings {}`",
+                    opts.mission.display(),
+                    opts.mission.display()
+                ))
+            })?;
+            (
+                String::from_utf8_lossy(text).into_owned(),
+                opts.mission.with_extension("mission.toml"),
+            )
+        }
+        None => {
+            let text = std::fs::read_to_string(&opts.mission).map_err(|e| {
+                bad_input(format!(
+                    "{}: cannot read mission: {e}",
+                    opts.mission.display()
+                ))
+            })?;
+            (text, opts.mission.clone())
+        }
+    };
+    let mission = Mission::from_text(&mission_path, &mission_text, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
-    let loaded = mission_readings(&mission, opts.readings.as_deref(), seed)?;
+    let readings_log = match &opts.readings {
+        Some(r) if is_mcap(r) => Some((r.clone(), read_log(r, &wanted)?)),
+        Some(_) => None,
+        None => mission_log.map(|l| (opts.mission.clone(), l)),
+    };
+    let loaded = match &readings_log {
+        Some((path, log)) => log_readings(path, log)?,
+        None => mission_readings(&mission, opts.readings.as_deref(), seed)?,
+    };
+    let schedule = match (&readings_log, opts.with_commands) {
+        (Some((_, log)), true) => recorded_commands(log),
+        (None, true) => {
+            return Err(bad_input(
+                "--with-commands needs a log to replay (MISSION or --readings as .mcap)",
+            ));
+        }
+        _ => Default::default(),
+    };
     let name = opts
         .readings
         .as_ref()
@@ -124,6 +266,8 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     let truth = mission.truth(seed);
     Ok(Prepared {
         mission,
+        mission_text,
+        schedule,
         seed,
         config,
         passes,
@@ -154,17 +298,83 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
     })
 }
 
-/// Run the whole algorithm headless; returns the report (and writes it with `--report`).
-pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
+/// Open the run's log (unless `--no-log`), and record the input's rejected lines.
+pub fn open_recorder(
+    prep: &Prepared,
+    opts: &ReplayOptions,
+) -> anyhow::Result<Option<crate::log::recorder::Recorder>> {
+    use crate::log::recorder::Recorder;
+    use crate::log::writer::{LogMeta, Logger, default_path};
+    let path = match &opts.log {
+        LogTarget::Off => return Ok(None),
+        LogTarget::File(p) => p.clone(),
+        LogTarget::Default => default_path(&prep.mission.name),
+    };
+    let meta = LogMeta {
+        mission_name: &prep.mission.name,
+        seed: prep.seed,
+        params: &prep.config.params,
+        mission_text: Some(&prep.mission_text),
+    };
+    let mut rec = Recorder::new(Logger::create(&path, &meta)?, opts.log_points.max(1));
+    for r in &prep.first_rejections {
+        rec.rejected(&prep.mission.name, r.line, &r.reason);
+    }
+    Ok(Some(rec))
+}
+
+/// How a headless run ended.
+pub struct HeadlessRun {
+    pub report: Report,
+    pub log_path: Option<String>,
+    /// A signal stopped it before the end.
+    pub interrupted: bool,
+}
+
+/// Run the whole algorithm headless, logging; SIGINT, SIGTERM and SIGHUP stop it between
+/// readings and the log is still finished properly.
+pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
     let prep = prepare(opts)?;
+    let recorder = open_recorder(&prep, opts)?;
+    let log_path = recorder.as_ref().map(|r| r.path_display());
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+        signal_hook::consts::SIGINT,
+    ] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
+    }
     let started = Instant::now();
-    let mut engine = Localizer::new(prep.config.clone());
-    engine.solve(&prep.passes);
-    let report = report_for(&prep, &engine, started.elapsed().as_secs_f64());
+    let mut drive = crate::app::drive::Drive::new(
+        Localizer::new(prep.config.clone()),
+        prep.passes.clone(),
+        recorder,
+    );
+    let interrupted = drive.run(prep.schedule.clone(), &|| stop.load(Ordering::Relaxed));
+    if let Some(e) = drive.finish_log() {
+        eprintln!("radloc: warning: the log is incomplete: {e}");
+    }
+    let report = report_for(&prep, &drive.engine, started.elapsed().as_secs_f64());
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }
-    Ok(report)
+    Ok(HeadlessRun {
+        report,
+        log_path,
+        interrupted,
+    })
+}
+
+/// Run the whole algorithm headless without a log; returns the report.
+pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
+    let opts = ReplayOptions {
+        log: LogTarget::Off,
+        ..opts.clone()
+    };
+    replay_logged(&opts).map(|r| r.report)
 }
 
 /// Write a value as pretty JSON, atomically (temporary file, then rename).

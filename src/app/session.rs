@@ -11,10 +11,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::drive::Drive;
 use super::view::{EngineView, Event, Feed, MAX_PATH, ViewContext};
-use crate::engine::replay::{Progress, Replay};
+use crate::engine::replay::Progress;
 use crate::engine::{Localizer, Params};
 use crate::estimate::labeling::Status;
+use crate::log::recorder::Recorder;
 use crate::model::Source;
 use crate::readings::Reading;
 
@@ -57,12 +59,14 @@ pub struct ReplaySetup {
     pub rejected: u64,
     pub events: Vec<Event>,
     pub publish_every: Duration,
+    /// Where the run is logged, if it is.
+    pub recorder: Option<Recorder>,
 }
 
 /// The engine thread's state besides the engine.
 struct Runner {
-    engine: Localizer,
-    replay: Replay,
+    drive: Drive,
+    log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
     speed: f64,
@@ -82,6 +86,12 @@ const MAX_EVENTS: usize = 200;
 
 impl Runner {
     fn log(&mut self, text: String) {
+        self.drive.log_line(2, &text);
+        self.event(text);
+    }
+
+    /// An event for the panel only (already in the log).
+    fn event(&mut self, text: String) {
         let t = self.path.back().map_or(0.0, |r| r.t);
         self.events.push_back(Event { t, text });
         while self.events.len() > MAX_EVENTS {
@@ -101,13 +111,13 @@ impl Runner {
             path: &self.path,
             feed: Feed::Replay { speed: self.speed },
             paused: self.paused,
-            finished: self.replay.is_finished(),
+            finished: self.drive.replay.is_finished(),
             rejected: self.rejected,
             engine_rate: rate,
             events: &self.events,
-            log_path: None,
+            log_path: self.log_path.as_deref(),
         };
-        EngineView::capture(&self.engine, &ctx)
+        EngineView::capture(&self.drive.engine, &ctx)
     }
 
     fn publish(&mut self) {
@@ -121,8 +131,9 @@ impl Runner {
 
     /// Log sources resolved now that were not (within one bandwidth) before.
     fn describe_resolved(&mut self, before: &[Source]) {
-        let radius = self.engine.params().bandwidth_m;
+        let radius = self.drive.engine.params().bandwidth_m;
         let new: Vec<String> = self
+            .drive
             .engine
             .resolved_records()
             .iter()
@@ -147,61 +158,31 @@ impl Runner {
         }
     }
 
-    fn estimate_summary(&mut self, what: &str) {
-        let (cands, resolved) = (self.engine.candidates().len(), self.engine.resolved().len());
-        let s = self.engine.stats();
-        let text = format!(
-            "{what}: {cands} candidates, {resolved} resolved; checksum {:.1} / bg_thresh {:.1}",
-            s.checksum, s.bg_thresh
-        );
-        self.log(text);
-    }
-
     /// Apply a command; returns false on Quit.
     fn apply(&mut self, cmd: Command) -> bool {
         match cmd {
-            Command::Quit => return false,
+            Command::Quit => {
+                self.drive.record("quit", "");
+                return false;
+            }
             Command::SetPaused(p) => {
                 self.paused = p;
+                self.drive.record(if p { "pause" } else { "resume" }, "");
                 self.log(if p { "paused".into() } else { "resumed".into() });
             }
             Command::SetSpeed(s) => {
                 self.speed = s;
+                self.drive.record("speed", &speed_label(s));
                 self.log(format!("replay speed {}", speed_label(s)));
             }
-            Command::SetParams(p) => {
-                let old = self.engine.params().clone();
-                match self.engine.set_params(p) {
-                    Ok(()) => {
-                        for change in param_changes(&old, self.engine.params()) {
-                            self.log(change);
-                        }
-                    }
-                    Err(why) => self.log(format!("refused: {why}")),
+            other => {
+                let before = self.drive.engine.resolved().to_vec();
+                for line in self.drive.apply(&other) {
+                    self.event(line);
                 }
-            }
-            Command::Relabel => {
-                let before = self.engine.resolved().to_vec();
-                self.engine.estimate();
-                self.estimate_summary("relabel");
-                self.describe_resolved(&before);
-            }
-            Command::Refilter => {
-                let started = Instant::now();
-                self.engine.refilter_history();
-                let before = self.engine.resolved().to_vec();
-                self.engine.estimate();
-                self.log(format!(
-                    "refilter: {} readings in {:.0} ms",
-                    self.engine.stats().readings,
-                    started.elapsed().as_secs_f64() * 1e3
-                ));
-                self.estimate_summary("relabel");
-                self.describe_resolved(&before);
-            }
-            Command::EndTimeStep => {
-                self.replay.end_step_now();
-                self.log("time step ended by operator".into());
+                if matches!(other, Command::Relabel | Command::Refilter) {
+                    self.describe_resolved(&before);
+                }
             }
         }
         true
@@ -209,15 +190,14 @@ impl Runner {
 
     /// One unit of replay work; returns how long to wait before the next.
     fn work(&mut self) -> Duration {
-        let upcoming = self.replay.upcoming().cloned();
-        let before = self.engine.resolved().to_vec();
+        let before = self.drive.engine.resolved().to_vec();
         let started = Instant::now();
-        let progress = self.replay.advance(&mut self.engine);
+        let (progress, reading) = self.drive.tick();
         self.busy += started.elapsed();
         match progress {
             Progress::Assimilated => {
                 self.busy_readings += 1;
-                if let Some(r) = upcoming {
+                if let Some(r) = reading {
                     let wait = Duration::from_secs_f64((r.dwell_s / self.speed).clamp(0.0, 10.0));
                     self.path.push_back(r);
                     while self.path.len() > MAX_PATH {
@@ -227,7 +207,7 @@ impl Runner {
                 }
             }
             Progress::StepEnded => {
-                let s = self.engine.stats();
+                let s = self.drive.engine.stats();
                 let text = format!(
                     "time step {} ended (iteration {})",
                     s.time_steps, s.iteration
@@ -235,10 +215,11 @@ impl Runner {
                 self.log(text);
             }
             Progress::Estimated { more } => {
-                self.estimate_summary("estimate");
+                let text = self.drive.estimate_summary("estimate");
+                self.log(text);
                 self.describe_resolved(&before);
                 if more {
-                    let it = self.engine.stats().iteration;
+                    let it = self.drive.engine.stats().iteration;
                     self.log(format!("checksum over bg_thresh: iteration {it} starts"));
                 } else {
                     self.log("survey done".into());
@@ -253,7 +234,7 @@ impl Runner {
         self.publish();
         let mut due = Instant::now();
         loop {
-            let idle = self.paused || self.replay.is_finished();
+            let idle = self.paused || self.drive.replay.is_finished();
             let timeout = if idle {
                 self.publish_every
             } else {
@@ -275,12 +256,15 @@ impl Runner {
                 due = Instant::now() + wait;
             }
             if self.last_publish.elapsed() >= self.publish_every
-                || self.replay.is_finished() && idle
+                || self.drive.replay.is_finished() && idle
             {
                 self.publish();
             }
         }
-        self.engine
+        if let Some(e) = self.drive.finish_log() {
+            eprintln!("radloc: warning: the log is incomplete: {e}");
+        }
+        self.drive.engine
     }
 }
 
@@ -332,9 +316,10 @@ impl Session {
             version: AtomicU64::new(0),
         });
         let (tx, rx) = channel();
+        let log_path = setup.recorder.as_ref().map(Recorder::path_display);
         let runner = Runner {
-            engine: setup.engine,
-            replay: Replay::new(setup.passes),
+            drive: Drive::new(setup.engine, setup.passes, setup.recorder),
+            log_path,
             mission: setup.mission,
             truth: setup.truth,
             speed: setup.speed,
@@ -413,6 +398,7 @@ mod tests {
             rejected: 0,
             events: Vec::new(),
             publish_every: Duration::from_millis(5),
+            recorder: None,
         }
     }
 

@@ -1,11 +1,11 @@
 //! Every tunable of the engine, with the reason behind each default.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::estimate::labeling::Method;
 
 /// Engine parameters. All can change between readings (the console tunes them live).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Params {
     pub method: Method,
     pub particles: usize,

@@ -60,6 +60,11 @@ impl Replay {
         self.passes[self.pass()].get(self.next)
     }
 
+    /// Whether the upcoming reading is read for the first time (evidence, not a re-filter).
+    pub fn upcoming_is_new(&self) -> bool {
+        !self.finished && self.next >= self.observed[self.pass()]
+    }
+
     /// End the current time step now (the operator's `n`): its remaining readings are skipped.
     pub fn end_step_now(&mut self) {
         if !self.finished {

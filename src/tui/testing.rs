@@ -68,6 +68,7 @@ pub fn replay_setup(speed: f64) -> ReplaySetup {
         rejected: 0,
         events: Vec::new(),
         publish_every: Duration::from_millis(10),
+        recorder: None,
     }
 }
 

@@ -1,0 +1,165 @@
+//! Stepping an engine over a recorded survey, with its log: shared by the console session
+//! and the headless replay, so both record the same things the same way.
+
+use std::collections::VecDeque;
+
+use crate::app::session::{Command, param_changes};
+use crate::engine::Localizer;
+use crate::engine::replay::{Progress, Replay};
+use crate::log::recorder::Recorder;
+use crate::readings::Reading;
+
+pub struct Drive {
+    pub engine: Localizer,
+    pub replay: Replay,
+    pub recorder: Option<Recorder>,
+    /// Calls to `tick` so far: where recorded commands are placed (`rad.Command.at`).
+    pub ticks: u64,
+}
+
+impl Drive {
+    pub fn new(engine: Localizer, passes: Vec<Vec<Reading>>, recorder: Option<Recorder>) -> Drive {
+        Drive {
+            engine,
+            replay: Replay::new(passes),
+            recorder,
+            ticks: 0,
+        }
+    }
+
+    /// One step of the replay, recorded. Returns what it did, and the reading it took.
+    pub fn tick(&mut self) -> (Progress, Option<Reading>) {
+        let upcoming = self.replay.upcoming().cloned();
+        let new = self.replay.upcoming_is_new();
+        let progress = self.replay.advance(&mut self.engine);
+        self.ticks += 1;
+        let reading = if progress == Progress::Assimilated {
+            upcoming
+        } else {
+            None
+        };
+        if let Some(rec) = self.recorder.as_mut() {
+            match progress {
+                Progress::Assimilated => {
+                    if let Some(r) = &reading {
+                        rec.on_reading(r, new, &self.engine);
+                    }
+                }
+                Progress::StepEnded => rec.on_stats(&self.engine),
+                Progress::Estimated { .. } => rec.on_estimate(&self.engine),
+                Progress::Finished => {}
+            }
+        }
+        (progress, reading)
+    }
+
+    /// Write a line to the log's `/console/log`.
+    pub fn log_line(&mut self, level: u8, text: &str) {
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.log(level, text);
+        }
+    }
+
+    /// Record a console-only command (pause, speed, quit).
+    pub fn record(&mut self, name: &str, detail: &str) {
+        let at = self.ticks;
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.on_command(name, at, detail, None);
+        }
+    }
+
+    /// Apply a command that changes the engine, and record it. Returns the event lines.
+    pub fn apply(&mut self, cmd: &Command) -> Vec<String> {
+        let at = self.ticks;
+        let mut lines = Vec::new();
+        match cmd {
+            Command::SetParams(p) => {
+                let old = self.engine.params().clone();
+                match self.engine.set_params(p.clone()) {
+                    Ok(()) => {
+                        lines = param_changes(&old, self.engine.params());
+                        if let Some(rec) = self.recorder.as_mut() {
+                            rec.on_command(
+                                "set_params",
+                                at,
+                                &lines.join("; "),
+                                Some(self.engine.params()),
+                            );
+                            rec.on_params(&old, self.engine.params(), at);
+                        }
+                    }
+                    Err(why) => lines.push(format!("refused: {why}")),
+                }
+            }
+            Command::Relabel => {
+                self.engine.estimate();
+                lines.push(self.estimate_summary("relabel"));
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.on_command("relabel", at, "", None);
+                    rec.on_estimate(&self.engine);
+                }
+            }
+            Command::Refilter => {
+                let started = std::time::Instant::now();
+                self.engine.refilter_history();
+                self.engine.estimate();
+                lines.push(format!(
+                    "refilter: {} readings in {:.0} ms",
+                    self.engine.stats().readings,
+                    started.elapsed().as_secs_f64() * 1e3
+                ));
+                lines.push(self.estimate_summary("relabel"));
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.on_command("refilter", at, "", None);
+                    rec.on_estimate(&self.engine);
+                }
+            }
+            Command::EndTimeStep => {
+                self.replay.end_step_now();
+                lines.push("time step ended by operator".into());
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.on_command("end_time_step", at, "", None);
+                }
+            }
+            Command::SetPaused(_) | Command::SetSpeed(_) | Command::Quit => {}
+        }
+        for l in &lines {
+            self.log_line(2, l);
+        }
+        lines
+    }
+
+    pub fn estimate_summary(&self, what: &str) -> String {
+        let s = self.engine.stats();
+        format!(
+            "{what}: {} candidates, {} resolved; checksum {:.1} / bg_thresh {:.1}",
+            self.engine.candidates().len(),
+            self.engine.resolved().len(),
+            s.checksum,
+            s.bg_thresh
+        )
+    }
+
+    /// Run to the end, applying `schedule` (commands at their recorded ticks), stopping
+    /// early when `stop` says so. Returns whether it was stopped.
+    pub fn run(&mut self, mut schedule: VecDeque<(u64, Command)>, stop: &dyn Fn() -> bool) -> bool {
+        loop {
+            while schedule.front().is_some_and(|(at, _)| *at <= self.ticks) {
+                if let Some((_, cmd)) = schedule.pop_front() {
+                    self.apply(&cmd);
+                }
+            }
+            if stop() {
+                return true;
+            }
+            if self.tick().0 == Progress::Finished {
+                return false;
+            }
+        }
+    }
+
+    /// Finish the log; the error text if it could not be written.
+    pub fn finish_log(&mut self) -> Option<String> {
+        self.recorder.take().and_then(|r| r.finish().err())
+    }
+}

@@ -1,0 +1,7 @@
+//! MCAP logs: every run's readings, estimates and operator actions, readable by Foxglove
+//! and other MCAP tools, and by radloc itself (replay, inspect), even after a crash.
+pub mod messages;
+pub mod reader;
+pub mod recorder;
+pub mod schemas;
+pub mod writer;

@@ -1,0 +1,188 @@
+//! What goes into the log, and when: every reading and rejection, the pose and path, the
+//! estimator's state (at most twice a second of survey time, and after every estimate),
+//! and every operator action.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+use super::messages as msg;
+use super::writer::Logger;
+use crate::app::view::DensityGrid;
+use crate::engine::{Localizer, Params};
+
+/// Particle and heatmap snapshots: at most 2 Hz of wall-clock time and at most one per 2 s of
+/// survey time (plus one per estimate); the path: at most 1 Hz wall clock, one per 5 s of
+/// survey time. Both caps matter: a live survey is paced by survey time, a headless replay
+/// runs hours of survey time in milliseconds. Measured on the Table I 4-source run: one
+/// snapshot per 1 s reading made 13 MB per 1,000 readings and a 50x slower run.
+const SNAPSHOT_EVERY_S: f64 = 2.0;
+const SNAPSHOT_WALL: Duration = Duration::from_millis(500);
+const PATH_EVERY_S: f64 = 5.0;
+const PATH_WALL: Duration = Duration::from_secs(1);
+/// Heatmap cells per side.
+const HEATMAP_CELLS: usize = 64;
+/// Poses kept for `/robot/path`.
+const PATH_POSES: usize = 500;
+
+pub struct Recorder {
+    logger: Logger,
+    max_points: usize,
+    now: f64,
+    last_snapshot: Option<(f64, Instant)>,
+    last_path: Option<(f64, Instant)>,
+    path: VecDeque<crate::readings::Reading>,
+    /// The first write error, kept so a full disk is reported once, not per reading.
+    pub error: Option<String>,
+}
+
+impl Recorder {
+    pub fn new(logger: Logger, max_points: usize) -> Recorder {
+        Recorder {
+            logger,
+            max_points: max_points.max(1),
+            now: 0.0,
+            last_snapshot: None,
+            last_path: None,
+            path: VecDeque::new(),
+            error: None,
+        }
+    }
+
+    pub fn path_display(&self) -> String {
+        self.logger.path().display().to_string()
+    }
+
+    pub fn messages(&self) -> u64 {
+        self.logger.messages
+    }
+
+    fn put(&mut self, topic: &str, value: &Value) {
+        if self.error.is_some() {
+            return;
+        }
+        if let Err(e) = self.logger.write(topic, self.now, value) {
+            self.error = Some(format!("{e:#}"));
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.error.is_none()
+            && let Err(e) = self.logger.flush()
+        {
+            self.error = Some(format!("{e:#}"));
+        }
+    }
+
+    pub fn rejected(&mut self, source: &str, line: u64, reason: &str) {
+        self.put("/rad/rejected", &msg::rejected(source, line, reason));
+    }
+
+    pub fn log(&mut self, level: u8, text: &str) {
+        let v = msg::log_line(self.now, level, text);
+        self.put("/console/log", &v);
+    }
+
+    fn snapshot(&mut self, engine: &Localizer) {
+        let c = engine.config();
+        let (min, max) = (
+            [c.area_min[0], c.area_min[1]],
+            [c.area_max[0], c.area_max[1]],
+        );
+        let store = engine.particles();
+        let v = msg::particles(self.now, store, self.max_points);
+        self.put("/estimator/particles", &v);
+        let grid = DensityGrid::build(
+            store.column(0),
+            store.column(1),
+            store.weights(),
+            min,
+            max,
+            HEATMAP_CELLS,
+            HEATMAP_CELLS,
+        );
+        let v = msg::heatmap(self.now, &grid, min, max);
+        self.put("/estimator/heatmap", &v);
+        self.last_snapshot = Some((self.now, Instant::now()));
+    }
+
+    /// A reading was assimilated (`new`: it is evidence, not a re-filter of one).
+    pub fn on_reading(&mut self, r: &crate::readings::Reading, new: bool, engine: &Localizer) {
+        self.now = self.now.max(r.t);
+        if new {
+            self.put("/rad/reading", &msg::reading(r));
+        }
+        self.put("/robot/pose", &msg::robot_pose(r));
+        self.path.push_back(r.clone());
+        while self.path.len() > PATH_POSES {
+            self.path.pop_front();
+        }
+        let now = self.now;
+        let due = |last: Option<(f64, Instant)>, survey: f64, wall: Duration| {
+            last.is_none_or(|(t, at)| now - t >= survey && at.elapsed() >= wall)
+        };
+        if due(self.last_path, PATH_EVERY_S, PATH_WALL) {
+            let v = msg::robot_path(self.now, self.path.iter());
+            self.put("/robot/path", &v);
+            self.last_path = Some((self.now, Instant::now()));
+        }
+        if due(self.last_snapshot, SNAPSHOT_EVERY_S, SNAPSHOT_WALL) {
+            self.snapshot(engine);
+        }
+    }
+
+    pub fn on_stats(&mut self, engine: &Localizer) {
+        self.put("/estimator/stats", &msg::stats(engine.stats()));
+    }
+
+    /// An estimate ran: candidates, resolved sources, stats and the particles behind them.
+    pub fn on_estimate(&mut self, engine: &Localizer) {
+        let v = msg::scene(self.now, engine.candidates(), engine.params().bandwidth_m);
+        self.put("/estimator/candidates", &v);
+        self.put(
+            "/estimator/candidates_raw",
+            &msg::candidates_raw(engine.stats(), engine.candidates()),
+        );
+        self.put(
+            "/estimator/resolved",
+            &msg::resolved(engine.resolved_records()),
+        );
+        self.on_stats(engine);
+        self.snapshot(engine);
+    }
+
+    /// An operator command (`name` as in rad.Command), applied at engine step `at`.
+    pub fn on_command(&mut self, name: &str, at: u64, detail: &str, params: Option<&Params>) {
+        let mut v = json!({"command": name, "at": at, "detail": detail});
+        if let Some(p) = params {
+            v["params"] = serde_json::to_value(p).unwrap_or(Value::Null);
+        }
+        self.put("/console/commands", &v);
+        self.flush();
+    }
+
+    /// Parameter changes, one message per key.
+    pub fn on_params(&mut self, old: &Params, new: &Params, at: u64) {
+        let (Ok(a), Ok(b)) = (serde_json::to_value(old), serde_json::to_value(new)) else {
+            return;
+        };
+        if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+            for (k, v) in a {
+                let n = b.get(k).cloned().unwrap_or(Value::Null);
+                if &n != v {
+                    let m = msg::param_change(k, v, &n, at as usize);
+                    self.put("/console/params", &m);
+                }
+            }
+        }
+    }
+
+    /// Finish the file (summary and footer). Returns the first error, if any.
+    pub fn finish(self) -> Result<(), String> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        self.logger.finish().map_err(|e| format!("{e:#}"))
+    }
+}
