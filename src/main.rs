@@ -87,6 +87,41 @@ enum Command {
         #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
         marker: MarkerKind,
     },
+    /// Localize from live readings: TCP (robot connections), UDP (one reading per datagram)
+    /// or stdin (`-`); NDJSON readings and Safecast bGeigie sentences, detected per line.
+    Stream {
+        mission: PathBuf,
+        /// tcp://HOST:PORT, udp://HOST:PORT, or - for stdin.
+        #[arg(long)]
+        listen: String,
+        /// Run headless (the console's live mode is not built yet: streams always run headless).
+        #[arg(long)]
+        no_tui: bool,
+        #[arg(long)]
+        report: Option<PathBuf>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        #[command(flatten)]
+        log: LogArgs,
+        /// End after this many seconds without input (TCP and UDP never end by themselves).
+        #[arg(long, value_name = "SECONDS")]
+        until_idle: Option<f64>,
+        /// Also estimate every this many readings, so candidates appear mid-pass (0: off).
+        #[arg(long, default_value_t = 100)]
+        estimate_every: usize,
+    },
+    /// Play a readings file (NDJSON or bGeigie) into a stream at its recorded pace.
+    Feed {
+        file: PathBuf,
+        /// tcp://HOST:PORT or udp://HOST:PORT.
+        #[arg(long)]
+        to: String,
+        /// Pace factor: 2 plays twice as fast as recorded, 0 as fast as possible.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+    },
     /// Summarise an MCAP log: channels, counts, time range, resolved sources, parameter changes.
     Inspect { log: PathBuf },
     /// Benchmarks that compare methods (see `cargo bench` for speed).
@@ -179,6 +214,53 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 eprintln!("radloc: stopped by a signal; the log and report hold what was done");
                 return Ok(ExitCode::from(INTERRUPTED));
             }
+        }
+        Command::Stream {
+            mission,
+            listen,
+            no_tui: _,
+            report,
+            seed,
+            sets,
+            log,
+            until_idle,
+            estimate_every,
+        } => {
+            if let Some(s) = until_idle
+                && !(s.is_finite() && s > 0.0)
+            {
+                return Err(bad_input(format!(
+                    "--until-idle must be a positive number of seconds (got {s})"
+                )));
+            }
+            let opts = radloc::app::stream::StreamOptions {
+                mission,
+                listen,
+                report: report.clone(),
+                seed,
+                sets: parse_sets(&sets)?,
+                log: log.target(),
+                log_points: log.log_points,
+                until_idle,
+                estimate_every,
+            };
+            let run = radloc::app::stream::run_stream(&opts)?;
+            print!("{}", run.report.summary());
+            println!("sustained {:.0} readings/s", run.sustained_rate);
+            if let Some(path) = report {
+                println!("report: {}", path.display());
+            }
+            if let Some(path) = run.log_path {
+                println!("log: {path}");
+            }
+            if run.interrupted {
+                eprintln!("radloc: stopped by a signal; the log and report hold what was done");
+                return Ok(ExitCode::from(INTERRUPTED));
+            }
+        }
+        Command::Feed { file, to, speed } => {
+            let sent = radloc::app::stream::feed(&file, &to, speed)?;
+            println!("sent {sent} lines to {to}");
         }
         Command::Inspect { log } => print!("{}", inspect(&log)?),
         Command::Bench {

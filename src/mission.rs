@@ -36,6 +36,15 @@ struct MissionFile {
     simulate: Option<SimulateSection>,
     #[serde(default)]
     score: ScoreSection,
+    geo: Option<GeoSection>,
+}
+
+/// Geographic readings (bGeigie) are converted to metres east and north of `origin`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GeoSection {
+    /// `[latitude, longitude]` in degrees.
+    origin: [f64; 2],
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -187,6 +196,8 @@ pub struct Mission {
     pub detector: DetectorSection,
     pub readings: Option<ReadingsSource>,
     pub match_radius_m: f64,
+    /// `[geo] origin`, `[lat, lon]` degrees.
+    pub geo_origin: Option<[f64; 2]>,
     simulate: Option<SimulateSection>,
     filter: FilterSection,
     estimate: EstimateSection,
@@ -360,6 +371,14 @@ impl Mission {
                 }
             }
         }
+        if let Some(g) = &f.geo
+            && !((-90.0..=90.0).contains(&g.origin[0]) && (-180.0..=180.0).contains(&g.origin[1]))
+        {
+            return Err(format!(
+                "`geo.origin` must be [latitude, longitude] in degrees (got {:?})",
+                g.origin
+            ));
+        }
         if !(f.score.match_radius_m.is_finite() && f.score.match_radius_m > 0.0) {
             return Err(format!(
                 "`score.match_radius_m` must be positive (got {})",
@@ -386,6 +405,7 @@ impl Mission {
             detector: f.detector,
             readings,
             match_radius_m: f.score.match_radius_m,
+            geo_origin: f.geo.map(|g| g.origin),
             simulate: f.simulate,
             filter: f.filter,
             estimate: f.estimate,

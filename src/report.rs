@@ -25,12 +25,21 @@ pub struct CandidateEntry {
     pub status: String,
 }
 
-/// `{"lines": n, "readings": n, "rejected": n}`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+/// `{"lines": n, "readings": n, "rejected": n}`, and for streams the rejections by reason
+/// and the datagrams dropped because the engine could not keep up.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct InputCounts {
     pub lines: u64,
     pub readings: u64,
     pub rejected: u64,
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub rejected_by_reason: std::collections::BTreeMap<String, u64>,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub dropped: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -110,7 +119,7 @@ impl Report {
             runtime_s: round(f.runtime_s, 6),
             checksum: round(o.stats.checksum, 3),
             bg_thresh: round(o.stats.bg_thresh, 3),
-            input: f.input,
+            input: f.input.clone(),
             score: f.score,
             truth: f.truth,
             params: f.params.clone(),

@@ -178,9 +178,19 @@ fn bad_lines_are_skipped_counted_and_named_and_the_run_goes_on() {
         assert!(err.contains(n), "stderr does not name {n}: {err}");
     }
     let r = read_json(&report);
+    let input = &r["input"];
     assert_eq!(
-        r["input"],
-        serde_json::json!({"lines": 163, "readings": 160, "rejected": 3})
+        (
+            input["lines"].as_u64(),
+            input["readings"].as_u64(),
+            input["rejected"].as_u64()
+        ),
+        (Some(163), Some(160), Some(3))
+    );
+    // Extension of the contract: the same rejections counted by reason.
+    assert_eq!(
+        input["rejected_by_reason"],
+        serde_json::json!({"`counts` must be a non-negative integer": 2, "unknown format": 1})
     );
     assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
 }

@@ -1,5 +1,9 @@
 //! The runtime around the engine: loading inputs, running, writing outputs.
 pub mod drive;
+pub mod inputs;
+pub mod live;
 pub mod replay;
 pub mod session;
+pub mod signals;
+pub mod stream;
 pub mod view;

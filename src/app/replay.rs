@@ -129,7 +129,7 @@ pub fn mission_readings(
         })?,
     };
     match source {
-        ReadingsSource::File(path) => load(&path, mission.reading_defaults()),
+        ReadingsSource::File(path) => load(&path, mission.reading_defaults(), mission.geo_origin),
         ReadingsSource::Simulated => {
             let readings = mission
                 .simulate(seed)
@@ -139,8 +139,7 @@ pub fn mission_readings(
             Ok(LoadedReadings {
                 readings,
                 lines: n,
-                rejected: 0,
-                first_rejections: Vec::new(),
+                ..LoadedReadings::default()
             })
         }
     }
@@ -246,6 +245,8 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         lines: loaded.lines,
         readings: loaded.readings.len() as u64,
         rejected: loaded.rejected,
+        rejected_by_reason: loaded.by_reason.clone(),
+        dropped: 0,
     };
     let (area_min, area_max) = mission.area_for(&loaded.readings);
     let first_rejections = loaded.first_rejections.clone();
@@ -292,7 +293,7 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
         outcome: &outcome,
         passes: prep.passes.len(),
         runtime_s,
-        input: prep.input,
+        input: prep.input.clone(),
         score,
         truth: prep.truth.clone(),
     })
@@ -334,19 +335,11 @@ pub struct HeadlessRun {
 /// Run the whole algorithm headless, logging; SIGINT, SIGTERM and SIGHUP stop it between
 /// readings and the log is still finished properly.
 pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::atomic::Ordering;
     let prep = prepare(opts)?;
     let recorder = open_recorder(&prep, opts)?;
     let log_path = recorder.as_ref().map(|r| r.path_display());
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [
-        signal_hook::consts::SIGTERM,
-        signal_hook::consts::SIGHUP,
-        signal_hook::consts::SIGINT,
-    ] {
-        signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
-    }
+    let stop = crate::app::signals::stop_flag()?;
     let started = Instant::now();
     let mut drive = crate::app::drive::Drive::new(
         Localizer::new(prep.config.clone()),

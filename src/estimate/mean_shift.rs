@@ -213,6 +213,48 @@ pub fn bin_seeds(points: &[Vec<f64>], bin_size: &[f64], min_bin_freq: usize) -> 
         .collect()
 }
 
+/// Above this many points, mean shift runs on points merged into bins of a quarter
+/// bandwidth (each bin's weighted centroid, carrying its total weight). Converged particle
+/// clouds put tens of thousands of particles inside one kernel, so each iteration summed
+/// them all (measured: 1e5 particles, 90 % of a live stream's time). The centroid keeps the
+/// first moment exact; the kernel boundary is resolved to a quarter bandwidth.
+pub const AGGREGATE_ABOVE: usize = 20_000;
+const AGGREGATE_BIN: f64 = 0.25;
+
+/// Merge scaled points (row-major) into bins of `AGGREGATE_BIN`: centroids and weights, in
+/// a deterministic order (sorted by bin).
+fn aggregate(scaled: &[f64], weights: &[f64], dims: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = weights.len();
+    let key = |i: usize| -> Vec<i64> {
+        (0..dims)
+            .map(|d| (scaled[i * dims + d] / AGGREGATE_BIN).floor() as i64)
+            .collect()
+    };
+    let keys: Vec<Vec<i64>> = (0..n).map(key).collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| keys[a].cmp(&keys[b]).then(a.cmp(&b)));
+    let (mut points, mut out_w) = (Vec::new(), Vec::new());
+    let mut k = 0;
+    while k < order.len() {
+        let mut j = k;
+        let (mut w, mut sum) = (0.0, vec![0.0; dims]);
+        while j < order.len() && keys[order[j]] == keys[order[k]] {
+            let i = order[j];
+            w += weights[i];
+            for (d, s) in sum.iter_mut().enumerate() {
+                *s += weights[i] * scaled[i * dims + d];
+            }
+            j += 1;
+        }
+        if w > 0.0 {
+            points.extend(sum.iter().map(|s| s / w));
+            out_w.push(w);
+        }
+        k = j;
+    }
+    (points, out_w)
+}
+
 /// Run weighted mean shift over points given as columns (`columns[d][i]`).
 pub fn mean_shift(
     columns: &[&[f64]],
@@ -240,12 +282,18 @@ pub fn mean_shift(
             scaled[i * dims + d] = col[i] / bw[d];
         }
     }
-    let point = |i: usize| scaled[i * dims..(i + 1) * dims].to_vec();
+    let (work, work_weights) = if n > AGGREGATE_ABOVE {
+        aggregate(&scaled, weights, dims)
+    } else {
+        (scaled.clone(), weights.to_vec())
+    };
+    let m = work_weights.len();
+    let point = |i: usize| work[i * dims..(i + 1) * dims].to_vec();
     let unit = vec![1.0; dims];
     let seeds: Vec<Vec<f64>> = match &params.seeding {
-        Seeding::AllPoints => (0..n).map(point).collect(),
+        Seeding::AllPoints => (0..m).map(point).collect(),
         Seeding::Bins { min_bin_freq } => {
-            let pts: Vec<Vec<f64>> = (0..n).map(point).collect();
+            let pts: Vec<Vec<f64>> = (0..m).map(point).collect();
             bin_seeds(&pts, &unit, *min_bin_freq)
         }
         Seeding::Given(seeds) => seeds
@@ -253,7 +301,7 @@ pub fn mean_shift(
             .map(|s| s.iter().zip(bw).map(|(v, b)| v / b).collect())
             .collect(),
     };
-    let grid = ScaledGrid::new(&scaled, weights, dims);
+    let grid = ScaledGrid::new(&work, &work_weights, dims);
     let max_iter = params.max_iter;
     // scikit-learn stops when a shift is under 1e-3 bandwidths.
     let stop = 1e-3;
@@ -583,6 +631,39 @@ mod tests {
         let result = run(&points, &[1.0; 3], &params).unwrap();
         assert_eq!(result.labels, vec![Some(0), Some(0), None]);
         assert_eq!(result.support(&[1.0; 3]), vec![(2, 2.0)]);
+    }
+
+    #[test]
+    fn large_inputs_are_binned_and_find_the_same_modes() {
+        // 30,000 points (over AGGREGATE_ABOVE) in three blobs: three centres at the blobs.
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let noise = Normal::new(0.0, 0.2).unwrap();
+        let centers = [[2.0, 2.0], [6.0, 2.0], [4.0, 7.0]];
+        let points: Vec<Vec<f64>> = (0..30_000)
+            .map(|k| {
+                let c = centers[k % 3];
+                vec![c[0] + noise.sample(&mut rng), c[1] + noise.sample(&mut rng)]
+            })
+            .collect();
+        assert!(points.len() > AGGREGATE_ABOVE);
+        let result = run(
+            &points,
+            &vec![1.0; points.len()],
+            &MeanShiftParams::new(vec![1.0, 1.0]),
+        )
+        .unwrap();
+        assert_eq!(result.centers.len(), 3);
+        for c in centers {
+            assert!(
+                result
+                    .centers
+                    .iter()
+                    .any(|m| (m[0] - c[0]).hypot(m[1] - c[1]) < 0.05),
+                "{:?}",
+                result.centers
+            );
+        }
+        assert_eq!(result.labels.len(), 30_000);
     }
 
     #[test]

@@ -3,8 +3,11 @@
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 
+use std::collections::BTreeMap;
+
 use super::Reading;
-use super::record::{RawRecord, ReadingDefaults, Record, parse_json_line};
+use super::decode::{Decoded, LineDecoder, reason_kind};
+use super::record::{RawRecord, ReadingDefaults, Record};
 use crate::error::bad_input;
 
 /// Longest accepted input line; a longer one is rejected without being held in memory.
@@ -29,17 +32,22 @@ pub struct LoadedReadings {
     pub rejected: u64,
     /// The first `NAMED_REJECTIONS` rejections.
     pub first_rejections: Vec<Rejection>,
+    /// Rejections counted by kind of reason.
+    pub by_reason: BTreeMap<String, u64>,
 }
 
 impl LoadedReadings {
-    fn reject(&mut self, line: u64, reason: String) {
+    /// Count a rejected line.
+    pub fn reject(&mut self, line: u64, reason: String) {
         self.rejected += 1;
+        *self.by_reason.entry(reason_kind(&reason)).or_insert(0) += 1;
         if self.first_rejections.len() < NAMED_REJECTIONS {
             self.first_rejections.push(Rejection { line, reason });
         }
     }
 
-    fn accept(&mut self, record: Record, end_passes: &mut u32) {
+    /// Take a valid record (`end_passes` numbers the passes that `end_pass` events open).
+    pub fn accept(&mut self, record: Record, end_passes: &mut u32) {
         match record {
             Record::Reading(mut r) => {
                 if r.pass.is_none() && *end_passes > 0 {
@@ -93,10 +101,10 @@ pub fn read_bounded_line<R: BufRead>(
     }
 }
 
-/// Parse NDJSON from a reader.
-pub fn parse_ndjson<R: Read>(
+/// Parse line-oriented input (NDJSON and bGeigie sentences, detected per line).
+pub fn parse_lines<R: Read>(
     input: R,
-    defaults: ReadingDefaults,
+    decoder: &mut LineDecoder,
 ) -> std::io::Result<LoadedReadings> {
     let mut reader = BufReader::new(input);
     let mut out = LoadedReadings::default();
@@ -113,22 +121,27 @@ pub fn parse_ndjson<R: Read>(
             );
             continue;
         }
-        let Ok(text) = std::str::from_utf8(&buf) else {
-            out.lines += 1;
-            out.reject(line_no, "not UTF-8".into());
-            continue;
-        };
-        let text = text.trim();
-        if text.is_empty() || text.starts_with('#') {
-            continue;
-        }
-        out.lines += 1;
-        match parse_json_line(text, defaults, out.readings.len() as u64) {
-            Ok(record) => out.accept(record, &mut end_passes),
-            Err(reason) => out.reject(line_no, reason),
+        match decoder.decode(&buf) {
+            Decoded::Skip => {}
+            Decoded::Record(record) => {
+                out.lines += 1;
+                out.accept(record, &mut end_passes);
+            }
+            Decoded::Rejected(reason) => {
+                out.lines += 1;
+                out.reject(line_no, reason);
+            }
         }
     }
     Ok(out)
+}
+
+/// Parse NDJSON (or bGeigie) lines with the mission's defaults and no geographic origin.
+pub fn parse_ndjson<R: Read>(
+    input: R,
+    defaults: ReadingDefaults,
+) -> std::io::Result<LoadedReadings> {
+    parse_lines(input, &mut LineDecoder::new(defaults, None))
 }
 
 /// Parse CSV (a header row with the NDJSON field names) from a reader.
@@ -178,9 +191,14 @@ pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedR
     Ok(out)
 }
 
-/// Load a readings file; its format follows from the extension (`.csv`, otherwise NDJSON).
-/// A file that cannot be read, or has no valid reading, is an error naming it.
-pub fn load(path: &Path, defaults: ReadingDefaults) -> anyhow::Result<LoadedReadings> {
+/// Load a readings file: `.csv` is CSV; anything else is lines of NDJSON or bGeigie
+/// sentences (positions about `geo_origin`, or the first fix). A file that cannot be read,
+/// or has no valid reading, is an error naming it.
+pub fn load(
+    path: &Path,
+    defaults: ReadingDefaults,
+    geo_origin: Option<[f64; 2]>,
+) -> anyhow::Result<LoadedReadings> {
     let name = path.display();
     let file = std::fs::File::open(path)
         .map_err(|e| bad_input(format!("{name}: cannot open readings: {e}")))?;
@@ -190,7 +208,8 @@ pub fn load(path: &Path, defaults: ReadingDefaults) -> anyhow::Result<LoadedRead
     let loaded = if is_csv {
         parse_csv(file, defaults).map_err(|e| bad_input(format!("{name}: {e}")))?
     } else {
-        parse_ndjson(file, defaults).map_err(|e| bad_input(format!("{name}: cannot read: {e}")))?
+        parse_lines(file, &mut LineDecoder::new(defaults, geo_origin))
+            .map_err(|e| bad_input(format!("{name}: cannot read: {e}")))?
     };
     if loaded.readings.is_empty() {
         let first = loaded

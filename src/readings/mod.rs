@@ -1,4 +1,6 @@
 //! Readings: the `Reading` type, its validation, and the file formats (NDJSON, CSV).
+pub mod bgeigie;
+pub mod decode;
 pub mod file;
 pub mod record;
 

@@ -1,0 +1,291 @@
+//! `radloc stream` (live input into the engine, headless) and `radloc feed` (a readings file
+//! played into a stream at its recorded pace: the robot simulator for rehearsals and tests).
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpStream, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
+use std::time::{Duration, Instant};
+
+use super::inputs::{Input, Listen, parse_listen, start};
+use super::live::Live;
+use super::replay::LogTarget;
+use crate::engine::{EngineConfig, Localizer};
+use crate::error::bad_input;
+use crate::log::recorder::Recorder;
+use crate::log::writer::{LogMeta, Logger, default_path};
+use crate::mission::Mission;
+use crate::readings::decode::LineDecoder;
+use crate::report::{InputCounts, Report, RunFacts};
+use crate::score::score;
+
+#[derive(Debug, Clone)]
+pub struct StreamOptions {
+    pub mission: PathBuf,
+    pub listen: String,
+    pub report: Option<PathBuf>,
+    pub seed: Option<u64>,
+    pub sets: Vec<(String, String)>,
+    pub log: LogTarget,
+    pub log_points: usize,
+    /// End after this long without input (TCP/UDP); stdin ends at end of input.
+    pub until_idle: Option<f64>,
+    pub estimate_every: usize,
+}
+
+pub struct StreamRun {
+    pub report: Report,
+    pub log_path: Option<String>,
+    pub interrupted: bool,
+    /// Readings per second of wall time from the first to the last reading.
+    pub sustained_rate: f64,
+}
+
+/// The engine for a live survey: the mission's area (required: a stream's extent is not
+/// known in advance) and parameters derived from its `[simulate]` spacing if it has one.
+fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
+    let (area_min, area_max) = mission.area.clone().ok_or_else(|| {
+        bad_input(format!(
+            "{}: a live stream needs an [area] (its extent is not known in advance)",
+            mission.path.display()
+        ))
+    })?;
+    let shape = mission.survey_shape(&[], 1);
+    let params = mission
+        .params(shape)
+        .map_err(|e| bad_input(format!("{}: {e}", mission.path.display())))?;
+    Ok(Localizer::new(EngineConfig {
+        geometry: mission.geometry,
+        area_min,
+        area_max,
+        detector: mission.detector(),
+        params,
+        seed,
+    }))
+}
+
+/// Run a live stream headless until its input ends, it idles, or a signal arrives.
+pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
+    let listen = parse_listen(&opts.listen)?;
+    let text = std::fs::read_to_string(&opts.mission).map_err(|e| {
+        bad_input(format!(
+            "{}: cannot read mission: {e}",
+            opts.mission.display()
+        ))
+    })?;
+    let mission = Mission::from_text(&opts.mission, &text, &opts.sets)?;
+    let seed = opts.seed.unwrap_or(mission.seed);
+    let engine = live_engine(&mission, seed)?;
+    let recorder = match &opts.log {
+        LogTarget::Off => None,
+        target => {
+            let path = if let LogTarget::File(p) = target {
+                p.clone()
+            } else {
+                default_path(&mission.name)
+            };
+            let meta = LogMeta {
+                mission_name: &mission.name,
+                seed,
+                params: engine.params(),
+                mission_text: Some(&text),
+            };
+            Some(Recorder::new(
+                Logger::create(&path, &meta)?,
+                opts.log_points.max(1),
+            ))
+        }
+    };
+    let log_path = recorder.as_ref().map(Recorder::path_display);
+    let decoder = LineDecoder::new(mission.reading_defaults(), mission.geo_origin);
+    let mut live = Live::new(engine, decoder, recorder, opts.estimate_every);
+    let stop = super::signals::stop_flag()?;
+    let inputs = start(&listen)?;
+    eprintln!("radloc: listening on {}", inputs.bound);
+    let started = Instant::now();
+    let mut last_input = Instant::now();
+    let (mut first_reading, mut last_reading) = (None, None);
+    let mut interrupted = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        // Drain what is waiting; only when nothing is, do deferred work and then wait.
+        let next = match inputs.rx.try_recv() {
+            Ok(input) => Ok(input),
+            Err(TryRecvError::Empty) => {
+                live.idle();
+                inputs.rx.recv_timeout(Duration::from_millis(50))
+            }
+            Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
+        };
+        match next {
+            Ok(input) => {
+                last_input = Instant::now();
+                match input {
+                    Input::Line {
+                        source,
+                        line,
+                        bytes,
+                    } => {
+                        let before = live.readings;
+                        live.line(&source, line, &bytes);
+                        if live.readings > before {
+                            first_reading.get_or_insert_with(Instant::now);
+                            last_reading = Some(Instant::now());
+                        }
+                    }
+                    Input::TooLong { source, line, len } => live.too_long(&source, line, len),
+                    Input::Closed { .. } if inputs.ends_on_close => break,
+                    Input::Closed { .. } => {}
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+            // Idle means nothing was waiting for the whole timeout, not a long estimate.
+            Err(RecvTimeoutError::Timeout) => {
+                if opts
+                    .until_idle
+                    .is_some_and(|s| last_input.elapsed().as_secs_f64() >= s)
+                {
+                    break;
+                }
+            }
+        }
+    }
+    live.finish();
+    if let Some(e) = live.finish_log() {
+        eprintln!("radloc: warning: the log is incomplete: {e}");
+    }
+    let sustained_rate = match (first_reading, last_reading) {
+        (Some(a), Some(b)) if b > a => {
+            live.readings.saturating_sub(1) as f64 / (b - a).as_secs_f64()
+        }
+        _ => 0.0,
+    };
+    let outcome = live.engine.outcome();
+    let truth = mission.truth(seed);
+    let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
+    let input = InputCounts {
+        lines: live.tally.lines,
+        readings: live.readings,
+        rejected: live.tally.rejected,
+        rejected_by_reason: live.tally.by_reason.clone(),
+        dropped: inputs.dropped.load(Ordering::Relaxed),
+    };
+    crate::app::replay::warn_rejections(&live.tally, &opts.listen);
+    let report = Report::new(RunFacts {
+        mission: &mission.name,
+        seed,
+        params: live.engine.params(),
+        outcome: &outcome,
+        passes: outcome.stats.time_steps,
+        runtime_s: started.elapsed().as_secs_f64(),
+        input,
+        score: truth
+            .as_ref()
+            .map(|t| score(&found, t, mission.match_radius_m)),
+        truth,
+    });
+    if let Some(path) = &opts.report {
+        crate::app::replay::write_json(path, &report)?;
+    }
+    Ok(StreamRun {
+        report,
+        log_path,
+        interrupted,
+        sustained_rate,
+    })
+}
+
+/// The time a line carries (NDJSON `t`, bGeigie timestamp), for pacing.
+fn line_time(line: &str) -> Option<f64> {
+    let line = line.trim();
+    if line.starts_with('{') {
+        serde_json::from_str::<serde_json::Value>(line)
+            .ok()?
+            .get("t")?
+            .as_f64()
+    } else if line.starts_with('$') {
+        crate::readings::bgeigie::parse_time(line.split(',').nth(2)?)
+    } else {
+        None
+    }
+}
+
+/// `radloc feed FILE --to ...`: send every line, paced by the recorded times divided by
+/// `speed` (0: as fast as the receiver takes them). Returns the lines sent.
+pub fn feed(file: &Path, to: &str, speed: f64) -> anyhow::Result<u64> {
+    if !(speed.is_finite() && speed >= 0.0) {
+        return Err(bad_input(format!(
+            "--speed must be a non-negative number (got {speed})"
+        )));
+    }
+    let reader = BufReader::new(
+        std::fs::File::open(file)
+            .map_err(|e| bad_input(format!("{}: cannot open: {e}", file.display())))?,
+    );
+    enum Sink {
+        Tcp(std::io::BufWriter<TcpStream>),
+        Udp(UdpSocket, String),
+    }
+    let mut sink = match parse_listen(to)? {
+        Listen::Tcp(addr) => {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            let stream = loop {
+                match TcpStream::connect(&addr) {
+                    Ok(s) => break s,
+                    Err(e) if Instant::now() > deadline => {
+                        return Err(bad_input(format!("--to tcp://{addr}: {e}")));
+                    }
+                    Err(_) => std::thread::sleep(Duration::from_millis(100)),
+                }
+            };
+            Sink::Tcp(std::io::BufWriter::new(stream))
+        }
+        Listen::Udp(addr) => Sink::Udp(
+            UdpSocket::bind("0.0.0.0:0").map_err(|e| bad_input(format!("udp socket: {e}")))?,
+            addr,
+        ),
+        Listen::Stdin => return Err(bad_input("--to takes tcp://HOST:PORT or udp://HOST:PORT")),
+    };
+    let (mut sent, mut previous) = (0u64, None::<f64>);
+    let started = Instant::now();
+    let mut schedule = 0.0f64;
+    for line in reader.split(b'\n') {
+        let line = line.map_err(|e| bad_input(format!("{}: cannot read: {e}", file.display())))?;
+        if speed > 0.0
+            && let Some(t) = std::str::from_utf8(&line).ok().and_then(line_time)
+        {
+            if let Some(p) = previous {
+                schedule += ((t - p) / speed).clamp(0.0, 10.0);
+                let due = Duration::from_secs_f64(schedule);
+                if let Some(wait) = due.checked_sub(started.elapsed()) {
+                    if let Sink::Tcp(w) = &mut sink {
+                        w.flush()
+                            .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+                    }
+                    std::thread::sleep(wait);
+                }
+            }
+            previous = Some(t);
+        }
+        match &mut sink {
+            Sink::Tcp(w) => w
+                .write_all(&line)
+                .and_then(|_| w.write_all(b"\n"))
+                .map_err(|e| bad_input(format!("--to {to}: {e}")))?,
+            Sink::Udp(s, addr) => {
+                s.send_to(&line, addr.as_str())
+                    .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+            }
+        }
+        sent += 1;
+    }
+    if let Sink::Tcp(w) = &mut sink {
+        w.flush()
+            .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+    }
+    Ok(sent)
+}

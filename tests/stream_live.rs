@@ -1,0 +1,230 @@
+//! `radloc stream` end to end: TCP with two connections (one dropped and reopened mid-way)
+//! and malformed lines mixed in, stdin with bGeigie sentences, and `radloc feed` over UDP.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use common::{mission, radloc, read_json, stderr, stdout};
+
+/// Start a headless stream; returns the child and the address it bound.
+fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Child, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args([
+            "stream",
+            mission("live-two-sources.toml").to_str().unwrap(),
+            "--listen",
+            listen,
+            "--no-tui",
+            "--no-log",
+        ])
+        .args(["--until-idle", "1.5", "--report", report.to_str().unwrap()])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut first = String::new();
+    err.read_line(&mut first).unwrap();
+    let addr = first
+        .trim()
+        .rsplit(' ')
+        .next()
+        .unwrap_or_default()
+        .to_string();
+    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    (child, addr)
+}
+
+fn simulated_lines() -> Vec<String> {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("live.ndjson");
+    let out = radloc(&[
+        "simulate",
+        mission("live-two-sources.toml").to_str().unwrap(),
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    std::fs::read_to_string(&file)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect()
+}
+
+#[test]
+fn tcp_stream_with_a_dropped_connection_and_bad_lines_counts_exactly() {
+    let lines = simulated_lines();
+    assert_eq!(lines.len(), 1000);
+    let bad = [
+        r#"{"x": 1, "y": 2, "counts": -4}"#,
+        "garbage",
+        r#"{"x": NaN}"#,
+        r#"{"x": 1, "counts": 3}"#,
+        "$BNRDD,1,2*00",
+    ];
+    let mut input: Vec<String> = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        input.push(l.clone());
+        if i % 20 == 10 {
+            input.push(bad[(i / 20) % bad.len()].to_string());
+        }
+    }
+    assert_eq!(input.len(), 1050);
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start_stream("tcp://127.0.0.1:0", &report, &[]);
+    let addr = addr.trim_start_matches("tcp://").to_string();
+    let (first, second) = input.split_at(input.len() / 2);
+    {
+        let mut a = TcpStream::connect(&addr).unwrap();
+        for l in first {
+            writeln!(a, "{l}").unwrap();
+        }
+        // Dropped mid-way: the robot's link goes down...
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    {
+        // ...and it reconnects.
+        let mut b = TcpStream::connect(&addr).unwrap();
+        for l in second {
+            writeln!(b, "{l}").unwrap();
+        }
+    }
+    let status = child.wait().unwrap();
+    assert!(status.success());
+    let r = read_json(&report);
+    assert_eq!(r["input"]["readings"], 1000, "{}", r["input"]);
+    assert_eq!(r["input"]["rejected"], 50, "{}", r["input"]);
+    assert_eq!(
+        r["input"]["rejected_by_reason"]
+            .as_object()
+            .map(|o| o.values().filter_map(|v| v.as_u64()).sum::<u64>()),
+        Some(50)
+    );
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0), "{}", r["sources"]);
+    assert!(r["score"]["position_rmse_m"].as_f64().unwrap() < 0.2);
+}
+
+#[test]
+fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
+    let log = std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/safecast/fixtures/bgeigie_nyc.log"),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let mission_file = dir.path().join("nyc.toml");
+    std::fs::write(&mission_file, "[area]\nmin = [-500.0, -500.0]\nmax = [500.0, 500.0]\n[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 2000\n").unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args([
+            "stream",
+            mission_file.to_str().unwrap(),
+            "--listen",
+            "-",
+            "--no-tui",
+            "--no-log",
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(&log).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = read_json(&report);
+    assert_eq!(r["input"]["readings"], 21);
+    assert_eq!(r["input"]["rejected"], 8);
+    assert!(
+        r["input"]["rejected_by_reason"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .any(|k| k.contains("GPS")),
+        "{}",
+        r["input"]
+    );
+}
+
+#[test]
+fn feed_plays_a_file_into_a_udp_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("live.ndjson");
+    std::fs::write(&file, simulated_lines()[..300].join("\n")).unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start_stream(
+        "udp://127.0.0.1:0",
+        &report,
+        &["--set", "filter.particles=500"],
+    );
+    let out = radloc(&[
+        "feed",
+        file.to_str().unwrap(),
+        "--to",
+        &addr,
+        "--speed",
+        "1000",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("sent 300 lines"));
+    assert!(child.wait().unwrap().success());
+    let r = read_json(&report);
+    let got = r["input"]["readings"].as_u64().unwrap();
+    let dropped = r["input"]["dropped"].as_u64().unwrap_or(0);
+    // Loopback UDP at this pace loses nothing, and anything lost would be counted.
+    assert_eq!(got + dropped, 300, "{}", r["input"]);
+}
+
+#[test]
+fn a_bad_listen_address_is_exit_2() {
+    let out = radloc(&[
+        "stream",
+        mission("live-two-sources.toml").to_str().unwrap(),
+        "--listen",
+        "http://x",
+        "--no-tui",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--listen"));
+}
+
+#[test]
+fn replay_takes_a_bgeigie_log_and_a_mission_without_an_area() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("drive.toml");
+    std::fs::write(
+        &m,
+        "[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 1000\n",
+    )
+    .unwrap();
+    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/safecast/logs/8_safecast-20120701-094111.log");
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        m.to_str().unwrap(),
+        "--readings",
+        log.to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = read_json(&report);
+    assert_eq!(r["input"]["readings"], 1046);
+    assert!(r["readings"].as_u64().unwrap() > 0);
+}
