@@ -25,6 +25,31 @@ use crate::model::physics::sources_rate;
 use crate::model::{Detector, Geometry, Source};
 use crate::readings::Reading;
 
+/// Particles clustered at most (see `Localizer::clusters`).
+pub const MAX_CLUSTERED: usize = 20_000;
+
+/// `k` particles drawn systematically by weight (offset 1/2: no randomness, so the engine's
+/// random stream is the same with or without it), each with weight total/k.
+fn systematic_sample(store: &ParticleStore, k: usize) -> ParticleStore {
+    let total = store.total_weight();
+    let mut out = ParticleStore::new(store.dims());
+    if total <= 0.0 || k == 0 {
+        return out;
+    }
+    let step = total / k as f64;
+    let (mut next, mut acc) = (step / 2.0, 0.0);
+    let mut p = vec![0.0; store.dims()];
+    for (i, &w) in store.weights().iter().enumerate() {
+        acc += w;
+        while acc > next && out.len() < k {
+            store.params_into(i, &mut p);
+            out.push(&p, step, store.ids()[i]);
+            next += step;
+        }
+    }
+    out
+}
+
 /// What the engine is set up with, once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EngineConfig {
@@ -289,17 +314,30 @@ impl Localizer {
         let geometry = self.config.geometry;
         let mut bandwidth = vec![self.params.bandwidth_m; geometry.position_dims()];
         bandwidth.push(self.params.bandwidth_uci);
-        let columns: Vec<&[f64]> = (0..store.dims()).map(|d| store.column(d)).collect();
         let ms = MeanShiftParams {
             bandwidth,
             seeding: Seeding::Bins { min_bin_freq: 1 },
             max_iter: 300,
             cluster_all: false,
         };
-        let Ok(result) = mean_shift(&columns, store.weights(), &ms) else {
+        // Above MAX_CLUSTERED particles, cluster a systematic sample by weight: the particles
+        // are already a sample of the posterior, and mean shift's cost grows with the points
+        // per kernel (measured: at 1e5 particles, estimates held a live stream to ~600
+        // readings/s). Supports are scaled back to particle counts.
+        let (sample, scale) = if store.len() > MAX_CLUSTERED {
+            (
+                Some(systematic_sample(store, MAX_CLUSTERED)),
+                store.len() as f64 / MAX_CLUSTERED as f64,
+            )
+        } else {
+            (None, 1.0)
+        };
+        let source = sample.as_ref().unwrap_or(store);
+        let columns: Vec<&[f64]> = (0..source.dims()).map(|d| source.column(d)).collect();
+        let Ok(result) = mean_shift(&columns, source.weights(), &ms) else {
             return Vec::new();
         };
-        let support = result.support(store.weights());
+        let support = result.support(source.weights());
         let strength = geometry.strength_index();
         result
             .centers
@@ -310,7 +348,7 @@ impl Localizer {
                     position: c[..strength].to_vec(),
                     strength_uci: c[strength],
                 },
-                support: n,
+                support: (n as f64 * scale).round() as usize,
                 weight: w,
             })
             .collect()

@@ -218,7 +218,7 @@ pub fn bin_seeds(points: &[Vec<f64>], bin_size: &[f64], min_bin_freq: usize) -> 
 /// clouds put tens of thousands of particles inside one kernel, so each iteration summed
 /// them all (measured: 1e5 particles, 90 % of a live stream's time). The centroid keeps the
 /// first moment exact; the kernel boundary is resolved to a quarter bandwidth.
-pub const AGGREGATE_ABOVE: usize = 20_000;
+pub const AGGREGATE_ABOVE: usize = 4_096;
 const AGGREGATE_BIN: f64 = 0.25;
 
 /// Merge scaled points (row-major) into bins of `AGGREGATE_BIN`: centroids and weights, in
