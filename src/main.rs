@@ -94,9 +94,18 @@ enum Command {
         /// tcp://HOST:PORT, udp://HOST:PORT, or - for stdin.
         #[arg(long)]
         listen: String,
-        /// Run headless (the console's live mode is not built yet: streams always run headless).
+        /// Run headless even on a terminal (it always is when stdout is not a terminal).
         #[arg(long)]
         no_tui: bool,
+        /// Console: frames per second at most.
+        #[arg(long, default_value_t = 25.0)]
+        fps: f64,
+        /// Console: colour theme.
+        #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
+        theme: ThemeKind,
+        /// Console: particle marker, for fonts without braille.
+        #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
+        marker: MarkerKind,
         #[arg(long)]
         report: Option<PathBuf>,
         #[arg(long)]
@@ -218,7 +227,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Stream {
             mission,
             listen,
-            no_tui: _,
+            no_tui,
+            fps,
+            theme,
+            marker,
             report,
             seed,
             sets,
@@ -244,6 +256,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 until_idle,
                 estimate_every,
             };
+            // Stdin carries the readings, so the console needs it as a terminal too: a piped
+            // stream runs headless.
+            if !no_tui && radloc::tui::available() && opts.listen != "-" {
+                let (report, log_path) =
+                    console_stream(&opts, &radloc::tui::TuiOptions { fps, theme, marker })?;
+                print!("{}", report.summary());
+                if let Some(path) = &opts.report {
+                    println!("report: {}", path.display());
+                }
+                if let Some(path) = log_path {
+                    println!("log: {path}");
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
             let run = radloc::app::stream::run_stream(&opts)?;
             print!("{}", run.report.summary());
             println!("sustained {:.0} readings/s", run.sustained_rate);
@@ -344,6 +370,54 @@ fn console_replay(
         .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
     shown?;
     let report = report_for(&prep, &engine, started.elapsed().as_secs_f64());
+    if let Some(path) = &opts.report {
+        write_json(path, &report)?;
+    }
+    Ok((report, log_path))
+}
+
+/// `radloc stream` in the console: the same screen as a replay, status LIVE.
+fn console_stream(
+    opts: &radloc::app::stream::StreamOptions,
+    console: &radloc::tui::TuiOptions,
+) -> anyhow::Result<(Report, Option<String>)> {
+    use radloc::app::session::{LiveSetup, Session};
+    use radloc::app::view::Event;
+    let setup = radloc::app::stream::prepare_stream(opts)?;
+    let mut events = vec![Event {
+        t: 0.0,
+        text: format!("listening on {}", setup.inputs.bound),
+    }];
+    if let Some(p) = &setup.log_path {
+        events.push(Event {
+            t: 0.0,
+            text: format!("logging to {p}"),
+        });
+    }
+    let started = std::time::Instant::now();
+    let (mission, seed, log_path) = (setup.mission.clone(), setup.seed, setup.log_path.clone());
+    let session = Session::start_live(LiveSetup {
+        live: setup.live,
+        inputs: setup.inputs,
+        until_idle: opts.until_idle,
+        mission: mission.name.clone(),
+        truth: mission.truth(seed),
+        events,
+        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+    });
+    let shown = radloc::tui::run(&session, console);
+    let finished = session
+        .finish_all()
+        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    shown?;
+    let input = finished.input.unwrap_or_default();
+    let report = radloc::app::stream::stream_report(
+        &mission,
+        seed,
+        &finished.engine,
+        input,
+        started.elapsed().as_secs_f64(),
+    );
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }

@@ -13,10 +13,15 @@ struct Tmux {
 impl Tmux {
     /// Start `radloc replay` on a copy of the Fig. 5 mission in a 110x32 tmux pane.
     fn start(name: &str, extra: &str) -> Tmux {
+        Tmux::start_with(name, "replay", "missions/fig5-three-sources.toml", extra)
+    }
+
+    /// Start `radloc SUBCOMMAND <copy of MISSION> EXTRA` in a 110x32 tmux pane.
+    fn start_with(name: &str, subcommand: &str, mission_file: &str, extra: &str) -> Tmux {
         let dir = tempfile::tempdir().unwrap();
         let mission = dir.path().join("console-e2e.toml");
         std::fs::copy(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/fig5-three-sources.toml"),
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(mission_file),
             &mission,
         )
         .unwrap();
@@ -24,7 +29,7 @@ impl Tmux {
         let status = dir.path().join("status");
         let stty = dir.path().join("stty");
         let script = format!(
-            "{} replay {} {extra}; echo $? > {}; stty -a > {}; sleep 60",
+            "{} {subcommand} {} {extra}; echo $? > {}; stty -a > {}; sleep 60",
             env!("CARGO_BIN_EXE_radloc"),
             mission.display(),
             status.display(),
@@ -155,5 +160,36 @@ fn sigterm_ends_the_console_and_restores_the_terminal() {
         .args(["-TERM", &pid.to_string()])
         .status()
         .unwrap();
+    assert_restored(&t);
+}
+
+#[test]
+fn a_live_stream_shows_in_the_console_as_live() {
+    use std::io::Write;
+    let port = 40000 + (std::process::id() % 20000) as u16;
+    let t = Tmux::start_with(
+        "live",
+        "stream",
+        "missions/live-two-sources.toml",
+        &format!("--listen tcp://127.0.0.1:{port} --no-log"),
+    );
+    let screen = t.wait_screen("LIVE waiting for data");
+    assert!(screen.contains("LIVE waiting for data"), "{screen}");
+    let mut conn = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    for k in 0..100 {
+        let (x, y) = (1.0 + 2.0 * (k % 10) as f64, 1.0 + 2.0 * (k / 10) as f64);
+        writeln!(
+            conn,
+            r#"{{"t": {k}, "x": {x}, "y": {y}, "counts": {}, "pass": 0}}"#,
+            5 + (k % 7)
+        )
+        .unwrap();
+    }
+    writeln!(conn, "garbage").unwrap();
+    drop(conn);
+    let screen = t.wait_screen("rd 100 rej 1");
+    assert!(screen.contains("rd 100 rej 1"), "{screen}");
+    assert!(screen.contains("LIVE"), "{screen}");
+    t.keys(&["q"]);
     assert_restored(&t);
 }

@@ -70,58 +70,10 @@ impl Drive {
 
     /// Apply a command that changes the engine, and record it. Returns the event lines.
     pub fn apply(&mut self, cmd: &Command) -> Vec<String> {
-        let at = self.ticks;
-        let mut lines = Vec::new();
-        match cmd {
-            Command::SetParams(p) => {
-                let old = self.engine.params().clone();
-                match self.engine.set_params(p.clone()) {
-                    Ok(()) => {
-                        lines = param_changes(&old, self.engine.params());
-                        if let Some(rec) = self.recorder.as_mut() {
-                            rec.on_command(
-                                "set_params",
-                                at,
-                                &lines.join("; "),
-                                Some(self.engine.params()),
-                            );
-                            rec.on_params(&old, self.engine.params(), at);
-                        }
-                    }
-                    Err(why) => lines.push(format!("refused: {why}")),
-                }
-            }
-            Command::Relabel => {
-                self.engine.estimate();
-                lines.push(self.estimate_summary("relabel"));
-                if let Some(rec) = self.recorder.as_mut() {
-                    rec.on_command("relabel", at, "", None);
-                    rec.on_estimate(&self.engine);
-                }
-            }
-            Command::Refilter => {
-                let started = std::time::Instant::now();
-                self.engine.refilter_history();
-                self.engine.estimate();
-                lines.push(format!(
-                    "refilter: {} readings in {:.0} ms",
-                    self.engine.stats().readings,
-                    started.elapsed().as_secs_f64() * 1e3
-                ));
-                lines.push(self.estimate_summary("relabel"));
-                if let Some(rec) = self.recorder.as_mut() {
-                    rec.on_command("refilter", at, "", None);
-                    rec.on_estimate(&self.engine);
-                }
-            }
-            Command::EndTimeStep => {
-                self.replay.end_step_now();
-                lines.push("time step ended by operator".into());
-                if let Some(rec) = self.recorder.as_mut() {
-                    rec.on_command("end_time_step", at, "", None);
-                }
-            }
-            Command::SetPaused(_) | Command::SetSpeed(_) | Command::Quit => {}
+        let (lines, end_step) =
+            apply_engine_command(&mut self.engine, self.recorder.as_mut(), self.ticks, cmd);
+        if end_step {
+            self.replay.end_step_now();
         }
         for l in &lines {
             self.log_line(2, l);
@@ -130,14 +82,7 @@ impl Drive {
     }
 
     pub fn estimate_summary(&self, what: &str) -> String {
-        let s = self.engine.stats();
-        format!(
-            "{what}: {} candidates, {} resolved; checksum {:.1} / bg_thresh {:.1}",
-            self.engine.candidates().len(),
-            self.engine.resolved().len(),
-            s.checksum,
-            s.bg_thresh
-        )
+        estimate_summary(&self.engine, what)
     }
 
     /// Run to the end, applying `schedule` (commands at their recorded ticks), stopping
@@ -162,4 +107,76 @@ impl Drive {
     pub fn finish_log(&mut self) -> Option<String> {
         self.recorder.take().and_then(|r| r.finish().err())
     }
+}
+
+/// `relabel: 5 candidates, 3 resolved; checksum ...`.
+pub fn estimate_summary(engine: &Localizer, what: &str) -> String {
+    let s = engine.stats();
+    format!(
+        "{what}: {} candidates, {} resolved; checksum {:.1} / bg_thresh {:.1}",
+        engine.candidates().len(),
+        engine.resolved().len(),
+        s.checksum,
+        s.bg_thresh
+    )
+}
+
+/// Apply an operator command that changes the engine (parameters, relabel, re-filter, end
+/// of time step) and record it at engine step `at`. Returns the event lines, and whether the
+/// caller must end the current time step (replays and live feeds do that differently).
+pub fn apply_engine_command(
+    engine: &mut Localizer,
+    mut recorder: Option<&mut Recorder>,
+    at: u64,
+    cmd: &Command,
+) -> (Vec<String>, bool) {
+    let mut lines = Vec::new();
+    let mut end_step = false;
+    match cmd {
+        Command::SetParams(p) => {
+            let old = engine.params().clone();
+            match engine.set_params(p.clone()) {
+                Ok(()) => {
+                    lines = param_changes(&old, engine.params());
+                    if let Some(rec) = recorder.as_deref_mut() {
+                        rec.on_command("set_params", at, &lines.join("; "), Some(engine.params()));
+                        rec.on_params(&old, engine.params(), at);
+                    }
+                }
+                Err(why) => lines.push(format!("refused: {why}")),
+            }
+        }
+        Command::Relabel => {
+            engine.estimate();
+            lines.push(estimate_summary(engine, "relabel"));
+            if let Some(rec) = recorder.as_deref_mut() {
+                rec.on_command("relabel", at, "", None);
+                rec.on_estimate(engine);
+            }
+        }
+        Command::Refilter => {
+            let started = std::time::Instant::now();
+            engine.refilter_history();
+            engine.estimate();
+            lines.push(format!(
+                "refilter: {} readings in {:.0} ms",
+                engine.stats().readings,
+                started.elapsed().as_secs_f64() * 1e3
+            ));
+            lines.push(estimate_summary(engine, "relabel"));
+            if let Some(rec) = recorder.as_deref_mut() {
+                rec.on_command("refilter", at, "", None);
+                rec.on_estimate(engine);
+            }
+        }
+        Command::EndTimeStep => {
+            end_step = true;
+            lines.push("time step ended by operator".into());
+            if let Some(rec) = recorder {
+                rec.on_command("end_time_step", at, "", None);
+            }
+        }
+        Command::SetPaused(_) | Command::SetSpeed(_) | Command::Quit => {}
+    }
+    (lines, end_step)
 }

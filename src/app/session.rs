@@ -2,16 +2,19 @@
 //!
 //! The UI never blocks the engine: it sends `Command`s over a channel and reads the latest
 //! `EngineView` from a shared slot whenever it draws. The engine publishes at most every
-//! `publish_every`, and at once after a command.
+//! `publish_every`, and at once after a command. Readings come from a recorded survey
+//! (replayed at a speed) or a live stream; both go through the same commands and log.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError, channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::drive::Drive;
+use super::drive::{Drive, apply_engine_command, estimate_summary};
+use super::inputs::{Input, Inputs};
+use super::live::Live;
 use super::view::{EngineView, Event, Feed, MAX_PATH, ViewContext};
 use crate::engine::replay::Progress;
 use crate::engine::{Localizer, Params};
@@ -46,7 +49,14 @@ struct Slot {
 pub struct Session {
     commands: Sender<Command>,
     slot: Arc<Slot>,
-    handle: Option<JoinHandle<Localizer>>,
+    handle: Option<JoinHandle<Finished>>,
+}
+
+/// What the engine thread hands back.
+pub struct Finished {
+    pub engine: Localizer,
+    /// A live session's input tally (lines, rejections by reason, dropped datagrams).
+    pub input: Option<crate::report::InputCounts>,
 }
 
 /// How a replay session starts.
@@ -63,9 +73,40 @@ pub struct ReplaySetup {
     pub recorder: Option<Recorder>,
 }
 
+/// How a live session starts.
+pub struct LiveSetup {
+    pub live: Live,
+    pub inputs: Inputs,
+    pub until_idle: Option<f64>,
+    pub mission: String,
+    pub truth: Option<Vec<Source>>,
+    pub events: Vec<Event>,
+    pub publish_every: Duration,
+}
+
+/// A live stream and when it last delivered.
+struct LiveFeed {
+    live: Live,
+    inputs: Inputs,
+    until_idle: Option<f64>,
+    last_input: Instant,
+    ended: bool,
+}
+
+/// Where readings come from.
+enum Feeder {
+    Replay(Box<Drive>),
+    Live(Box<LiveFeed>),
+}
+
+/// "waiting for data" after this long without input.
+const WAITING_AFTER: Duration = Duration::from_secs(2);
+/// Inputs handled between two looks at the command channel.
+const INPUT_BATCH: usize = 256;
+
 /// The engine thread's state besides the engine.
 struct Runner {
-    drive: Drive,
+    feeder: Feeder,
     log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
@@ -85,8 +126,31 @@ struct Runner {
 const MAX_EVENTS: usize = 200;
 
 impl Runner {
+    fn engine(&self) -> &Localizer {
+        match &self.feeder {
+            Feeder::Replay(d) => &d.engine,
+            Feeder::Live(l) => &l.live.engine,
+        }
+    }
+
+    fn finished(&self) -> bool {
+        match &self.feeder {
+            Feeder::Replay(d) => d.replay.is_finished(),
+            Feeder::Live(l) => l.ended,
+        }
+    }
+
+    fn recorder(&mut self) -> Option<&mut Recorder> {
+        match &mut self.feeder {
+            Feeder::Replay(d) => d.recorder.as_mut(),
+            Feeder::Live(l) => l.live.recorder.as_mut(),
+        }
+    }
+
     fn log(&mut self, text: String) {
-        self.drive.log_line(2, &text);
+        if let Some(rec) = self.recorder() {
+            rec.log(2, &text);
+        }
         self.event(text);
     }
 
@@ -99,25 +163,41 @@ impl Runner {
         }
     }
 
+    fn push_path(&mut self, r: Reading) {
+        self.path.push_back(r);
+        while self.path.len() > MAX_PATH {
+            self.path.pop_front();
+        }
+    }
+
     fn view(&self) -> EngineView {
         let rate = if self.busy.as_secs_f64() > 0.0 {
             self.busy_readings as f64 / self.busy.as_secs_f64()
         } else {
             0.0
         };
+        let (feed, rejected) = match &self.feeder {
+            Feeder::Replay(_) => (Feed::Replay { speed: self.speed }, self.rejected),
+            Feeder::Live(l) => (
+                Feed::Live {
+                    waiting: !l.ended && l.last_input.elapsed() >= WAITING_AFTER,
+                },
+                l.live.tally.rejected,
+            ),
+        };
         let ctx = ViewContext {
             mission: &self.mission,
             truth: self.truth.as_deref(),
             path: &self.path,
-            feed: Feed::Replay { speed: self.speed },
+            feed,
             paused: self.paused,
-            finished: self.drive.replay.is_finished(),
-            rejected: self.rejected,
+            finished: self.finished(),
+            rejected,
             engine_rate: rate,
             events: &self.events,
             log_path: self.log_path.as_deref(),
         };
-        EngineView::capture(&self.drive.engine, &ctx)
+        EngineView::capture(self.engine(), &ctx)
     }
 
     fn publish(&mut self) {
@@ -131,10 +211,9 @@ impl Runner {
 
     /// Log sources resolved now that were not (within one bandwidth) before.
     fn describe_resolved(&mut self, before: &[Source]) {
-        let radius = self.drive.engine.params().bandwidth_m;
+        let radius = self.engine().params().bandwidth_m;
         let new: Vec<String> = self
-            .drive
-            .engine
+            .engine()
             .resolved_records()
             .iter()
             .filter(|c| {
@@ -158,26 +237,65 @@ impl Runner {
         }
     }
 
+    fn record(&mut self, name: &str, detail: &str) {
+        match &mut self.feeder {
+            Feeder::Replay(d) => d.record(name, detail),
+            Feeder::Live(l) => {
+                let at = l.live.readings;
+                if let Some(rec) = l.live.recorder.as_mut() {
+                    rec.on_command(name, at, detail, None);
+                }
+            }
+        }
+    }
+
     /// Apply a command; returns false on Quit.
     fn apply(&mut self, cmd: Command) -> bool {
         match cmd {
             Command::Quit => {
-                self.drive.record("quit", "");
+                self.record("quit", "");
                 return false;
             }
             Command::SetPaused(p) => {
                 self.paused = p;
-                self.drive.record(if p { "pause" } else { "resume" }, "");
-                self.log(if p { "paused".into() } else { "resumed".into() });
+                self.record(if p { "pause" } else { "resume" }, "");
+                let live = matches!(self.feeder, Feeder::Live(_));
+                self.log(match (p, live) {
+                    (true, true) => "view frozen (readings are still taken)".into(),
+                    (true, false) => "paused".into(),
+                    (false, _) => "resumed".into(),
+                });
             }
             Command::SetSpeed(s) => {
                 self.speed = s;
-                self.drive.record("speed", &speed_label(s));
+                self.record("speed", &speed_label(s));
                 self.log(format!("replay speed {}", speed_label(s)));
             }
             other => {
-                let before = self.drive.engine.resolved().to_vec();
-                for line in self.drive.apply(&other) {
+                let before = self.engine().resolved().to_vec();
+                let lines = match &mut self.feeder {
+                    Feeder::Replay(d) => d.apply(&other),
+                    Feeder::Live(l) => {
+                        let at = l.live.readings;
+                        let live = &mut l.live;
+                        let (lines, end_step) = apply_engine_command(
+                            &mut live.engine,
+                            live.recorder.as_mut(),
+                            at,
+                            &other,
+                        );
+                        if end_step {
+                            live.end_time_step();
+                        }
+                        for line in &lines {
+                            if let Some(rec) = live.recorder.as_mut() {
+                                rec.log(2, line);
+                            }
+                        }
+                        lines
+                    }
+                };
+                for line in lines {
                     self.event(line);
                 }
                 if matches!(other, Command::Relabel | Command::Refilter) {
@@ -189,25 +307,25 @@ impl Runner {
     }
 
     /// One unit of replay work; returns how long to wait before the next.
-    fn work(&mut self) -> Duration {
-        let before = self.drive.engine.resolved().to_vec();
+    fn replay_work(&mut self) -> Duration {
+        let Feeder::Replay(drive) = &mut self.feeder else {
+            return Duration::ZERO;
+        };
+        let before = drive.engine.resolved().to_vec();
         let started = Instant::now();
-        let (progress, reading) = self.drive.tick();
+        let (progress, reading) = drive.tick();
         self.busy += started.elapsed();
         match progress {
             Progress::Assimilated => {
                 self.busy_readings += 1;
                 if let Some(r) = reading {
                     let wait = Duration::from_secs_f64((r.dwell_s / self.speed).clamp(0.0, 10.0));
-                    self.path.push_back(r);
-                    while self.path.len() > MAX_PATH {
-                        self.path.pop_front();
-                    }
+                    self.push_path(r);
                     return wait;
                 }
             }
             Progress::StepEnded => {
-                let s = self.drive.engine.stats();
+                let s = self.engine().stats();
                 let text = format!(
                     "time step {} ended (iteration {})",
                     s.time_steps, s.iteration
@@ -215,11 +333,11 @@ impl Runner {
                 self.log(text);
             }
             Progress::Estimated { more } => {
-                let text = self.drive.estimate_summary("estimate");
+                let text = estimate_summary(self.engine(), "estimate");
                 self.log(text);
                 self.describe_resolved(&before);
                 if more {
-                    let it = self.drive.engine.stats().iteration;
+                    let it = self.engine().stats().iteration;
                     self.log(format!("checksum over bg_thresh: iteration {it} starts"));
                 } else {
                     self.log("survey done".into());
@@ -230,13 +348,106 @@ impl Runner {
         Duration::ZERO
     }
 
-    fn run(mut self, commands: Receiver<Command>) -> Localizer {
+    /// Take what the live inputs delivered (at most a batch); true if anything came.
+    fn live_work(&mut self) -> bool {
+        let Feeder::Live(feed) = &mut self.feeder else {
+            return false;
+        };
+        if feed.ended {
+            return false;
+        }
+        let mut got = false;
+        let (mut readings, mut events) = (Vec::new(), Vec::new());
+        let before_resolved = feed.live.engine.resolved().len();
+        let started = Instant::now();
+        for _ in 0..INPUT_BATCH {
+            let input = match feed.inputs.rx.try_recv() {
+                Ok(i) => i,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    feed.ended = true;
+                    break;
+                }
+            };
+            got = true;
+            feed.last_input = Instant::now();
+            match input {
+                Input::Line {
+                    source,
+                    line,
+                    bytes,
+                } => {
+                    let (n, rejected) = (feed.live.readings, feed.live.tally.rejected);
+                    feed.live.line(&source, line, &bytes);
+                    if feed.live.readings > n
+                        && let Some(r) = feed.live.engine.last_reading()
+                    {
+                        readings.push(r.clone());
+                    }
+                    if feed.live.tally.rejected > rejected
+                        && let Some(rej) = feed
+                            .live
+                            .tally
+                            .first_rejections
+                            .last()
+                            .filter(|_| feed.live.tally.rejected <= 5)
+                    {
+                        events.push(format!("input {source} line {}: {}", rej.line, rej.reason));
+                    }
+                }
+                Input::TooLong { source, line, len } => feed.live.too_long(&source, line, len),
+                Input::Closed { source } => {
+                    events.push(format!("{source} closed"));
+                    if feed.inputs.ends_on_close {
+                        feed.live.finish();
+                        feed.ended = true;
+                        events.push("input ended".into());
+                    }
+                }
+            }
+            if feed.ended {
+                break;
+            }
+        }
+        if !got && !feed.ended {
+            feed.live.idle();
+            if feed
+                .until_idle
+                .is_some_and(|s| feed.last_input.elapsed().as_secs_f64() >= s)
+            {
+                feed.live.finish();
+                feed.ended = true;
+                events.push("input idle: stream ended".into());
+            }
+        }
+        self.busy += started.elapsed();
+        self.busy_readings += readings.len();
+        let resolved_now = self.engine().resolved().len();
+        for r in readings {
+            self.push_path(r);
+        }
+        for e in events {
+            self.log(e);
+        }
+        if resolved_now != before_resolved {
+            let text = estimate_summary(self.engine(), "estimate");
+            self.log(text);
+        }
+        got
+    }
+
+    fn run(mut self, commands: Receiver<Command>) -> Finished {
         self.publish();
         let mut due = Instant::now();
+        let live = matches!(self.feeder, Feeder::Live(_));
         loop {
-            let idle = self.paused || self.drive.replay.is_finished();
-            let timeout = if idle {
-                self.publish_every
+            let idle = self.finished() || (self.paused && !live);
+            let timeout = if live || idle {
+                Duration::from_millis(if live {
+                    5
+                } else {
+                    self.publish_every.as_millis() as u64
+                })
             } else {
                 due.saturating_duration_since(Instant::now())
             };
@@ -251,20 +462,44 @@ impl Runner {
                 Err(RecvTimeoutError::Disconnected) => break,
                 Err(RecvTimeoutError::Timeout) => {}
             }
-            if !idle {
-                let wait = self.work();
+            if live {
+                self.live_work();
+            } else if !idle {
+                let wait = self.replay_work();
                 due = Instant::now() + wait;
             }
-            if self.last_publish.elapsed() >= self.publish_every
-                || self.drive.replay.is_finished() && idle
+            // A paused live view is frozen: readings are taken, the view is not refreshed.
+            let frozen = self.paused && live;
+            if !frozen
+                && (self.last_publish.elapsed() >= self.publish_every || self.finished() && idle)
             {
                 self.publish();
             }
         }
-        if let Some(e) = self.drive.finish_log() {
+        let (engine, error, input) = match self.feeder {
+            Feeder::Replay(mut d) => {
+                let e = d.finish_log();
+                (d.engine, e, None)
+            }
+            Feeder::Live(mut l) => {
+                if !l.ended {
+                    l.live.finish();
+                }
+                let e = l.live.finish_log();
+                let input = crate::report::InputCounts {
+                    lines: l.live.tally.lines,
+                    readings: l.live.readings,
+                    rejected: l.live.tally.rejected,
+                    rejected_by_reason: l.live.tally.by_reason.clone(),
+                    dropped: l.inputs.dropped.load(Ordering::Relaxed),
+                };
+                (l.live.engine, e, Some(input))
+            }
+        };
+        if let Some(e) = error {
             eprintln!("radloc: warning: the log is incomplete: {e}");
         }
-        self.drive.engine
+        Finished { engine, input }
     }
 }
 
@@ -291,44 +526,65 @@ pub fn param_changes(old: &Params, new: &Params) -> Vec<String> {
         .collect()
 }
 
+fn empty_view(
+    engine: &Localizer,
+    mission: &str,
+    truth: Option<&[Source]>,
+    feed: Feed,
+) -> EngineView {
+    let (path, events) = (VecDeque::new(), VecDeque::new());
+    let ctx = ViewContext {
+        mission,
+        truth,
+        path: &path,
+        feed,
+        paused: false,
+        finished: false,
+        rejected: 0,
+        engine_rate: 0.0,
+        events: &events,
+        log_path: None,
+    };
+    EngineView::capture(engine, &ctx)
+}
+
 impl Session {
-    /// Start replaying on a new thread.
-    pub fn start_replay(setup: ReplaySetup) -> Session {
-        let placeholder = {
-            let path = VecDeque::new();
-            let events = VecDeque::new();
-            let ctx = ViewContext {
-                mission: &setup.mission,
-                truth: setup.truth.as_deref(),
-                path: &path,
-                feed: Feed::Replay { speed: setup.speed },
-                paused: false,
-                finished: false,
-                rejected: setup.rejected,
-                engine_rate: 0.0,
-                events: &events,
-                log_path: None,
-            };
-            EngineView::capture(&setup.engine, &ctx)
+    fn spawn(
+        runner_parts: (Feeder, Option<String>),
+        mission: String,
+        truth: Option<Vec<Source>>,
+        speed: f64,
+        rejected: u64,
+        events: Vec<Event>,
+        publish_every: Duration,
+    ) -> Session {
+        let (feeder, log_path) = runner_parts;
+        let feed = match &feeder {
+            Feeder::Replay(_) => Feed::Replay { speed },
+            Feeder::Live(_) => Feed::Live { waiting: false },
         };
+        let engine = match &feeder {
+            Feeder::Replay(d) => &d.engine,
+            Feeder::Live(l) => &l.live.engine,
+        };
+        let placeholder = empty_view(engine, &mission, truth.as_deref(), feed);
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),
             version: AtomicU64::new(0),
         });
         let (tx, rx) = channel();
-        let log_path = setup.recorder.as_ref().map(Recorder::path_display);
         let runner = Runner {
-            drive: Drive::new(setup.engine, setup.passes, setup.recorder),
+            feeder,
             log_path,
-            mission: setup.mission,
-            truth: setup.truth,
-            speed: setup.speed,
+            mission,
+            truth,
+            speed,
             paused: false,
-            rejected: setup.rejected,
+            rejected,
             path: VecDeque::new(),
-            events: setup.events.into_iter().collect(),
+            events: events.into_iter().collect(),
             slot: slot.clone(),
-            publish_every: setup.publish_every,
+            publish_every,
             last_publish: Instant::now(),
             busy: Duration::ZERO,
             busy_readings: 0,
@@ -342,6 +598,42 @@ impl Session {
             slot,
             handle,
         }
+    }
+
+    /// Start replaying on a new thread.
+    pub fn start_replay(setup: ReplaySetup) -> Session {
+        let log_path = setup.recorder.as_ref().map(Recorder::path_display);
+        let drive = Drive::new(setup.engine, setup.passes, setup.recorder);
+        Session::spawn(
+            (Feeder::Replay(Box::new(drive)), log_path),
+            setup.mission,
+            setup.truth,
+            setup.speed,
+            setup.rejected,
+            setup.events,
+            setup.publish_every,
+        )
+    }
+
+    /// Start taking a live stream on a new thread.
+    pub fn start_live(setup: LiveSetup) -> Session {
+        let log_path = setup.live.recorder.as_ref().map(Recorder::path_display);
+        let feed = LiveFeed {
+            live: setup.live,
+            inputs: setup.inputs,
+            until_idle: setup.until_idle,
+            last_input: Instant::now(),
+            ended: false,
+        };
+        Session::spawn(
+            (Feeder::Live(Box::new(feed)), log_path),
+            setup.mission,
+            setup.truth,
+            1.0,
+            0,
+            setup.events,
+            setup.publish_every,
+        )
     }
 
     /// Send a command; false if the engine thread is gone.
@@ -362,7 +654,12 @@ impl Session {
     }
 
     /// Stop the engine thread and take the engine back.
-    pub fn finish(mut self) -> Option<Localizer> {
+    pub fn finish(self) -> Option<Localizer> {
+        self.finish_all().map(|f| f.engine)
+    }
+
+    /// Stop the engine thread; the engine and, for live sessions, the input tally.
+    pub fn finish_all(mut self) -> Option<Finished> {
         let _ = self.commands.send(Command::Quit);
         self.handle.take().and_then(|h| h.join().ok())
     }

@@ -65,8 +65,18 @@ fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
     }))
 }
 
-/// Run a live stream headless until its input ends, it idles, or a signal arrives.
-pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
+/// A live stream ready to run: the mission, the engine inside its live driver (with its
+/// log), and the listening inputs.
+pub struct StreamSetup {
+    pub mission: Mission,
+    pub seed: u64,
+    pub live: Live,
+    pub log_path: Option<String>,
+    pub inputs: super::inputs::Inputs,
+}
+
+/// Load the mission, build the engine and the log, and start listening.
+pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let listen = parse_listen(&opts.listen)?;
     let text = std::fs::read_to_string(&opts.mission).map_err(|e| {
         bad_input(format!(
@@ -99,9 +109,53 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     };
     let log_path = recorder.as_ref().map(Recorder::path_display);
     let decoder = LineDecoder::new(mission.reading_defaults(), mission.geo_origin);
-    let mut live = Live::new(engine, decoder, recorder, opts.estimate_every);
-    let stop = super::signals::stop_flag()?;
+    let live = Live::new(engine, decoder, recorder, opts.estimate_every);
     let inputs = start(&listen)?;
+    Ok(StreamSetup {
+        mission,
+        seed,
+        live,
+        log_path,
+        inputs,
+    })
+}
+
+/// The report of a stream from the engine's final state and the input tally.
+pub fn stream_report(
+    mission: &Mission,
+    seed: u64,
+    engine: &Localizer,
+    input: InputCounts,
+    runtime_s: f64,
+) -> Report {
+    let outcome = engine.outcome();
+    let truth = mission.truth(seed);
+    let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
+    Report::new(RunFacts {
+        mission: &mission.name,
+        seed,
+        params: engine.params(),
+        outcome: &outcome,
+        passes: outcome.stats.time_steps,
+        runtime_s,
+        input,
+        score: truth
+            .as_ref()
+            .map(|t| score(&found, t, mission.match_radius_m)),
+        truth,
+    })
+}
+
+/// Run a live stream headless until its input ends, it idles, or a signal arrives.
+pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
+    let StreamSetup {
+        mission,
+        seed,
+        mut live,
+        log_path,
+        inputs,
+    } = prepare_stream(opts)?;
+    let stop = super::signals::stop_flag()?;
     eprintln!("radloc: listening on {}", inputs.bound);
     let started = Instant::now();
     let mut last_input = Instant::now();
@@ -164,9 +218,6 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         }
         _ => 0.0,
     };
-    let outcome = live.engine.outcome();
-    let truth = mission.truth(seed);
-    let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
     let input = InputCounts {
         lines: live.tally.lines,
         readings: live.readings,
@@ -175,19 +226,13 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         dropped: inputs.dropped.load(Ordering::Relaxed),
     };
     crate::app::replay::warn_rejections(&live.tally, &opts.listen);
-    let report = Report::new(RunFacts {
-        mission: &mission.name,
+    let report = stream_report(
+        &mission,
         seed,
-        params: live.engine.params(),
-        outcome: &outcome,
-        passes: outcome.stats.time_steps,
-        runtime_s: started.elapsed().as_secs_f64(),
+        &live.engine,
         input,
-        score: truth
-            .as_ref()
-            .map(|t| score(&found, t, mission.match_radius_m)),
-        truth,
-    });
+        started.elapsed().as_secs_f64(),
+    );
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
     }

@@ -60,8 +60,13 @@ impl DensityGrid {
 /// Where readings come from, as the status line names it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Feed {
-    Replay { speed: f64 },
-    Live,
+    Replay {
+        speed: f64,
+    },
+    /// `waiting`: nothing has arrived for a while.
+    Live {
+        waiting: bool,
+    },
 }
 
 /// One line of the event log.

@@ -195,6 +195,11 @@ impl Localizer {
         &self.candidates
     }
 
+    /// The last reading taken as evidence.
+    pub fn last_reading(&self) -> Option<&Reading> {
+        self.evidence.last()
+    }
+
     pub fn particles(&self) -> &ParticleStore {
         self.filter.store()
     }

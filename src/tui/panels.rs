@@ -145,7 +145,8 @@ pub fn events(view: &EngineView, theme: &Theme, area: Rect, buf: &mut Buffer) {
 pub fn status_text(view: &EngineView, fps: f64, compact: bool) -> String {
     let mode = match view.feed {
         Feed::Replay { speed } => format!("REPLAY {}", speed_label(speed)),
-        Feed::Live => "LIVE".to_string(),
+        Feed::Live { waiting: false } => "LIVE".to_string(),
+        Feed::Live { waiting: true } => "LIVE waiting for data".to_string(),
     };
     let state = if view.paused {
         " PAUSED"
