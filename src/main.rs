@@ -48,6 +48,30 @@ impl LogArgs {
     }
 }
 
+/// How the console looks.
+#[derive(Args, Clone, Copy)]
+struct ConsoleArgs {
+    /// Console: frames per second at most.
+    #[arg(long, default_value_t = 25.0)]
+    fps: f64,
+    /// Console: colour theme.
+    #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
+    theme: ThemeKind,
+    /// Console: particle marker, for fonts without braille.
+    #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
+    marker: MarkerKind,
+}
+
+impl ConsoleArgs {
+    fn options(self) -> radloc::tui::TuiOptions {
+        radloc::tui::TuiOptions {
+            fps: self.fps,
+            theme: self.theme,
+            marker: self.marker,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the localizer over a mission's readings (recorded, simulated, or an MCAP log).
@@ -77,15 +101,8 @@ enum Command {
         /// Console: replay speed factor (0 = as fast as the engine goes).
         #[arg(long, default_value_t = 20.0)]
         speed: f64,
-        /// Console: frames per second at most.
-        #[arg(long, default_value_t = 25.0)]
-        fps: f64,
-        /// Console: colour theme.
-        #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
-        theme: ThemeKind,
-        /// Console: particle marker, for fonts without braille.
-        #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
-        marker: MarkerKind,
+        #[command(flatten)]
+        console: ConsoleArgs,
     },
     /// Localize from live readings: TCP (robot connections), UDP (one reading per datagram)
     /// or stdin (`-`); NDJSON readings and Safecast bGeigie sentences, detected per line.
@@ -97,15 +114,8 @@ enum Command {
         /// Run headless even on a terminal (it always is when stdout is not a terminal).
         #[arg(long)]
         no_tui: bool,
-        /// Console: frames per second at most.
-        #[arg(long, default_value_t = 25.0)]
-        fps: f64,
-        /// Console: colour theme.
-        #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
-        theme: ThemeKind,
-        /// Console: particle marker, for fonts without braille.
-        #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
-        marker: MarkerKind,
+        #[command(flatten)]
+        console: ConsoleArgs,
         #[arg(long)]
         report: Option<PathBuf>,
         #[arg(long)]
@@ -190,9 +200,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             with_commands,
             log,
             speed,
-            fps,
-            theme,
-            marker,
+            console,
         } => {
             let opts = ReplayOptions {
                 mission,
@@ -208,7 +216,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 let run = replay_logged(&opts)?;
                 (run.report, run.log_path, run.interrupted)
             } else {
-                let console = radloc::tui::TuiOptions { fps, theme, marker };
+                let console = console.options();
                 let (report, log_path) = console_replay(&opts, speed, &console)?;
                 (report, log_path, false)
             };
@@ -228,9 +236,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             mission,
             listen,
             no_tui,
-            fps,
-            theme,
-            marker,
+            console,
             report,
             seed,
             sets,
@@ -259,8 +265,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             // Stdin carries the readings, so the console needs it as a terminal too: a piped
             // stream runs headless.
             if !no_tui && radloc::tui::available() && opts.listen != "-" {
-                let (report, log_path) =
-                    console_stream(&opts, &radloc::tui::TuiOptions { fps, theme, marker })?;
+                let (report, log_path) = console_stream(&opts, &console.options())?;
                 print!("{}", report.summary());
                 if let Some(path) = &opts.report {
                     println!("report: {}", path.display());

@@ -142,6 +142,17 @@ impl Live {
         }
     }
 
+    /// The input tally for the report, with the datagrams the inputs dropped.
+    pub fn input_counts(&self, dropped: u64) -> crate::report::InputCounts {
+        crate::report::InputCounts {
+            lines: self.tally.lines,
+            readings: self.readings,
+            rejected: self.tally.rejected,
+            rejected_by_reason: self.tally.by_reason.clone(),
+            dropped,
+        }
+    }
+
     pub fn finish_log(&mut self) -> Option<String> {
         self.recorder.take().and_then(|r| r.finish().err())
     }

@@ -304,24 +304,37 @@ pub fn open_recorder(
     prep: &Prepared,
     opts: &ReplayOptions,
 ) -> anyhow::Result<Option<crate::log::recorder::Recorder>> {
-    use crate::log::recorder::Recorder;
-    use crate::log::writer::{LogMeta, Logger, default_path};
-    let path = match &opts.log {
-        LogTarget::Off => return Ok(None),
-        LogTarget::File(p) => p.clone(),
-        LogTarget::Default => default_path(&prep.mission.name),
-    };
-    let meta = LogMeta {
+    let meta = crate::log::writer::LogMeta {
         mission_name: &prep.mission.name,
         seed: prep.seed,
         params: &prep.config.params,
         mission_text: Some(&prep.mission_text),
     };
-    let mut rec = Recorder::new(Logger::create(&path, &meta)?, opts.log_points.max(1));
+    let Some(mut rec) = open_log(&opts.log, &meta, opts.log_points)? else {
+        return Ok(None);
+    };
     for r in &prep.first_rejections {
         rec.rejected(&prep.mission.name, r.line, &r.reason);
     }
     Ok(Some(rec))
+}
+
+/// Open a run's log where `target` says (`None` for `--no-log`).
+pub fn open_log(
+    target: &LogTarget,
+    meta: &crate::log::writer::LogMeta<'_>,
+    points: usize,
+) -> anyhow::Result<Option<crate::log::recorder::Recorder>> {
+    use crate::log::writer::{Logger, default_path};
+    let path = match target {
+        LogTarget::Off => return Ok(None),
+        LogTarget::File(p) => p.clone(),
+        LogTarget::Default => default_path(meta.mission_name),
+    };
+    Ok(Some(crate::log::recorder::Recorder::new(
+        Logger::create(&path, meta)?,
+        points.max(1),
+    )))
 }
 
 /// How a headless run ended.

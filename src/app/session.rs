@@ -486,13 +486,9 @@ impl Runner {
                     l.live.finish();
                 }
                 let e = l.live.finish_log();
-                let input = crate::report::InputCounts {
-                    lines: l.live.tally.lines,
-                    readings: l.live.readings,
-                    rejected: l.live.tally.rejected,
-                    rejected_by_reason: l.live.tally.by_reason.clone(),
-                    dropped: l.inputs.dropped.load(Ordering::Relaxed),
-                };
+                let input = l
+                    .live
+                    .input_counts(l.inputs.dropped.load(Ordering::Relaxed));
                 (l.live.engine, e, Some(input))
             }
         };

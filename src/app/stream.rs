@@ -14,7 +14,7 @@ use super::replay::LogTarget;
 use crate::engine::{EngineConfig, Localizer};
 use crate::error::bad_input;
 use crate::log::recorder::Recorder;
-use crate::log::writer::{LogMeta, Logger, default_path};
+use crate::log::writer::LogMeta;
 use crate::mission::Mission;
 use crate::readings::decode::LineDecoder;
 use crate::report::{InputCounts, Report, RunFacts};
@@ -87,26 +87,13 @@ pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let mission = Mission::from_text(&opts.mission, &text, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
     let engine = live_engine(&mission, seed)?;
-    let recorder = match &opts.log {
-        LogTarget::Off => None,
-        target => {
-            let path = if let LogTarget::File(p) = target {
-                p.clone()
-            } else {
-                default_path(&mission.name)
-            };
-            let meta = LogMeta {
-                mission_name: &mission.name,
-                seed,
-                params: engine.params(),
-                mission_text: Some(&text),
-            };
-            Some(Recorder::new(
-                Logger::create(&path, &meta)?,
-                opts.log_points.max(1),
-            ))
-        }
+    let meta = LogMeta {
+        mission_name: &mission.name,
+        seed,
+        params: engine.params(),
+        mission_text: Some(&text),
     };
+    let recorder = super::replay::open_log(&opts.log, &meta, opts.log_points)?;
     let log_path = recorder.as_ref().map(Recorder::path_display);
     let decoder = LineDecoder::new(mission.reading_defaults(), mission.geo_origin);
     let live = Live::new(engine, decoder, recorder, opts.estimate_every);
@@ -218,13 +205,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         }
         _ => 0.0,
     };
-    let input = InputCounts {
-        lines: live.tally.lines,
-        readings: live.readings,
-        rejected: live.tally.rejected,
-        rejected_by_reason: live.tally.by_reason.clone(),
-        dropped: inputs.dropped.load(Ordering::Relaxed),
-    };
+    let input = live.input_counts(inputs.dropped.load(Ordering::Relaxed));
     crate::app::replay::warn_rejections(&live.tally, &opts.listen);
     let report = stream_report(
         &mission,
