@@ -262,11 +262,8 @@ fn label_refit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::sites::pool;
     use crate::filter::ParamBounds;
     use crate::model::Geometry;
-    use crate::model::physics::expected_rate;
-    use crate::readings::Reading;
 
     const DET: Detector = Detector {
         efficiency: 1e-3,
@@ -274,25 +271,7 @@ mod tests {
     };
 
     fn sites(truth: &[Source]) -> Vec<Site> {
-        let mut rs = Vec::new();
-        for gx in 0..10 {
-            for gy in 0..10 {
-                let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
-                let counts = expected_rate(DET, truth, p).round() as u64;
-                rs.push(Reading {
-                    t: 0.0,
-                    x: p[0],
-                    y: p[1],
-                    z: 1.0,
-                    counts,
-                    dwell_s: 1.0,
-                    pass: None,
-                    sensor: None,
-                    efficiency: None,
-                });
-            }
-        }
-        pool(&rs.iter().collect::<Vec<_>>(), DET)
+        crate::estimate::sites::grid_survey(truth, DET, 1, None)
     }
 
     fn params(method: Method) -> LabelParams {

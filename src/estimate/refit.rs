@@ -377,12 +377,6 @@ pub fn fit_and_select(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::sites::pool;
-    use crate::model::physics::expected_rate;
-    use crate::readings::Reading;
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
-    use rand_distr::{Distribution, Poisson};
 
     const DET: Detector = Detector {
         efficiency: 1e-3,
@@ -390,30 +384,7 @@ mod tests {
     };
 
     fn noisy_sites(truth: &[Source], passes: usize, seed: u64) -> Vec<Site> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut rs = Vec::new();
-        for _ in 0..passes {
-            for gx in 0..10 {
-                for gy in 0..10 {
-                    let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
-                    let mean = expected_rate(DET, truth, p);
-                    let counts = Poisson::new(mean).unwrap().sample(&mut rng) as u64;
-                    rs.push(Reading {
-                        t: 0.0,
-                        x: p[0],
-                        y: p[1],
-                        z: 1.0,
-                        counts,
-                        dwell_s: 1.0,
-                        pass: None,
-                        sensor: None,
-                        efficiency: None,
-                    });
-                }
-            }
-        }
-        let refs: Vec<&Reading> = rs.iter().collect();
-        pool(&refs, DET)
+        crate::estimate::sites::grid_survey(truth, DET, passes, Some(seed))
     }
 
     fn params() -> RefitParams {

@@ -79,6 +79,46 @@ pub fn nearest(sites: &[Site], source: &Source, k: usize) -> Vec<usize> {
     order.into_iter().map(|(_, i)| i).collect()
 }
 
+/// Test fixture: sites of a 10 x 10 reading grid (2 m spacing, 1 m height, 1 s dwell) over
+/// `truth`, `passes` times; counts exact (rounded) when `seed` is `None`, else Poisson.
+#[cfg(test)]
+pub fn grid_survey(
+    truth: &[Source],
+    detector: Detector,
+    passes: usize,
+    seed: Option<u64>,
+) -> Vec<Site> {
+    use crate::model::physics::expected_rate;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
+    let mut rs = Vec::new();
+    for _ in 0..passes {
+        for gx in 0..10 {
+            for gy in 0..10 {
+                let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
+                let mean = expected_rate(detector, truth, p);
+                let counts = if seed.is_some() {
+                    crate::sim::poisson_count(mean, &mut rng)
+                } else {
+                    mean.round() as u64
+                };
+                rs.push(Reading {
+                    t: 0.0,
+                    x: p[0],
+                    y: p[1],
+                    z: 1.0,
+                    counts,
+                    dwell_s: 1.0,
+                    pass: None,
+                    sensor: None,
+                    efficiency: None,
+                });
+            }
+        }
+    }
+    pool(&rs.iter().collect::<Vec<_>>(), detector)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
