@@ -28,7 +28,6 @@ fn settings() -> UpdateSettings {
         },
         model_error: 0.25,
         resample_below_ess: 1.0,
-        preserve_mass: true,
     }
 }
 

@@ -84,16 +84,6 @@ pub struct Stats {
     pub progressed: bool,
 }
 
-/// Everything a view needs, at one moment.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Snapshot {
-    pub particles: ParticleStore,
-    pub candidates: Vec<Candidate>,
-    pub resolved: Vec<Source>,
-    pub stats: Stats,
-    pub params: Params,
-}
-
 /// The result of `solve`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
@@ -109,7 +99,7 @@ pub struct Localizer {
     filter: ParticleFilter,
     /// Every distinct reading so far: the evidence for `c_k`, the refit and the checksum.
     evidence: Vec<Reading>,
-    /// Distinct passes in the evidence.
+    /// Time steps that read new evidence (the checksum is per such pass).
     passes: usize,
     resolved: Vec<Source>,
     /// The resolved sources with the evaluation they were resolved with.
@@ -240,7 +230,6 @@ impl Localizer {
             },
             model_error: p.filter_model_error,
             resample_below_ess: p.resample_below_ess,
-            preserve_mass: p.preserve_mass,
         };
         self.stats.assimilated += 1;
         self.filter.assimilate(&obs, &settings, &mut self.rng)
@@ -251,9 +240,6 @@ impl Localizer {
     pub fn observe(&mut self, r: &Reading) -> usize {
         self.evidence.push(r.clone());
         self.stats.readings = self.evidence.len();
-        if self.passes == 0 {
-            self.passes = 1;
-        }
         self.assimilate(r)
     }
 
@@ -268,10 +254,9 @@ impl Localizer {
     pub fn end_time_step(&mut self, new_pass: bool) {
         self.stats.time_steps += 1;
         self.stats.steps_in_iteration += 1;
-        if new_pass && self.stats.time_steps > 1 {
+        if new_pass {
             self.passes += 1;
         }
-        self.passes = self.passes.max(1);
         self.update_checksum();
         // Weights multiplied by likelihoods shrink every reading: renormalise once per step.
         self.filter.normalize();
@@ -465,16 +450,6 @@ impl Localizer {
             resolved: self.resolved_records.clone(),
             candidates: self.candidates.clone(),
             stats: self.stats.clone(),
-        }
-    }
-
-    pub fn snapshot(&self) -> Snapshot {
-        Snapshot {
-            particles: self.filter.store().clone(),
-            candidates: self.candidates.clone(),
-            resolved: self.resolved.clone(),
-            stats: self.stats.clone(),
-            params: self.params.clone(),
         }
     }
 }

@@ -16,8 +16,6 @@ pub struct Params {
     pub jitter_strength_rel: f64,
     /// Resample a fusion-range subset when its effective sample size is below this share.
     pub resample_below_ess: f64,
-    /// Whether a subset keeps its total weight through an update.
-    pub preserve_mass: bool,
     /// Relative model error that widens the filter's likelihood (see `estimate.model_error`).
     pub filter_model_error: f64,
     /// Share of particles replaced by uniform draws at the start of each time step after the first.
@@ -101,7 +99,6 @@ impl Params {
             // (Carrying weights until the ESS halves, or letting the likelihood shrink a
             // subset's mass, both measured worse: the mass flows to background ghosts.)
             resample_below_ess: 1.0,
-            preserve_mass: true,
             // The Poisson likelihood at 1,000+ counts is so sharp that one reading collapses
             // its subset onto one or two particles. Widening it as for a 25 % model error
             // keeps diversity until later readings disambiguate (paper method F1 0.90 -> 0.97

@@ -41,6 +41,19 @@ pub struct Cluster {
     pub weight: f64,
 }
 
+impl Cluster {
+    /// This cluster as candidate `id` with its evaluation.
+    fn candidate(&self, id: usize, confidence: f64, status: Status) -> Candidate {
+        Candidate {
+            id,
+            source: self.source.clone(),
+            support: self.support,
+            confidence,
+            status,
+        }
+    }
+}
+
 /// What became of a candidate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -120,13 +133,7 @@ fn label_naive(
         } else {
             Status::Rejected
         };
-        out.push(Candidate {
-            id,
-            source: c.source.clone(),
-            support: c.support,
-            confidence: conf,
-            status,
-        });
+        out.push(c.candidate(id, conf, status));
     }
     (out, resolved)
 }
@@ -165,13 +172,7 @@ fn label_paper(
         } else {
             Status::Candidate
         };
-        out.push(Candidate {
-            id,
-            source: c.source.clone(),
-            support: c.support,
-            confidence: conf,
-            status,
-        });
+        out.push(c.candidate(id, conf, status));
     }
     (out, resolved)
 }
@@ -247,13 +248,7 @@ fn label_refit(
                 detector,
                 &params.confidence,
             );
-            out.push(Candidate {
-                id: out.len(),
-                source: c.source.clone(),
-                support: c.support,
-                confidence: conf,
-                status: Status::Rejected,
-            });
+            out.push(c.candidate(out.len(), conf, Status::Rejected));
         }
     }
     (out, now_resolved)

@@ -44,9 +44,6 @@ pub struct UpdateSettings {
     /// Resample the subset only when its effective sample size falls below this share of
     /// its size (1 = after every reading, as the paper describes).
     pub resample_below_ess: f64,
-    /// Keep each subset's total weight through an update (density carries the posterior)
-    /// rather than multiplying it by the likelihood (weights carry it).
-    pub preserve_mass: bool,
 }
 
 /// The particle set with its spatial index and the buffers the update reuses.
@@ -60,6 +57,7 @@ pub struct ParticleFilter {
     subset: Vec<u32>,
     log_weights: Vec<f64>,
     parents: Vec<f64>,
+    parent_ids: Vec<u32>,
     /// Scratch for `GridIndex::refile`: one flag per particle.
     mark: Vec<bool>,
 }
@@ -82,6 +80,7 @@ impl ParticleFilter {
             subset: Vec::new(),
             log_weights: Vec::new(),
             parents: Vec::new(),
+            parent_ids: Vec::new(),
             mark: Vec::new(),
         };
         filter.sort_spatially();
@@ -198,13 +197,10 @@ impl ParticleFilter {
                     sum2 += *lw * *lw;
                 }
                 if sum > 0.0 {
-                    // Without mass preservation the subset's weight is multiplied by the
-                    // likelihood: sum_i w_i p*_i = exp(max) * sum.
-                    let new_mass = if settings.preserve_mass {
-                        mass
-                    } else {
-                        max.exp() * sum
-                    };
+                    // The subset keeps its total weight: the particle density carries the
+                    // posterior. (Multiplying it by the likelihood instead let the mass flow
+                    // to background ghosts; measured worse.)
+                    let new_mass = mass;
                     let ess = sum * sum / sum2;
                     if ess < settings.resample_below_ess * n as f64 {
                         self.resample(
@@ -283,10 +279,9 @@ impl ParticleFilter {
             self.store
                 .params_into(i as usize, &mut self.parents[j * dims..(j + 1) * dims]);
         }
-        let parent_ids: Vec<u32> = subset
-            .iter()
-            .map(|&i| self.store.ids()[i as usize])
-            .collect();
+        self.parent_ids.clear();
+        self.parent_ids
+            .extend(subset.iter().map(|&i| self.store.ids()[i as usize]));
         let step = total / n as f64;
         let mut target = rng.random_range(0.0..step);
         let mut k = 0usize;
@@ -317,7 +312,7 @@ impl ParticleFilter {
             for (d, &value) in parent.iter().enumerate().skip(strength + 1) {
                 self.store.set(d, slot, value);
             }
-            self.store.set_id(slot, parent_ids[k]);
+            self.store.set_id(slot, self.parent_ids[k]);
             self.store.weights_mut()[slot] = new_weight;
         }
         self.mark.resize(self.store.len(), false);
@@ -395,7 +390,6 @@ mod tests {
         },
         model_error: 0.0,
         resample_below_ess: 1.0,
-        preserve_mass: true,
     };
 
     fn obs(x: f64, y: f64, counts: f64) -> Observation {
@@ -473,7 +467,12 @@ mod tests {
     #[test]
     fn reinjection_replaces_the_requested_share() {
         let (mut f, mut rng) = setup(1000);
+        let before: Vec<u32> = f.store().ids().to_vec();
         assert_eq!(f.reinject(0.05, &mut rng), 50);
+        // Re-injected particles get fresh ids (>= n); picks may repeat, so 40-50 of them.
+        let fresh = f.store().ids().iter().filter(|&&id| id >= 1000).count();
+        assert!((40..=50).contains(&fresh), "{fresh}");
+        assert_eq!(before.iter().filter(|&&id| id >= 1000).count(), 0);
         assert!((f.store().total_weight() - 1.0).abs() < 1e-9);
         assert_eq!(f.reinject(0.0, &mut rng), 0);
     }

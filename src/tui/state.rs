@@ -366,9 +366,6 @@ mod tests {
             selected_param: 4,
             ..UiState::default()
         };
-        for _ in 0..3 {
-            ui.handle_key(KeyEvent::new(KeyCode::Left, KeyModifiers::SHIFT), &view);
-        }
         let mut p = view.params.clone();
         p.confidence_thresh = 0.0;
         let v2 = EngineView {
