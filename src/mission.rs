@@ -106,6 +106,8 @@ struct EstimateSection {
     max_iterations: Option<usize>,
     steps_per_estimate: Option<usize>,
     min_gain: Option<f64>,
+    fit_background: Option<bool>,
+    outlier_screen: Option<bool>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -526,6 +528,8 @@ impl Mission {
             height_m: self.detector.height_m,
             peak_excess_cps: peak.is_finite().then_some(peak),
             efficiency: self.detector.efficiency,
+            background_cps: bg,
+            dwell_s: self.detector.dwell_s,
             passes,
         }
     }
@@ -562,6 +566,8 @@ impl Mission {
         set!(e.max_iterations => p.max_iterations);
         set!(e.steps_per_estimate => p.steps_per_estimate);
         set!(e.min_gain => p.min_gain);
+        set!(e.fit_background => p.fit_background);
+        set!(e.outlier_screen => p.outlier_screen);
         if e.bg_thresh.is_some() {
             p.bg_thresh = e.bg_thresh;
         }
@@ -630,6 +636,8 @@ mod tests {
             height_m: 1.0,
             peak_excess_cps: Some(500.0),
             efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
             passes: 1,
         };
         let params = m.params(shape).unwrap();
@@ -666,6 +674,8 @@ mod tests {
             height_m: 1.0,
             peak_excess_cps: None,
             efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
             passes: 1,
         };
         assert!(m.params(shape).unwrap_err().contains("particles"));
@@ -689,6 +699,8 @@ mod tests {
             height_m: 1.0,
             peak_excess_cps: None,
             efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
             passes: 1,
         };
         assert_eq!(m.params(shape).unwrap().fusion_range_m, 4.0);
@@ -723,6 +735,7 @@ mod tests {
                 pass: None,
                 sensor: None,
                 efficiency: None,
+                line: 0,
             })
             .collect();
         assert_eq!(typical_spacing(&rs), 2.0);

@@ -23,6 +23,8 @@ pub struct CandidateEntry {
     pub confidence: f64,
     pub support: usize,
     pub status: String,
+    /// At or beyond the area's edge: never reported among `sources`.
+    pub at_boundary: bool,
 }
 
 /// `{"lines": n, "readings": n, "rejected": n}`, and for streams the rejections by reason
@@ -36,6 +38,8 @@ pub struct InputCounts {
     pub rejected_by_reason: std::collections::BTreeMap<String, u64>,
     #[serde(skip_serializing_if = "is_zero")]
     pub dropped: u64,
+    /// Readings taken but treated as outliers by the estimate (see `warnings` for lines).
+    pub outliers: u64,
 }
 
 fn is_zero(v: &u64) -> bool {
@@ -56,6 +60,14 @@ pub struct Report {
     pub runtime_s: f64,
     pub checksum: f64,
     pub bg_thresh: f64,
+    /// Background rate the result was made with (cps): fitted by the refit, else the mission's.
+    pub background_cps: f64,
+    /// Standard error of the fitted background (absent when it was not fitted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub background_sd_cps: Option<f64>,
+    /// Every condition under which the result should not be trusted as it stands, each with
+    /// what to do. Empty when there is none.
+    pub warnings: Vec<String>,
     pub input: InputCounts,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub score: Option<Score>,
@@ -76,6 +88,7 @@ fn entry(c: &Candidate) -> CandidateEntry {
         confidence: round(c.confidence, 4),
         support: c.support,
         status: c.status.name().to_string(),
+        at_boundary: c.at_boundary,
     }
 }
 
@@ -90,11 +103,42 @@ pub struct RunFacts<'a> {
     pub input: InputCounts,
     pub score: Option<Score>,
     pub truth: Option<Vec<Source>>,
+    /// The engine's warnings (`Localizer::warnings`).
+    pub warnings: Vec<String>,
+}
+
+/// The input's own warnings: lines rejected.
+fn input_warnings(input: &InputCounts) -> Vec<String> {
+    let mut out = Vec::new();
+    if input.rejected > 0 {
+        let reasons: Vec<String> = input
+            .rejected_by_reason
+            .iter()
+            .map(|(why, n)| format!("{n} {why}"))
+            .collect();
+        out.push(format!(
+            "{} input line{} rejected and skipped ({}): the messages on stderr and /rad/rejected name each line",
+            input.rejected,
+            if input.rejected == 1 { "" } else { "s" },
+            reasons.join(", ")
+        ));
+    }
+    if input.dropped > 0 {
+        out.push(format!(
+            "{} datagrams dropped because the engine could not keep up: slow the feed or use TCP",
+            input.dropped
+        ));
+    }
+    out
 }
 
 impl Report {
     pub fn new(f: RunFacts<'_>) -> Report {
         let o = f.outcome;
+        let mut input = f.input.clone();
+        input.outliers = o.stats.outliers as u64;
+        let mut warnings = input_warnings(&input);
+        warnings.extend(f.warnings);
         Report {
             mission: f.mission.to_string(),
             method: f.params.method.name().to_string(),
@@ -119,7 +163,10 @@ impl Report {
             runtime_s: round(f.runtime_s, 6),
             checksum: round(o.stats.checksum, 3),
             bg_thresh: round(o.stats.bg_thresh, 3),
-            input: f.input.clone(),
+            background_cps: round(o.stats.background_cps, 4),
+            background_sd_cps: o.stats.background_sd_cps.map(|v| round(v, 4)),
+            warnings,
+            input,
             score: f.score,
             truth: f.truth,
             params: f.params.clone(),
@@ -145,6 +192,13 @@ impl Report {
         );
         let _ = writeln!(
             s,
+            "background {:.3} cps; {} reading{} treated as outliers",
+            self.background_cps,
+            self.input.outliers,
+            if self.input.outliers == 1 { "" } else { "s" }
+        );
+        let _ = writeln!(
+            s,
             "{:>3} {:>8} {:>8} {:>14} {:>6} {:>8}  status",
             "#", "x (m)", "y (m)", "strength (uCi)", "c_k", "support"
         );
@@ -164,7 +218,11 @@ impl Report {
                 c.strength_uci,
                 c.confidence,
                 c.support,
-                c.status
+                if c.at_boundary {
+                    format!("{} (at the area's edge)", c.status)
+                } else {
+                    c.status.clone()
+                }
             );
         }
         let rejected = self
@@ -185,6 +243,9 @@ impl Report {
             self.bg_thresh,
             self.runtime_s
         );
+        for w in &self.warnings {
+            let _ = writeln!(s, "warning: {w}");
+        }
         if let Some(sc) = &self.score {
             let _ = write!(
                 s,

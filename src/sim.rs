@@ -90,6 +90,7 @@ pub fn simulate<R: Rng + ?Sized>(survey: &Survey, truth: &[Source], rng: &mut R)
                 pass: Some(pass as u32),
                 sensor: None,
                 efficiency: None,
+                line: 0,
             });
             t += survey.dwell_s;
         }

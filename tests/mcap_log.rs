@@ -115,6 +115,7 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
         input: Default::default(),
         score: None,
         truth: None,
+        warnings: Vec::new(),
     })
     .sources
     .iter()

@@ -48,8 +48,11 @@ fn replay_of_fig5_resolves_its_three_sources_and_writes_the_contract_report() {
     assert!(r["score"]["position_rmse_m"].as_f64().unwrap() < 0.2);
     assert_eq!(
         r["input"],
-        serde_json::json!({"lines": 300, "readings": 300, "rejected": 0})
+        serde_json::json!({"lines": 300, "readings": 300, "rejected": 0, "outliers": 0})
     );
+    // A clean simulated survey: nothing to warn about, a background near the truth.
+    assert_eq!(r["warnings"], serde_json::json!([]));
+    assert!((r["background_cps"].as_f64().unwrap() - 2.0).abs() < 3.0 * r["background_sd_cps"].as_f64().unwrap());
     assert_eq!(r["readings"].as_u64(), Some(300));
     assert_eq!(r["time_steps"].as_u64(), Some(3));
 }

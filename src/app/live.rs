@@ -150,6 +150,7 @@ impl Live {
             rejected: self.tally.rejected,
             rejected_by_reason: self.tally.by_reason.clone(),
             dropped,
+            outliers: 0,
         }
     }
 

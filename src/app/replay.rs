@@ -247,6 +247,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         rejected: loaded.rejected,
         rejected_by_reason: loaded.by_reason.clone(),
         dropped: 0,
+        outliers: 0,
     };
     let (area_min, area_max) = mission.area_for(&loaded.readings);
     let first_rejections = loaded.first_rejections.clone();
@@ -296,6 +297,7 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
         input: prep.input.clone(),
         score,
         truth: prep.truth.clone(),
+        warnings: engine.warnings(),
     })
 }
 

@@ -130,6 +130,7 @@ pub fn stream_report(
             .as_ref()
             .map(|t| score(&found, t, mission.match_radius_m)),
         truth,
+        warnings: engine.warnings(),
     })
 }
 

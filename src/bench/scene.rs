@@ -132,6 +132,8 @@ pub fn trial_params(
         height_m: protocol.height_m,
         peak_excess_cps: Some(peak),
         efficiency: protocol.efficiency,
+        background_cps: protocol.background_cps,
+        dwell_s: 1.0,
         passes: steps,
     };
     let mut params = Params::derive(shape);

@@ -7,6 +7,7 @@
 
 pub mod params;
 pub mod replay;
+mod warnings;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -15,6 +16,7 @@ pub use params::{Params, SurveyShape};
 
 use crate::estimate::confidence::ConfidenceParams;
 use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
+use crate::estimate::outliers;
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
 use crate::estimate::refit::RefitParams;
 use crate::estimate::sites::{Site, pool};
@@ -82,6 +84,12 @@ pub struct Stats {
     pub estimates: usize,
     /// Whether the last estimate resolved a source that was not resolved before.
     pub progressed: bool,
+    /// Background rate in force (cps): the mission's until a refit has fitted one, and the
+    /// fitted value's standard error.
+    pub background_cps: f64,
+    pub background_sd_cps: Option<f64>,
+    /// Readings screened out as outliers at the last estimate.
+    pub outliers: usize,
 }
 
 /// The result of `solve`.
@@ -99,8 +107,11 @@ pub struct Localizer {
     filter: ParticleFilter,
     /// Every distinct reading so far: the evidence for `c_k`, the refit and the checksum.
     evidence: Vec<Reading>,
+    /// One flag per evidence reading: screened out as an outlier (see `estimate::outliers`).
+    outlier: Vec<bool>,
     /// Time steps that read new evidence (the checksum is per such pass).
     passes: usize,
+    /// The sources that explain counts (eq. 11): resolved ones and accepted edge sources.
     resolved: Vec<Source>,
     /// The resolved sources with the evaluation they were resolved with.
     resolved_records: Vec<Candidate>,
@@ -115,19 +126,21 @@ impl Localizer {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let filter = Self::fresh_filter(&config, &params, &mut rng);
         Localizer {
-            config,
             params,
             rng,
             filter,
             evidence: Vec::new(),
+            outlier: Vec::new(),
             passes: 0,
             resolved: Vec::new(),
             resolved_records: Vec::new(),
             candidates: Vec::new(),
             stats: Stats {
                 iteration: 1,
+                background_cps: config.detector.background_cps,
                 ..Stats::default()
             },
+            config,
         }
     }
 
@@ -207,6 +220,23 @@ impl Localizer {
         Ok(())
     }
 
+    /// The detector with the background in force.
+    pub fn detector(&self) -> Detector {
+        Detector {
+            background_cps: self.stats.background_cps,
+            ..self.config.detector
+        }
+    }
+
+    /// Readings screened out as outliers at the last estimate.
+    pub fn outlier_readings(&self) -> impl Iterator<Item = &Reading> {
+        self.evidence
+            .iter()
+            .zip(&self.outlier)
+            .filter(|(_, o)| **o)
+            .map(|(r, _)| r)
+    }
+
     fn observation(&self, r: &Reading) -> Observation {
         let efficiency = r.efficiency.unwrap_or(self.config.detector.efficiency);
         let resolved = sources_rate(efficiency, &self.resolved, r.position());
@@ -215,7 +245,7 @@ impl Localizer {
             counts: r.counts as f64,
             dwell_s: r.dwell_s,
             efficiency,
-            known_rate_cps: self.config.detector.background_cps + resolved,
+            known_rate_cps: self.stats.background_cps + resolved,
         }
     }
 
@@ -239,6 +269,7 @@ impl Localizer {
     /// reweighted (0: it was out of range of all of them).
     pub fn observe(&mut self, r: &Reading) -> usize {
         self.evidence.push(r.clone());
+        self.outlier.push(false);
         self.stats.readings = self.evidence.len();
         self.assimilate(r)
     }
@@ -269,9 +300,31 @@ impl Localizer {
         self.stats.steps_in_iteration >= self.params.steps_per_estimate
     }
 
+    /// The evidence pooled by position, outliers left out.
     fn sites(&self) -> Vec<Site> {
-        let refs: Vec<&Reading> = self.evidence.iter().collect();
+        let refs: Vec<&Reading> = self
+            .evidence
+            .iter()
+            .zip(&self.outlier)
+            .filter(|(_, o)| !**o)
+            .map(|(r, _)| r)
+            .collect();
         pool(&refs, self.config.detector)
+    }
+
+    /// Screen the evidence for readings that no source configuration explains.
+    fn screen_outliers(&mut self) {
+        self.outlier = if self.params.outlier_screen {
+            outliers::screen(
+                &self.evidence,
+                self.detector(),
+                self.config.geometry,
+                self.params.fusion_range_m,
+            )
+        } else {
+            vec![false; self.evidence.len()]
+        };
+        self.stats.outliers = self.outlier.iter().filter(|o| **o).count();
     }
 
     /// The checksum: counts per time step that background and resolved sources do not
@@ -282,20 +335,39 @@ impl Localizer {
     /// under-prediction, and a joint maximum-likelihood fit drives it to ~0 even when it
     /// has merged two sources into one; this one is ~0 only when the model fits. Default
     /// `bg_thresh`: 4 standard deviations of it under a correct model, 4 * 0.6 sqrt(sum I).
+    ///
+    /// Paper mode keeps the paper's checksum: the plain sum of residual counts `sum(m - I)`,
+    /// "negative or very small" when all sources are found. Its default `bg_thresh` is 2
+    /// standard deviations of that sum under a correct model with the model error of `c_k`:
+    /// `2 sqrt(sum I + (model_error * sum I_sources)^2)`. (Counting noise alone, 2 sqrt(sum I),
+    /// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
+    /// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
+    /// Outliers are left out of both.
     fn update_checksum(&mut self) {
-        let det = self.config.detector;
-        let (mut excess, mut expected) = (0.0, 0.0);
-        for r in &self.evidence {
+        let det = self.detector();
+        let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
+        for (r, _) in self.evidence.iter().zip(&self.outlier).filter(|(_, o)| !**o) {
             let e = r.efficiency.unwrap_or(det.efficiency);
             let i =
                 r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
             excess += (r.counts as f64 - i).abs() - (2.0 * i / std::f64::consts::PI).sqrt();
+            signed += r.counts as f64 - i;
             expected += i;
+            from_sources += i - r.dwell_s * det.background_cps;
         }
         let passes = self.passes.max(1) as f64;
-        self.stats.checksum = excess / passes;
-        let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * expected.sqrt() / passes;
-        self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(4.0 * noise_sd);
+        let (checksum, default_thresh) = if self.params.method == Method::Paper {
+            let model = self.params.model_error * from_sources;
+            (
+                signed / passes,
+                2.0 * (expected + model * model).sqrt() / passes,
+            )
+        } else {
+            let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * expected.sqrt() / passes;
+            (excess / passes, 4.0 * noise_sd)
+        };
+        self.stats.checksum = checksum;
+        self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
     }
 
     /// Cluster the particles into candidates (mean shift over position and strength).
@@ -346,6 +418,14 @@ impl Localizer {
 
     fn label_params(&self) -> LabelParams {
         let p = &self.params;
+        // The refit may place a source up to one fusion range outside the area, so that a
+        // source beyond the edge is fitted where it is (and flagged), rather than pinned to
+        // the edge with ghosts beside it to make up the difference.
+        let mut refit_bounds = Self::bounds(&self.config, p);
+        for d in 0..refit_bounds.min.len() {
+            refit_bounds.min[d] -= p.fusion_range_m;
+            refit_bounds.max[d] += p.fusion_range_m;
+        }
         LabelParams {
             method: p.method,
             source_thresh_uci: p.source_thresh_uci,
@@ -358,27 +438,41 @@ impl Localizer {
             },
             refit: RefitParams {
                 geometry: self.config.geometry,
-                bounds: Self::bounds(&self.config, p),
+                bounds: refit_bounds,
                 max_iter: 60,
                 min_gain: p.min_gain,
                 merge_radius_m: p.bandwidth_m,
                 interaction_radius_m: 2.0 * p.fusion_range_m,
+                fit_background: p.fit_background,
+                background_prior: Some((
+                    self.config.detector.background_cps,
+                    0.5 * self.config.detector.background_cps + 0.5,
+                )),
             },
+            area_min: self.config.area_min.clone(),
+            area_max: self.config.area_max.clone(),
+            // A quarter bandwidth: the refit places interior sources to a few centimetres,
+            // and one pinned at (or beyond) the edge comes out within this of it.
+            edge_m: 0.25 * p.bandwidth_m,
         }
     }
 
     /// Source estimation and labeling on the current particles (Alg. 1, lines 1-6): updates
     /// the candidates and the resolved sources, and the checksum.
     pub fn estimate(&mut self) -> &[Candidate] {
+        self.screen_outliers();
         let clusters = self.clusters();
         let sites = self.sites();
-        let (candidates, resolved) = label(
+        let labeling = label(
             &clusters,
             &self.resolved,
             &sites,
-            self.config.detector,
+            self.detector(),
             &self.label_params(),
         );
+        let (candidates, resolved) = (labeling.candidates, labeling.model);
+        self.stats.background_cps = labeling.background_cps;
+        self.stats.background_sd_cps = labeling.background_sd_cps;
         // A source resolved in an earlier round (paper mode) keeps the record it had then.
         self.resolved_records = resolved
             .iter()

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::estimate::detectability::minimum_detectable_uci;
 use crate::estimate::labeling::Method;
 
 /// Engine parameters. All can change between readings (the console tunes them live).
@@ -46,6 +47,17 @@ pub struct Params {
     pub steps_per_estimate: usize,
     /// Log-likelihood gain a source must bring to stay in the refit model.
     pub min_gain: f64,
+    /// Fit the background rate with the sources in the refit (and feed the fitted value
+    /// back), instead of taking the mission's as known.
+    #[serde(default = "yes")]
+    pub fit_background: bool,
+    /// Screen out readings that no source configuration can explain before estimating.
+    #[serde(default = "yes")]
+    pub outlier_screen: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// What the defaults are derived from: the survey, not fixed numbers.
@@ -60,6 +72,10 @@ pub struct SurveyShape {
     /// Highest count rate seen, background removed (cps), if readings are known.
     pub peak_excess_cps: Option<f64>,
     pub efficiency: f64,
+    /// Background (cps) and the typical dwell of one reading (s): what detectability is
+    /// measured against.
+    pub background_cps: f64,
+    pub dwell_s: f64,
     /// Passes the readings hold (1 for a one-pass file or a live stream).
     pub passes: usize,
 }
@@ -111,9 +127,20 @@ impl Params {
             bandwidth_m: 0.5 * spacing,
             bandwidth_uci: 0.2 * strength_max,
             min_support_fraction: 0.01,
-            // A source under 2 % of the strongest detectable is below what one grid cell can
-            // tell from background at these spacings.
-            source_thresh_uci: 0.02 * strength_max,
+            // What one reading detects over background from the worst place between readings
+            // (Currie's L_D, see `estimate::detectability`), not a share of the strongest
+            // source: a 2 % share dropped a 20 uCi source beside a 500 uCi one, and both
+            // sources under a 0.3 m detector (whose peak counts inflate `strength_max`).
+            source_thresh_uci: minimum_detectable_uci(
+                crate::model::Detector {
+                    efficiency: shape.efficiency,
+                    background_cps: shape.background_cps.max(0.0),
+                },
+                height,
+                spacing,
+                if shape.dwell_s > 0.0 { shape.dwell_s } else { 1.0 },
+            )
+            .min(strength_max),
             confidence_thresh: 0.3,
             k: 3,
             confidence_weights: Vec::new(),
@@ -123,6 +150,8 @@ impl Params {
             // The paper breaks every iteration at 3-4 time steps; a multi-pass file sets it.
             steps_per_estimate: if shape.passes > 1 { shape.passes } else { 3 },
             min_gain: 12.0,
+            fit_background: true,
+            outlier_screen: true,
         }
     }
 
@@ -225,6 +254,8 @@ mod tests {
             height_m: 1.0,
             peak_excess_cps: Some(1800.0),
             efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
             passes: 1,
         }
     }

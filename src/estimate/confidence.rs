@@ -59,6 +59,51 @@ pub fn confidence(
     }
 }
 
+/// The Poisson maximum-likelihood strength of `candidate` at its `k` nearest distinct sites,
+/// its position held and the background and `others` known (Newton's method on the one
+/// strength; the log-likelihood is concave in it).
+pub fn local_strength(
+    candidate: &Source,
+    others: &[Source],
+    sites: &[Site],
+    detector: Detector,
+    k: usize,
+) -> f64 {
+    let unit = Source {
+        strength_uci: 1.0,
+        ..candidate.clone()
+    };
+    // Per site: counts, what others and background explain, counts per uCi of the candidate.
+    let terms: Vec<(f64, f64, f64)> = nearest(sites, candidate, k)
+        .into_iter()
+        .map(|i| {
+            let site = &sites[i];
+            let per_uci = site.expected(detector, std::slice::from_ref(&unit))
+                - site.dwell_s * detector.background_cps;
+            (site.counts, site.expected(detector, others), per_uci)
+        })
+        .collect();
+    let mut a = candidate.strength_uci.max(1e-6);
+    for _ in 0..50 {
+        let (mut grad, mut curvature) = (0.0, 0.0);
+        for &(m, base, g) in &terms {
+            let i = (base + a * g).max(1e-12);
+            grad += m * g / i - g;
+            curvature += m * g * g / (i * i);
+        }
+        if curvature <= 0.0 {
+            break;
+        }
+        let next = (a + grad / curvature).max(1e-6);
+        let done = (next - a).abs() <= 1e-9 * a;
+        a = next;
+        if done {
+            break;
+        }
+    }
+    a
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,6 +148,21 @@ mod tests {
             with_b > 0.9 && alone < with_b,
             "alone {alone}, with b {with_b}"
         );
+    }
+
+    #[test]
+    fn the_local_strength_undoes_a_neighbours_inflation() {
+        let a = Source::ground(8.0, 10.0, 54.0);
+        let b = Source::ground(11.4, 10.0, 40.0);
+        let sites = survey(&[a.clone(), b.clone()]);
+        // A cluster mode between the two, inflated as the filter leaves it.
+        let inflated = Source::ground(8.0, 10.0, 74.0);
+        // Alone, the three nearest sites still hold some of the neighbour's tail.
+        let local = local_strength(&inflated, &[], &sites, DET, 3);
+        assert!(local < 64.0 && local > 54.0, "{local}");
+        // With the neighbour known, it comes out at the truth.
+        let known = local_strength(&inflated, &[b], &sites, DET, 3);
+        assert!((known - 54.0).abs() < 0.01 * 54.0, "{known}");
     }
 
     #[test]

@@ -2,7 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::confidence::{ConfidenceParams, confidence};
+use super::confidence::{ConfidenceParams, confidence, local_strength};
+use super::detectability::detectable;
 use super::refit::{RefitParams, fit_and_select};
 use super::sites::Site;
 use crate::model::{Detector, Source};
@@ -50,6 +51,7 @@ impl Cluster {
             support: self.support,
             confidence,
             status,
+            at_boundary: false,
         }
     }
 }
@@ -81,6 +83,23 @@ pub struct Candidate {
     pub support: usize,
     pub confidence: f64,
     pub status: Status,
+    /// At (or beyond) the edge of the survey area: the truth may lie outside, so it is never
+    /// reported as a confident interior source.
+    pub at_boundary: bool,
+}
+
+/// What one labeling round produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labeling {
+    /// Every candidate with its status.
+    pub candidates: Vec<Candidate>,
+    /// The sources that explain counts from now on (eq. 11 feedback and the checksum): the
+    /// resolved ones, and those that passed every test but sit at the area's edge.
+    pub model: Vec<Source>,
+    /// The background rate the labels were made with (cps): the refit's when it fits one,
+    /// with its standard error.
+    pub background_cps: f64,
+    pub background_sd_cps: Option<f64>,
 }
 
 /// Thresholds and settings of the labeling stage.
@@ -92,26 +111,83 @@ pub struct LabelParams {
     pub min_support: usize,
     pub confidence: ConfidenceParams,
     pub refit: RefitParams,
+    /// The survey area (position bounds); sources within `edge_m` of its edge, or outside it,
+    /// are at the boundary.
+    pub area_min: Vec<f64>,
+    pub area_max: Vec<f64>,
+    pub edge_m: f64,
 }
 
-/// Label clusters. Returns all candidates (with status) and the resolved sources after this
-/// round; `resolved` are the sources resolved before it.
+impl LabelParams {
+    /// Whether a source sits within `edge_m` of the area's edge, or beyond it.
+    pub fn at_boundary(&self, s: &Source) -> bool {
+        (0..self.area_min.len()).any(|d| {
+            let v = s.position.get(d).copied().unwrap_or(0.0);
+            v < self.area_min[d] + self.edge_m || v > self.area_max[d] - self.edge_m
+        })
+    }
+
+    /// Strong enough to report: over `source_thresh`, and detected over what `others`
+    /// explain at its nearest readings (see `detectability`).
+    fn reportable(&self, s: &Source, others: &[Source], sites: &[Site], det: Detector) -> bool {
+        s.strength_uci >= self.source_thresh_uci
+            && detectable(s, others, sites, det, self.confidence.k)
+    }
+}
+
+/// Label clusters. `resolved` are the sources resolved before this round.
 pub fn label(
     clusters: &[Cluster],
     resolved: &[Source],
     sites: &[Site],
     detector: Detector,
     params: &LabelParams,
-) -> (Vec<Candidate>, Vec<Source>) {
-    match params.method {
+) -> Labeling {
+    let (candidates, model, (background_cps, background_sd_cps)) = match params.method {
         Method::Naive => label_naive(clusters, sites, detector, params),
         Method::Paper => label_paper(clusters, resolved, sites, detector, params),
         Method::Refit => label_refit(clusters, resolved, sites, detector, params),
+    };
+    Labeling {
+        candidates,
+        model,
+        background_cps,
+        background_sd_cps,
     }
 }
 
+type Labels = (Vec<Candidate>, Vec<Source>, (f64, Option<f64>));
+
 fn supported(c: &Cluster, params: &LabelParams) -> bool {
     c.support >= params.min_support
+}
+
+/// The supported clusters other than `id` that are not modes of the same source (further
+/// than two merge radii from it): what else explains counts near cluster `id`.
+fn other_clusters(clusters: &[Cluster], id: usize, params: &LabelParams) -> Vec<Source> {
+    let me = &clusters[id].source;
+    clusters
+        .iter()
+        .enumerate()
+        .filter(|(k, c)| {
+            *k != id
+                && supported(c, params)
+                && c.source.horizontal_distance(me) >= 2.0 * params.refit.merge_radius_m
+        })
+        .map(|(_, c)| c.source.clone())
+        .collect()
+}
+
+/// A candidate that passed every test: resolved, or kept in the model but flagged when it
+/// sits at the area's edge.
+fn accept(c: &mut Candidate, params: &LabelParams, model: &mut Vec<Source>) {
+    model.push(c.source.clone());
+    if params.at_boundary(&c.source) {
+        c.at_boundary = true;
+        c.status = Status::Candidate;
+    } else {
+        c.status = Status::Resolved;
+    }
 }
 
 fn label_naive(
@@ -119,11 +195,14 @@ fn label_naive(
     sites: &[Site],
     detector: Detector,
     params: &LabelParams,
-) -> (Vec<Candidate>, Vec<Source>) {
+) -> Labels {
     let mut out = Vec::new();
     let mut resolved = Vec::new();
     for (id, c) in clusters.iter().enumerate() {
-        let keep = supported(c, params) && c.source.strength_uci >= params.source_thresh_uci;
+        // The same support and strength thresholds as the proposed methods, no c_k.
+        let others = other_clusters(clusters, id, params);
+        let keep =
+            supported(c, params) && params.reportable(&c.source, &others, sites, detector);
         let conf = confidence(&c.source, &[], sites, detector, &params.confidence);
         if keep {
             resolved.push(c.source.clone());
@@ -135,7 +214,7 @@ fn label_naive(
         };
         out.push(c.candidate(id, conf, status));
     }
-    (out, resolved)
+    (out, resolved, (detector.background_cps, None))
 }
 
 fn label_paper(
@@ -144,7 +223,7 @@ fn label_paper(
     sites: &[Site],
     detector: Detector,
     params: &LabelParams,
-) -> (Vec<Candidate>, Vec<Source>) {
+) -> Labels {
     let mut resolved = resolved.to_vec();
     let mut out = Vec::new();
     // Best-supported clusters first, so a duplicate of a strong mode is the one dropped.
@@ -160,21 +239,29 @@ fn label_paper(
         let duplicate = resolved
             .iter()
             .any(|r| r.horizontal_distance(&c.source) < params.refit.merge_radius_m);
+        // The smallest change that lets the paper's labeling work (measured in the README):
+        // a cluster mode next to another source carries an inflated strength (single-source
+        // particles explain both), and c_k of an inflated strength is ~0. Its strength is
+        // re-estimated where c_k looks, at its k nearest sites, position held.
+        let mut c = c.clone();
+        c.source.strength_uci =
+            local_strength(&c.source, &resolved, sites, detector, params.confidence.k);
+        let c = &c;
         let conf = confidence(&c.source, &resolved, sites, detector, &params.confidence);
-        let status = if duplicate
+        let mut candidate = c.candidate(id, conf, Status::Candidate);
+        let mut others = resolved.clone();
+        others.extend(other_clusters(clusters, k, params));
+        if duplicate
             || !supported(c, params)
-            || c.source.strength_uci < params.source_thresh_uci
+            || !params.reportable(&c.source, &others, sites, detector)
         {
-            Status::Rejected
+            candidate.status = Status::Rejected;
         } else if conf >= params.confidence_thresh {
-            resolved.push(c.source.clone());
-            Status::Resolved
-        } else {
-            Status::Candidate
-        };
-        out.push(c.candidate(id, conf, status));
+            accept(&mut candidate, params, &mut resolved);
+        }
+        out.push(candidate);
     }
-    (out, resolved)
+    (out, resolved, (detector.background_cps, None))
 }
 
 fn label_refit(
@@ -183,7 +270,7 @@ fn label_refit(
     sites: &[Site],
     detector: Detector,
     params: &LabelParams,
-) -> (Vec<Candidate>, Vec<Source>) {
+) -> Labels {
     // Resolved sources first, then clusters by support: forward selection takes the most
     // credible first.
     let mut pool: Vec<Source> = resolved.to_vec();
@@ -198,6 +285,11 @@ fn label_refit(
     });
     pool.extend(pooled.iter().map(|&k| clusters[k].source.clone()));
     let selection = fit_and_select(sites, detector, &pool, &params.refit);
+    // c_k and detectability are taken against the fitted background.
+    let detector = Detector {
+        background_cps: selection.background_cps,
+        ..detector
+    };
     let support_near = |s: &Source| -> usize {
         clusters
             .iter()
@@ -218,20 +310,20 @@ fn label_refit(
             .map(|(_, s)| s.clone())
             .collect();
         let conf = confidence(s, &others, sites, detector, &params.confidence);
-        let status =
-            if s.strength_uci >= params.source_thresh_uci && conf >= params.confidence_thresh {
-                now_resolved.push(s.clone());
-                Status::Resolved
-            } else {
-                Status::Candidate
-            };
-        out.push(Candidate {
+        let mut candidate = Candidate {
             id: j,
             source: s.clone(),
             support: support_near(s),
             confidence: conf,
-            status,
-        });
+            status: Status::Candidate,
+            at_boundary: false,
+        };
+        if params.reportable(s, &others, sites, detector) && conf >= params.confidence_thresh {
+            accept(&mut candidate, params, &mut now_resolved);
+        } else {
+            candidate.at_boundary = params.at_boundary(s);
+        }
+        out.push(candidate);
     }
     // Clusters that the selection did not keep are shown as rejected.
     for &k in &pooled {
@@ -251,7 +343,7 @@ fn label_refit(
             out.push(c.candidate(out.len(), conf, Status::Rejected));
         }
     }
-    (out, now_resolved)
+    (out, now_resolved, (detector.background_cps, selection.background_sd_cps))
 }
 
 #[cfg(test)]
@@ -292,7 +384,12 @@ mod tests {
                 min_gain: 12.0,
                 merge_radius_m: 0.5,
                 interaction_radius_m: 6.0,
+                fit_background: false,
+                background_prior: None,
             },
+            area_min: vec![0.0, 0.0],
+            area_max: vec![20.0, 20.0],
+            edge_m: 0.25,
         }
     }
 
@@ -313,14 +410,30 @@ mod tests {
             cluster(15.0, 15.0, 2.0, 100),
             cluster(12.0, 4.0, 40.0, 100),
         ];
-        let (cands, resolved) = label(&clusters, &[], &s, DET, &params(Method::Paper));
-        assert_eq!(resolved, vec![truth[0].clone()]);
+        let Labeling {
+            candidates: cands,
+            model: resolved,
+            ..
+        } = label(&clusters, &[], &s, DET, &params(Method::Paper));
+        assert_eq!(resolved.len(), 1);
+        assert!(resolved[0].horizontal_distance(&truth[0]) < 1e-9);
+        // Its strength is taken where c_k looks (exact counts here: the truth).
+        assert!((resolved[0].strength_uci - 40.0).abs() < 0.5, "{resolved:?}");
         let status: Vec<Status> = cands.iter().map(|c| c.status).collect();
-        // Sorted by support (all equal: input order): true, weak (below source_thresh), wrong.
+        // Sorted by support (all equal: input order): true, weak (below source_thresh), and
+        // wrong (no counts measured there over background: not detected).
         assert_eq!(
             status,
-            vec![Status::Resolved, Status::Rejected, Status::Candidate]
+            vec![Status::Resolved, Status::Rejected, Status::Rejected]
         );
+        // A detected source under confidence_thresh stays a candidate.
+        let strict = LabelParams {
+            confidence_thresh: 0.9999,
+            ..params(Method::Paper)
+        };
+        let noisy = crate::estimate::sites::grid_survey(&truth, DET, 1, Some(1));
+        let l = label(&clusters[..1], &[], &noisy, DET, &strict);
+        assert_eq!(l.candidates[0].status, Status::Candidate, "{:?}", l.candidates);
     }
 
     #[test]
@@ -328,21 +441,25 @@ mod tests {
         let truth = [Source::ground(5.0, 5.0, 40.0)];
         let s = sites(&truth);
         let clusters = [cluster(5.1, 5.0, 40.0, 100)];
-        let (cands, resolved) = label(&clusters, &truth, &s, DET, &params(Method::Paper));
-        assert_eq!(cands[0].status, Status::Rejected);
-        assert_eq!(resolved.len(), 1);
+        let l = label(&clusters, &truth, &s, DET, &params(Method::Paper));
+        assert_eq!(l.candidates[0].status, Status::Rejected);
+        assert_eq!(l.model.len(), 1);
     }
 
     #[test]
-    fn naive_labeling_takes_every_supported_cluster() {
+    fn naive_labeling_takes_every_supported_detected_cluster_without_c_k() {
         let s = sites(&[Source::ground(5.0, 5.0, 40.0)]);
         let clusters = [
-            cluster(5.0, 5.0, 40.0, 100),
+            // Twice the true strength: c_k ~0, which naive does not look at.
+            cluster(5.0, 5.0, 80.0, 100),
+            // Nothing measured there: not detected.
             cluster(12.0, 4.0, 40.0, 100),
+            // Too few particles.
             cluster(1.0, 1.0, 40.0, 3),
         ];
-        let (_, resolved) = label(&clusters, &[], &s, DET, &params(Method::Naive));
-        assert_eq!(resolved.len(), 2);
+        let l = label(&clusters, &[], &s, DET, &params(Method::Naive));
+        assert_eq!(l.model, vec![clusters[0].source.clone()]);
+        assert!(l.candidates[0].confidence < 0.01);
     }
 
     #[test]
@@ -358,9 +475,13 @@ mod tests {
             cluster(18.0, 1.0, 3.0, 30),
         ];
         // The paper's labeling cannot resolve them: each inflated candidate scores ~0.
-        let (_, paper) = label(&clusters, &[], &s, DET, &params(Method::Paper));
+        let paper = label(&clusters, &[], &s, DET, &params(Method::Paper)).model;
         assert!(paper.len() < 2);
-        let (cands, resolved) = label(&clusters, &[], &s, DET, &params(Method::Refit));
+        let Labeling {
+            candidates: cands,
+            model: resolved,
+            ..
+        } = label(&clusters, &[], &s, DET, &params(Method::Refit));
         assert_eq!(resolved.len(), 2, "{cands:?}");
         for t in &truth {
             assert!(resolved.iter().any(|r| r.horizontal_distance(t) < 0.1));

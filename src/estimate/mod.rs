@@ -5,3 +5,5 @@ pub mod labeling;
 pub mod mean_shift;
 pub mod refit;
 pub mod sites;
+pub mod detectability;
+pub mod outliers;

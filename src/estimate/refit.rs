@@ -33,7 +33,19 @@ pub struct RefitParams {
     /// A candidate this close to a model source shares readings with it: it is judged by a
     /// joint refit, not by a fit on top of the model.
     pub interaction_radius_m: f64,
+    /// Fit the background rate jointly with the sources (it enters eq. 2 linearly), starting
+    /// from the detector's. Off: the detector's background is taken as known.
+    pub fit_background: bool,
+    /// A weak Gaussian prior `(mean, sd)` on the fitted background (cps). Where every reading
+    /// sits in the tails of strong sources the data hardly fix the background, and an
+    /// unconstrained fit ran off to 310 cps on the Fig. 5 room; where background readings
+    /// exist, they outweigh it.
+    pub background_prior: Option<(f64, f64)>,
 }
+
+/// Highest background a fit may take (cps): far above any real one, a guard against a
+/// diverging step.
+const MAX_BACKGROUND_CPS: f64 = 1e9;
 
 /// Negative Poisson log-likelihood (without the `ln m!` constant): `sum I - m ln I`.
 pub fn nll(sites: &[Site], detector: Detector, sources: &[Source]) -> f64 {
@@ -119,10 +131,16 @@ fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
         .collect()
 }
 
-fn project(theta: &mut [f64], params: &RefitParams) {
+/// Keep parameters in their box. `sources` is how many of `theta` are source parameters;
+/// a background parameter, when fitted, follows them.
+fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
     let d = params.geometry.param_dims();
     let strength_cap = params.bounds.strength_max * 10.0;
-    for c in theta.chunks_mut(d) {
+    let (source_params, background) = theta.split_at_mut(sources);
+    for b in background {
+        *b = b.clamp(0.0, MAX_BACKGROUND_CPS);
+    }
+    for c in source_params.chunks_mut(d) {
         for (k, v) in c.iter_mut().enumerate().take(d - 1) {
             *v = params.bounds.clamp_position(k, *v);
         }
@@ -130,34 +148,87 @@ fn project(theta: &mut [f64], params: &RefitParams) {
     }
 }
 
-/// Fit all sources jointly, starting from `init`. Returns the fitted sources and their NLL.
-pub fn fit(
-    sites: &[Site],
-    detector: Detector,
-    init: &[Source],
-    params: &RefitParams,
-) -> (Vec<Source>, f64) {
+/// A joint fit: the sources, their NLL, and the background rate in force (fitted when
+/// `RefitParams::fit_background`, else the detector's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fit {
+    pub sources: Vec<Source>,
+    pub nll: f64,
+    pub background_cps: f64,
+    /// Standard error of a fitted background (Poisson, from the Fisher information; `None`
+    /// when not fitted).
+    pub background_sd_cps: Option<f64>,
+}
+
+impl Fit {
+    /// The detector with this fit's background.
+    pub fn detector(&self, detector: Detector) -> Detector {
+        Detector {
+            background_cps: self.background_cps,
+            ..detector
+        }
+    }
+}
+
+/// Fit all sources (and the background) jointly, starting from `init` and the detector's
+/// background.
+pub fn fit(sites: &[Site], detector: Detector, init: &[Source], params: &RefitParams) -> Fit {
     fit_with(sites, detector, None, init, params)
 }
 
 /// `fit` on top of a fixed baseline of expected counts per site (`None`: background only).
+/// On a baseline the background is part of it, and is not fitted.
 fn fit_with(
     sites: &[Site],
     detector: Detector,
     base: Option<&[f64]>,
     init: &[Source],
     params: &RefitParams,
-) -> (Vec<Source>, f64) {
+) -> Fit {
     let geometry = params.geometry;
     let d = geometry.param_dims();
     let pd = geometry.position_dims();
+    let fit_background = base.is_none() && params.fit_background;
     let mut theta = to_params(init, geometry);
-    project(&mut theta, params);
-    let p = theta.len();
-    let mut current = nll_with(sites, detector, base, &to_sources(&theta, geometry));
-    if p == 0 {
-        return (Vec::new(), current);
+    let n_source = theta.len();
+    if fit_background {
+        theta.push(detector.background_cps);
     }
+    project(&mut theta, n_source, params);
+    let p = theta.len();
+    let detector_at = |theta: &[f64]| Detector {
+        background_cps: if fit_background {
+            theta[n_source]
+        } else {
+            detector.background_cps
+        },
+        ..detector
+    };
+    let prior = params.background_prior.filter(|_| fit_background);
+    let value_at = |theta: &[f64]| {
+        let penalty = prior.map_or(0.0, |(mean, sd)| 0.5 * ((theta[n_source] - mean) / sd).powi(2));
+        penalty
+            + nll_with(
+                sites,
+                detector_at(theta),
+                base,
+                &to_sources(&theta[..n_source], geometry),
+            )
+    };
+    let mut current = value_at(&theta);
+    let done = |theta: &[f64], nll: f64, fisher: Option<DMatrix<f64>>| Fit {
+        sources: to_sources(&theta[..n_source], geometry),
+        nll,
+        background_cps: detector_at(theta).background_cps,
+        background_sd_cps: fisher
+            .filter(|_| fit_background)
+            .and_then(|f| f.cholesky())
+            .map(|c| c.inverse()[(n_source, n_source)].max(0.0).sqrt()),
+    };
+    if p == 0 {
+        return done(&theta, current, None);
+    }
+    let mut last_fisher = None;
     let mut lambda = 1e-3;
     let mut row = vec![0.0; p];
     for _ in 0..params.max_iter {
@@ -166,8 +237,13 @@ fn fit_with(
         for (n, site) in sites.iter().enumerate() {
             let [px, py, pz] = site.position;
             let k = site.dwell_s * BQ_PER_UCI * site.efficiency;
-            let mut expected = base.map_or(site.dwell_s * detector.background_cps, |b| b[n]);
-            for (j, c) in theta.chunks(d).enumerate() {
+            let mut expected = base.map_or(site.dwell_s * detector_at(&theta).background_cps, |b| {
+                b[n]
+            });
+            if fit_background {
+                row[n_source] = site.dwell_s;
+            }
+            for (j, c) in theta[..n_source].chunks(d).enumerate() {
                 let diff = [px - c[0], py - c[1], pz - if pd == 3 { c[2] } else { 0.0 }];
                 let raw = diff.iter().map(|v| v * v).sum::<f64>();
                 let r2 = raw.max(MIN_DISTANCE_SQ);
@@ -200,6 +276,11 @@ fn fit_with(
                 fisher[(a, b)] = fisher[(b, a)];
             }
         }
+        if let Some((mean, sd)) = prior {
+            grad[n_source] += (theta[n_source] - mean) / (sd * sd);
+            fisher[(n_source, n_source)] += 1.0 / (sd * sd);
+        }
+        last_fisher = Some(fisher.clone());
         let mut improved = false;
         while lambda < 1e12 {
             let mut m = fisher.clone();
@@ -211,8 +292,8 @@ fn fit_with(
                 continue;
             };
             let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
-            project(&mut trial, params);
-            let value = nll_with(sites, detector, base, &to_sources(&trial, geometry));
+            project(&mut trial, n_source, params);
+            let value = value_at(&trial);
             if value < current {
                 let gain = current - value;
                 theta = trial;
@@ -227,7 +308,7 @@ fn fit_with(
             break;
         }
     }
-    (to_sources(&theta, geometry), current)
+    done(&theta, current, last_fisher)
 }
 
 /// Merge sources closer than `radius` into one (strengths add; position strength-weighted).
@@ -265,6 +346,56 @@ pub struct Selection {
     pub nll: f64,
     /// Estimated dispersion of the final model (1 = pure Poisson).
     pub dispersion: f64,
+    /// Background rate of the final model (cps): fitted, or the detector's.
+    pub background_cps: f64,
+    /// Its standard error when fitted, widened by the dispersion.
+    pub background_sd_cps: Option<f64>,
+}
+
+/// Build a model from candidate sources (see `select`), and with `fit_background` fit the
+/// background to it: a joint fit of the selected sources and the background, then, when the
+/// background moved by more than its standard error, the selection once more on the new
+/// background and a last joint fit. The background is held fixed while sources are selected:
+/// fitted with an incomplete model, it absorbs the missing sources' counts.
+pub fn fit_and_select(
+    sites: &[Site],
+    detector: Detector,
+    init: &[Source],
+    params: &RefitParams,
+) -> Selection {
+    let fixed = RefitParams {
+        fit_background: false,
+        ..params.clone()
+    };
+    let mut selection = select(sites, detector, init, &fixed);
+    if !params.fit_background {
+        return selection;
+    }
+    let per = params.geometry.param_dims();
+    let mut det = detector;
+    for round in 0..2 {
+        let joint = fit(sites, det, &selection.sources, params);
+        let moved = (joint.background_cps - det.background_cps).abs();
+        let settled = moved <= joint.background_sd_cps.unwrap_or(0.0);
+        det = joint.detector(det);
+        selection = Selection {
+            dispersion: dispersion(sites, det, &joint.sources, per),
+            sources: joint.sources,
+            nll: joint.nll,
+            background_cps: det.background_cps,
+            background_sd_cps: joint.background_sd_cps,
+        };
+        if settled || round == 1 {
+            break;
+        }
+        let mut pool = selection.sources.clone();
+        pool.extend_from_slice(init);
+        selection = select(sites, det, &pool, &fixed);
+    }
+    if let Some(sd) = selection.background_sd_cps.as_mut() {
+        *sd *= selection.dispersion.sqrt();
+    }
+    selection
 }
 
 /// Build a model from candidate sources, most important first: forward selection, then
@@ -276,18 +407,19 @@ pub struct Selection {
 /// others are in (the dispersion is lower then). Last, any source whose removal costs less
 /// than `min_gain` after a refit is removed. A joint fit of every candidate at once costs
 /// O(candidates^2) per site and iteration; this keeps every fit small.
-pub fn fit_and_select(
+fn select(
     sites: &[Site],
     detector: Detector,
     init: &[Source],
     params: &RefitParams,
 ) -> Selection {
     let per = params.geometry.param_dims();
+    let mut det = detector;
     let mut model: Vec<Source> = Vec::new();
     // Where each model source started (its candidate): joint fits restart from there, since
     // a source fitted alone may have slid between two real ones and absorbed both.
     let mut origins: Vec<Source> = Vec::new();
-    let mut value = nll(sites, detector, &model);
+    let mut value = nll(sites, det, &model);
     let mut queue: Vec<Source> = init.to_vec();
     for round in 0..2 {
         let mut turned_down = Vec::new();
@@ -298,17 +430,17 @@ pub fn fit_and_select(
             {
                 continue;
             }
-            let base = baseline(sites, detector, &model);
-            let (alone, alone_value) = fit_with(
+            let base = baseline(sites, det, &model);
+            let alone = fit_with(
                 sites,
-                detector,
+                det,
                 Some(&base),
                 std::slice::from_ref(&candidate),
                 params,
             );
             let mut trial = model.clone();
-            trial.extend(alone);
-            let mut gain = (value - alone_value) / dispersion(sites, detector, &trial, per);
+            trial.extend(alone.sources);
+            let mut gain = (value - alone.nll) / dispersion(sites, det, &trial, per);
             let near = model
                 .iter()
                 .any(|s| s.horizontal_distance(&candidate) < params.interaction_radius_m);
@@ -325,19 +457,23 @@ pub fn fit_and_select(
                     })
                     .collect();
                 joint_init.push(candidate.clone());
-                let (joint, joint_value) = fit(sites, detector, &joint_init, params);
-                let joint_gain = (value - joint_value) / dispersion(sites, detector, &joint, per);
+                let joint = fit(sites, det, &joint_init, params);
+                let joint_gain =
+                    (value - joint.nll) / dispersion(sites, joint.detector(det), &joint.sources, per);
                 if joint_gain > gain {
-                    (gain, trial) = (joint_gain, joint);
+                    (gain, trial) = (joint_gain, joint.sources);
                 }
             }
+            if std::env::var("RADLOC_DEBUG").is_ok() { eprintln!("cand {:?} gain {gain} value {value} bg {}", candidate, det.background_cps); }
             if gain >= params.min_gain {
                 origins.push(candidate);
-                (model, value) = fit(sites, detector, &trial, params);
-                if merge_close(&mut model, params.merge_radius_m) {
-                    (model, value) = fit(sites, detector, &model, params);
-                    origins = model.clone();
+                let mut refit = fit(sites, det, &trial, params);
+                if merge_close(&mut refit.sources, params.merge_radius_m) {
+                    refit = fit(sites, refit.detector(det), &refit.sources, params);
+                    origins = refit.sources.clone();
                 }
+                det = refit.detector(det);
+                (model, value) = (refit.sources, refit.nll);
             } else if round == 0 {
                 turned_down.push(candidate);
             }
@@ -345,32 +481,40 @@ pub fn fit_and_select(
         queue = turned_down;
     }
     loop {
+        let before = model.len();
         model.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
         if model.is_empty() {
-            value = nll(sites, detector, &model);
+            let none = fit(sites, det, &model, params);
+            (det, value) = (none.detector(det), none.nll);
             break;
         }
-        let phi = dispersion(sites, detector, &model, per);
+        if model.len() != before {
+            let kept = fit(sites, det, &model, params);
+            (det, model, value) = (kept.detector(det), kept.sources, kept.nll);
+        }
+        let phi = dispersion(sites, det, &model, per);
         let weakest = (0..model.len())
             .map(|j| {
                 let mut without = model.clone();
                 without.remove(j);
-                let (refit, refit_value) = fit(sites, detector, &without, params);
-                ((refit_value - value) / phi, refit, refit_value)
+                let refit = fit(sites, det, &without, params);
+                ((refit.nll - value) / phi, refit)
             })
             .min_by(|a, b| a.0.total_cmp(&b.0));
         match weakest {
-            Some((gain, refit, refit_value)) if gain < params.min_gain => {
-                (model, value) = (refit, refit_value)
+            Some((gain, refit)) if gain < params.min_gain => {
+                (det, model, value) = (refit.detector(det), refit.sources, refit.nll)
             }
             _ => break,
         }
     }
-    let dispersion = dispersion(sites, detector, &model, per);
+    let dispersion = dispersion(sites, det, &model, per);
     Selection {
         sources: model,
         nll: value,
         dispersion,
+        background_cps: det.background_cps,
+        background_sd_cps: None,
     }
 }
 
@@ -400,6 +544,8 @@ mod tests {
             min_gain: 12.0,
             merge_radius_m: 0.5,
             interaction_radius_m: 6.0,
+            fit_background: false,
+            background_prior: None,
         }
     }
 
@@ -415,7 +561,7 @@ mod tests {
             Source::ground(8.5, 10.4, 74.0),
             Source::ground(11.0, 9.6, 70.0),
         ];
-        let (fitted, _) = fit(&sites, DET, &init, &params());
+        let fitted = fit(&sites, DET, &init, &params()).sources;
         for (f, t) in fitted.iter().zip(&truth) {
             assert!(f.horizontal_distance(t) < 0.15, "{f:?} vs {t:?}");
             assert!(
@@ -468,7 +614,32 @@ mod tests {
         let sites = noisy_sites(&truth, 1, 4);
         let init = [Source::ground(12.0, 3.0, 5.0)];
         let start = nll(&sites, DET, &init);
-        let (_, end) = fit(&sites, DET, &init, &params());
+        let end = fit(&sites, DET, &init, &params()).nll;
         assert!(end <= start);
+    }
+
+    #[test]
+    fn the_background_is_fitted_with_the_sources() {
+        let truth = [Source::ground(7.0, 7.0, 50.0)];
+        let real = Detector {
+            background_cps: 6.0,
+            ..DET
+        };
+        let sites = crate::estimate::sites::grid_survey(&truth, real, 4, Some(5));
+        let with_background = RefitParams {
+            fit_background: true,
+            ..params()
+        };
+        // The mission says 2 cps; the readings say 6.
+        let sel = fit_and_select(&sites, DET, &truth, &with_background);
+        assert!((sel.background_cps - 6.0).abs() < 0.5, "{}", sel.background_cps);
+        let sd = sel.background_sd_cps.unwrap();
+        assert!(sd > 0.0 && sd < 0.5, "{sd}");
+        assert_eq!(sel.sources.len(), 1, "{:?}", sel.sources);
+        assert!((sel.sources[0].strength_uci / 50.0 - 1.0).abs() < 0.05);
+        // Held at 2 cps, the fit is worse.
+        let fixed = fit_and_select(&sites, DET, &truth, &params());
+        assert_eq!(fixed.background_cps, 2.0);
+        assert!(fixed.nll > sel.nll);
     }
 }

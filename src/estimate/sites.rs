@@ -112,6 +112,7 @@ pub fn grid_survey(
                     pass: None,
                     sensor: None,
                     efficiency: None,
+                    line: 0,
                 });
             }
         }
@@ -134,6 +135,7 @@ mod tests {
             pass: None,
             sensor: None,
             efficiency: None,
+            line: 0,
         }
     }
 

@@ -139,7 +139,7 @@ pub fn candidates_raw(stats: &Stats, candidates: &[Candidate]) -> Value {
         .iter()
         .map(|c| {
             json!({"id": c.id, "position": c.source.position, "strength_uci": c.source.strength_uci,
-            "support": c.support, "confidence": c.confidence, "status": c.status.name()})
+            "support": c.support, "confidence": c.confidence, "status": c.status.name(), "at_boundary": c.at_boundary})
         })
         .collect();
     json!({"time_step": stats.time_steps, "iteration": stats.iteration, "candidates": list})
@@ -153,7 +153,8 @@ pub fn resolved(records: &[Candidate]) -> Value {
 
 pub fn stats(s: &Stats) -> Value {
     json!({"time_step": s.time_steps, "iteration": s.iteration, "readings": s.readings, "assimilated": s.assimilated,
-        "checksum": s.checksum, "bg_thresh": s.bg_thresh, "estimates": s.estimates})
+        "checksum": s.checksum, "bg_thresh": s.bg_thresh, "estimates": s.estimates,
+        "background_cps": s.background_cps, "outliers": s.outliers})
 }
 
 pub fn param_change(name: &str, old: &Value, new: &Value, at: usize) -> Value {

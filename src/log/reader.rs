@@ -59,6 +59,12 @@ impl LogContents {
     }
 }
 
+fn ends_with_magic(file: &mut std::fs::File) -> bool {
+    use std::io::{Seek, SeekFrom};
+    let mut tail = [0u8; 8];
+    file.seek(SeekFrom::End(-8)).is_ok() && file.read_exact(&mut tail).is_ok() && tail == *MAGIC
+}
+
 /// Read a log; keep the bodies of messages whose topic `keep` accepts.
 pub fn read_log(path: &Path, keep: &dyn Fn(&str) -> bool) -> anyhow::Result<LogContents> {
     let name = path.display();
@@ -152,6 +158,14 @@ pub fn read_log(path: &Path, keep: &dyn Fn(&str) -> bool) -> anyhow::Result<LogC
             }
         }
     }
+    // A footer without the closing magic after it is a file cut in its last bytes.
+    if out.complete && !ends_with_magic(&mut file) {
+        out.complete = false;
+        out.stopped = Some(format!(
+            "after {} bytes: the file ends without its closing magic",
+            out.bytes
+        ));
+    }
     if !out.complete && out.stopped.is_none() {
         out.stopped = Some(format!(
             "after {} bytes: the file ends without a footer",
@@ -175,6 +189,8 @@ mod tests {
             height_m: 1.0,
             peak_excess_cps: None,
             efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
             passes: 1,
         });
         let meta = LogMeta {

@@ -69,7 +69,12 @@ pub fn parse_time(s: &str) -> Option<f64> {
         num(14..16)?,
         num(17..19)?,
     );
-    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || se > 60 {
+    let leap = (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    let month_days = [31, if leap { 29 } else { 28 }, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31];
+    if !(1..=12).contains(&mo) || h > 23 || mi > 59 || se > 60 {
+        return None;
+    }
+    if !(1..=month_days[(mo - 1) as usize]).contains(&d) {
         return None;
     }
     // Days from civil (Howard Hinnant).
@@ -113,10 +118,16 @@ pub fn parse(line: &str) -> Result<Sentence, String> {
     let (_cpm, cpb, _total) = (int(3, "CPM")?, int(4, "CPB")?, int(5, "total")?);
     let lat = degrees(f[7], f[8], "N", "S")?;
     let lon = degrees(f[9], f[10], "E", "W")?;
+    if !(-90.0..=90.0).contains(&lat) {
+        return Err(format!("implausible latitude ({lat})"));
+    }
+    if !(-180.0..=180.0).contains(&lon) {
+        return Err(format!("implausible longitude ({lon})"));
+    }
     let altitude_m: f64 = f[11]
         .parse()
         .map_err(|_| format!("bad altitude `{}`", f[11]))?;
-    if !altitude_m.is_finite() {
+    if !altitude_m.is_finite() || altitude_m.abs() > super::record::MAX_ABS_Z_M {
         return Err(format!("bad altitude `{}`", f[11]));
     }
     let t = parse_time(f[2]).ok_or_else(|| format!("bad time `{}`", f[2]))?;
@@ -223,5 +234,46 @@ mod tests {
         assert_eq!(parse_time("1970-01-01T00:00:00Z"), Some(0.0));
         assert_eq!(parse_time("2000-03-01T00:00:01Z"), Some(951_868_801.0));
         assert_eq!(parse_time("2011-13-05T13:51:48Z"), None);
+        assert_eq!(parse_time("2011-02-31T13:51:48Z"), None);
+        assert_eq!(parse_time("2011-02-29T13:51:48Z"), None);
+        assert!(parse_time("2012-02-29T13:51:48Z").is_some());
+    }
+
+    #[test]
+    fn implausible_fields_are_refused_like_ndjson_refuses_them() {
+        let cases = [
+            (
+                "BNRDD,2709,2016-09-20T04:09:22Z,45,5,3428,A,9959.9400,N,00010.5344,E,87.20,A,10,83",
+                "implausible latitude",
+            ),
+            (
+                "BNRDD,2709,2016-09-20T04:09:22Z,45,5,3428,A,5148.0005,N,99900.0000,E,87.20,A,10,83",
+                "implausible longitude",
+            ),
+            (
+                "BNRDD,2709,2016-09-20T04:09:22Z,45,5,3428,A,5148.0005,N,00010.5344,E,1e308,A,10,83",
+                "bad altitude",
+            ),
+            (
+                "BNRDD,2709,2016-09-20T04:09:22Z,45,18446744073709551615,3428,A,5148.0005,N,00010.5344,E,87.20,A,10,83",
+                "implausible `counts`",
+            ),
+        ];
+        for (body, why) in cases {
+            let line = with_checksum(body);
+            let mut decoder = crate::readings::decode::LineDecoder::new(
+                crate::readings::record::ReadingDefaults {
+                    height_m: 1.0,
+                    dwell_s: 1.0,
+                },
+                None,
+            );
+            match decoder.decode(line.as_bytes()) {
+                crate::readings::decode::Decoded::Rejected(reason) => {
+                    assert!(reason.contains(why), "{body}: {reason}")
+                }
+                other => panic!("{body}: accepted as {other:?}"),
+            }
+        }
     }
 }

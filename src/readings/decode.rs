@@ -43,7 +43,7 @@ impl LineDecoder {
         let result = if text.starts_with('{') {
             parse_json_line(text, self.defaults, self.readings)
         } else if text.starts_with('$') {
-            bgeigie::parse(text).map(|s| self.bgeigie_reading(s))
+            bgeigie::parse(text).and_then(|s| self.bgeigie_reading(s))
         } else {
             Err("unknown format (neither a JSON object nor a bGeigie sentence)".into())
         };
@@ -58,12 +58,12 @@ impl LineDecoder {
         }
     }
 
-    fn bgeigie_reading(&mut self, s: bgeigie::Sentence) -> Record {
+    fn bgeigie_reading(&mut self, s: bgeigie::Sentence) -> Result<Record, String> {
         let frame = *self.geo.get_or_insert(GeoFrame {
             origin: [s.lat, s.lon],
         });
         let (x, y) = frame.to_local(s.lat, s.lon);
-        Record::Reading(Reading {
+        let reading = Reading {
             t: s.t,
             x,
             y,
@@ -73,7 +73,10 @@ impl LineDecoder {
             pass: None,
             sensor: Some(s.device),
             efficiency: None,
-        })
+            line: 0,
+        };
+        super::record::check_plausible(&reading)?;
+        Ok(Record::Reading(reading))
     }
 }
 

@@ -47,9 +47,10 @@ impl LoadedReadings {
     }
 
     /// Take a valid record (`end_passes` numbers the passes that `end_pass` events open).
-    pub fn accept(&mut self, record: Record, end_passes: &mut u32) {
+    pub fn accept(&mut self, record: Record, line: u64, end_passes: &mut u32) {
         match record {
             Record::Reading(mut r) => {
+                r.line = line;
                 if r.pass.is_none() && *end_passes > 0 {
                     r.pass = Some(*end_passes);
                 }
@@ -125,7 +126,7 @@ pub fn parse_lines<R: Read>(
             Decoded::Skip => {}
             Decoded::Record(record) => {
                 out.lines += 1;
-                out.accept(record, &mut end_passes);
+                out.accept(record, line_no, &mut end_passes);
             }
             Decoded::Rejected(reason) => {
                 out.lines += 1;
@@ -184,7 +185,7 @@ pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedR
             .map_err(|e| format!("bad CSV row: {e}"))
             .and_then(|raw| raw.validate(defaults, out.readings.len() as u64));
         match parsed {
-            Ok(rec) => out.accept(rec, &mut end_passes),
+            Ok(rec) => out.accept(rec, line_no, &mut end_passes),
             Err(reason) => out.reject(line_no, reason),
         }
     }

@@ -26,6 +26,9 @@ pub struct Reading {
     /// Overrides the mission's efficiency for this reading.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub efficiency: Option<f64>,
+    /// Line of the input it came from (0: not from a file), for naming it in warnings.
+    #[serde(skip)]
+    pub line: u64,
 }
 
 impl Reading {
@@ -67,6 +70,7 @@ mod tests {
             pass,
             sensor: None,
             efficiency: None,
+            line: 0,
         }
     }
 

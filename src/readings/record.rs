@@ -39,6 +39,61 @@ pub enum Record {
     EndPass,
 }
 
+/// Longest dwell accepted: one day. A longer one is a unit error (ms for s) or a corrupt field.
+pub const MAX_DWELL_S: f64 = 86_400.0;
+
+/// Highest count rate any detector can register (counts per second). Fast scintillators
+/// saturate near 1e6 cps; 1e7 leaves a factor 10 of headroom. More is a corrupt field.
+pub const MAX_COUNT_RATE_CPS: f64 = 1e7;
+
+/// Farthest a reading may lie from the local frame's origin (metres): 10,000 km. Beyond it
+/// the numbers are not positions in a survey's frame.
+pub const MAX_COORDINATE_M: f64 = 1e7;
+
+/// Highest or lowest detector z (metres): 20 km, above any drone or aircraft survey.
+pub const MAX_ABS_Z_M: f64 = 2e4;
+
+/// A decoded reading is physically plausible: dwell in (0, 1 day], counts a detector can
+/// register in that dwell, efficiency in (0, 1], positions in a sane range. Every input
+/// format goes through this, so NDJSON, CSV and bGeigie refuse the same values.
+pub fn check_plausible(r: &Reading) -> Result<(), String> {
+    if !(r.dwell_s > 0.0 && r.dwell_s <= MAX_DWELL_S) {
+        return Err(format!(
+            "implausible `dwell_s` ({} s: must be in (0, {MAX_DWELL_S}] s)",
+            r.dwell_s
+        ));
+    }
+    let max_counts = (MAX_COUNT_RATE_CPS * r.dwell_s).max(1.0);
+    if r.counts as f64 > max_counts {
+        return Err(format!(
+            "implausible `counts` ({}: more than {MAX_COUNT_RATE_CPS:e} cps over {} s)",
+            r.counts, r.dwell_s
+        ));
+    }
+    if let Some(e) = r.efficiency
+        && !(e > 0.0 && e <= 1.0)
+    {
+        return Err(format!("implausible `efficiency` ({e}: must be in (0, 1])"));
+    }
+    for (name, v) in [("x", r.x), ("y", r.y)] {
+        if v.abs() > MAX_COORDINATE_M {
+            return Err(format!(
+                "implausible `{name}` ({v} m: more than {MAX_COORDINATE_M:e} m from the origin)"
+            ));
+        }
+    }
+    if r.z.abs() > MAX_ABS_Z_M {
+        return Err(format!(
+            "implausible `z` ({} m: beyond +-{MAX_ABS_Z_M} m)",
+            r.z
+        ));
+    }
+    if !r.t.is_finite() {
+        return Err("`t` is not a finite number".into());
+    }
+    Ok(())
+}
+
 fn finite(name: &str, v: Option<f64>) -> Result<Option<f64>, String> {
     match v {
         Some(v) if !v.is_finite() => Err(format!("`{name}` is not a finite number")),
@@ -62,7 +117,7 @@ impl RawRecord {
         let x = required("x", self.x)?;
         let y = required("y", self.y)?;
         let counts = required("counts", self.counts)?;
-        if counts < 0.0 || counts.fract() != 0.0 || counts > 1e15 {
+        if counts < 0.0 || counts.fract() != 0.0 || counts > u64::MAX as f64 {
             return Err(format!(
                 "`counts` must be a non-negative integer (got {counts})"
             ));
@@ -84,7 +139,7 @@ impl RawRecord {
             Some(e) if e <= 0.0 => return Err(format!("`efficiency` must be positive (got {e})")),
             other => other,
         };
-        Ok(Record::Reading(Reading {
+        let reading = Reading {
             t,
             x,
             y,
@@ -94,7 +149,10 @@ impl RawRecord {
             pass,
             sensor: self.sensor,
             efficiency,
-        }))
+            line: 0,
+        };
+        check_plausible(&reading)?;
+        Ok(Record::Reading(reading))
     }
 }
 
@@ -153,6 +211,12 @@ mod tests {
             (r#"{"x": NaN, "y": 2, "counts": 2}"#, "bad JSON"),
             (r#"{"x": "a", "y": 2, "counts": 2}"#, "bad JSON"),
             (r#"{"x": 1, "y": 2, "counts": 2, "pass": -1}"#, "pass"),
+            (r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e-300}"#, "implausible `counts`"),
+            (r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e300}"#, "implausible `dwell_s`"),
+            (r#"{"x": 1, "y": 2, "counts": 1e15}"#, "implausible `counts`"),
+            (r#"{"x": 1, "y": 2, "counts": 2, "efficiency": 1.5}"#, "implausible `efficiency`"),
+            (r#"{"x": 1e300, "y": 2, "counts": 2}"#, "implausible `x`"),
+            (r#"{"x": 1, "y": 2, "z": -1e9, "counts": 2}"#, "implausible `z`"),
             ("not json", "bad JSON"),
         ];
         for (line, why) in cases {

@@ -42,6 +42,8 @@ fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
         height_m: 1.0,
         peak_excess_cps: Some(3000.0),
         efficiency: 1e-3,
+        background_cps: 2.0,
+        dwell_s: 1.0,
         passes: 3,
     });
     params.particles = particles;

@@ -1,0 +1,102 @@
+//! When a result should not be trusted as it stands: each condition, and what to do about it.
+//!
+//! One list feeds the report's `warnings`, the headless summary and the console's event log.
+
+use super::Localizer;
+use crate::estimate::labeling::Status;
+
+/// Outlier lines named in a warning at most; the rest are counted.
+const NAMED_OUTLIERS: usize = 8;
+
+/// A fitted background further than this from the mission's (relative) is reported.
+const BACKGROUND_TOLERANCE: f64 = 0.3;
+
+/// Fewer particles than this within one fusion range cannot form a cluster that counts.
+const MIN_PARTICLES_PER_FUSION_RANGE: f64 = 30.0;
+
+impl Localizer {
+    /// Every condition under which the current result should not be trusted as it stands.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let stats = self.stats();
+        let p = self.params();
+        if stats.outliers > 0 {
+            let lines: Vec<String> = self
+                .outlier_readings()
+                .take(NAMED_OUTLIERS)
+                .map(|r| {
+                    if r.line > 0 {
+                        format!("line {}", r.line)
+                    } else {
+                        format!("t = {}", r.t)
+                    }
+                })
+                .collect();
+            let more = stats.outliers.saturating_sub(lines.len());
+            out.push(format!(
+                "{} reading{} treated as outliers and left out ({}{}): each contradicts its neighbours beyond what any source can produce; check the detector for spikes or a stuck channel",
+                stats.outliers,
+                if stats.outliers == 1 { "" } else { "s" },
+                lines.join(", "),
+                if more > 0 { format!(" and {more} more") } else { String::new() }
+            ));
+        }
+        let mission_bg = self.config().detector.background_cps;
+        let fitted = stats.background_cps;
+        let difference = (fitted - mission_bg).abs();
+        // Only a difference the data can tell: over 3 standard errors of the fit (the tails
+        // of a strong source cover the whole area and can leave the background loose).
+        let significant = stats
+            .background_sd_cps
+            .is_some_and(|sd| difference > 3.0 * sd);
+        if difference > BACKGROUND_TOLERANCE * mission_bg.max(0.1) && significant {
+            out.push(format!(
+                "fitted background {fitted:.3} cps (+- {:.3}) differs from the mission's {mission_bg:.3} cps by more than {:.0} %: if the site's background is {fitted:.3} cps, set [detector] background_cps to it",
+                stats.background_sd_cps.unwrap_or(0.0),
+                BACKGROUND_TOLERANCE * 100.0
+            ));
+        }
+        for c in self.candidates() {
+            if c.at_boundary && c.status != Status::Rejected && c.confidence >= p.confidence_thresh
+            {
+                out.push(format!(
+                    "a {:.1} uCi source at ({}) is at the edge of the area: it may lie outside it; widen [area] past it to localize it",
+                    c.source.strength_uci,
+                    c.source
+                        .position
+                        .iter()
+                        .map(|v| format!("{v:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+            }
+        }
+        let cap = 10.0 * p.strength_max_uci;
+        if self
+            .candidates()
+            .iter()
+            .any(|c| c.status != Status::Rejected && c.source.strength_uci >= 0.99 * cap)
+        {
+            out.push(format!(
+                "a source's strength is at the prior's cap ({cap:.1} uCi): the model does not fit it; raise filter.strength_max_uci or suspect a distributed source"
+            ));
+        }
+        if stats.estimates > 0 && stats.checksum > stats.bg_thresh {
+            out.push(format!(
+                "counts left unexplained: checksum {:.1} against bg_thresh {:.1}; there may be sources not found yet (more passes, more particles) or a distributed source the point model does not fit",
+                stats.checksum, stats.bg_thresh
+            ));
+        }
+        let (min, max) = (&self.config().area_min, &self.config().area_max);
+        let area: f64 = (0..min.len().min(2)).map(|d| max[d] - min[d]).product();
+        let per_range =
+            p.particles as f64 * std::f64::consts::PI * p.fusion_range_m.powi(2) / area.max(1e-9);
+        if per_range < MIN_PARTICLES_PER_FUSION_RANGE {
+            let needed = (p.particles as f64 * MIN_PARTICLES_PER_FUSION_RANGE / per_range).ceil();
+            out.push(format!(
+                "only {per_range:.0} particles per fusion range over this area: raise filter.particles to {needed:.0} or more, or filter.fusion_range_m"
+            ));
+        }
+        out
+    }
+}

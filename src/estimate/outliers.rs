@@ -1,0 +1,301 @@
+//! Readings that no source configuration can explain: a physical consistency screen.
+//!
+//! For any set of non-negative point sources (a line or a wall is a sum of points too), the
+//! excess rate at a detector `j` is bounded below by the excess at a nearby detector `i`:
+//! each source at distance `r_i >= r_min` from `i` is at most `d_ij + r_i` from `j`, so its
+//! contribution at `j` is at least `r_i^2 / (d_ij + r_i)^2 >= r_min^2 / (d_ij + r_min)^2` of
+//! its contribution at `i`. On the ground plane `r_min` is the detector's height. A reading
+//! whose counts break that bound against most of its neighbours (a 20,000-count spike among
+//! background, a 0 where the same spot read 900 on the last pass) is an outlier whatever the
+//! sources are, so it is screened out before `c_k`, the refit and the checksum see it.
+//!
+//! The test is a one-sided z-test of `Z_BOUND` standard deviations on the counts, with the
+//! noise of both readings, and a factor up to `RATE_TOLERANCE` for what the point-source
+//! model does not know (shielding, detector anisotropy, position error), growing from 1 for
+//! two readings of the same spot to its full value at the edge of the neighbourhood. So a
+//! reading is flagged only when the violation is gross.
+
+use std::collections::HashMap;
+
+use crate::model::physics::MIN_DISTANCE_SQ;
+use crate::model::{Detector, Geometry};
+use crate::readings::Reading;
+
+/// Standard deviations by which a pair must break the bound (one-sided).
+const Z_BOUND: f64 = 5.0;
+
+/// At the edge of the neighbourhood, a neighbour's excess may fall short of the physical
+/// bound by this factor before the pair is called inconsistent.
+const RATE_TOLERANCE: f64 = 2.0;
+
+/// Neighbours compared at most per reading (the nearest ones): keeps a detector parked in one
+/// spot for hours from making the screen quadratic.
+const MAX_NEIGHBOURS: usize = 48;
+
+/// A reading is blamed only when it contradicts at least this many neighbours: one pair
+/// that disagrees cannot say which of the two is wrong.
+const MIN_NEIGHBOURS: usize = 2;
+
+/// What the test needs of each reading.
+struct Counts {
+    counts: Vec<f64>,
+    dwell: Vec<f64>,
+    efficiency: Vec<f64>,
+    background_cps: f64,
+}
+
+fn counts(readings: &[Reading], detector: Detector) -> Counts {
+    Counts {
+        counts: readings.iter().map(|r| r.counts as f64).collect(),
+        dwell: readings.iter().map(|r| r.dwell_s).collect(),
+        efficiency: readings
+            .iter()
+            .map(|r| r.efficiency.unwrap_or(detector.efficiency))
+            .collect(),
+        background_cps: detector.background_cps,
+    }
+}
+
+/// Readings bucketed by horizontal cell, for radius queries.
+struct Grid {
+    cell: f64,
+    buckets: HashMap<(i64, i64), Vec<usize>>,
+}
+
+impl Grid {
+    fn new(readings: &[Reading], cell: f64) -> Grid {
+        let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+        for (i, r) in readings.iter().enumerate() {
+            buckets
+                .entry(Self::key(r, cell))
+                .or_default()
+                .push(i);
+        }
+        Grid { cell, buckets }
+    }
+
+    fn key(r: &Reading, cell: f64) -> (i64, i64) {
+        ((r.x / cell).floor() as i64, (r.y / cell).floor() as i64)
+    }
+
+    /// The nearest readings within `radius` (3-D distance) of reading `i`, with distances.
+    fn neighbours(&self, readings: &[Reading], i: usize, radius: f64, out: &mut Vec<(f64, usize)>) {
+        out.clear();
+        let r = &readings[i];
+        let (cx, cy) = Self::key(r, self.cell);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                let Some(list) = self.buckets.get(&(cx + dx, cy + dy)) else {
+                    continue;
+                };
+                for &j in list {
+                    if j == i {
+                        continue;
+                    }
+                    let o = &readings[j];
+                    let d = ((o.x - r.x).powi(2) + (o.y - r.y).powi(2) + (o.z - r.z).powi(2))
+                        .sqrt();
+                    if d <= radius {
+                        out.push((d, j));
+                    }
+                }
+            }
+        }
+        if out.len() > MAX_NEIGHBOURS {
+            out.select_nth_unstable_by(MAX_NEIGHBOURS - 1, |a, b| {
+                a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+            });
+            out.truncate(MAX_NEIGHBOURS);
+        }
+    }
+}
+
+/// Closest any source can be to the detector of reading `r`.
+fn closest_source_m(r: &Reading, geometry: Geometry) -> f64 {
+    let floor = MIN_DISTANCE_SQ.sqrt();
+    match geometry {
+        Geometry::Ground => r.z.abs().max(floor),
+        Geometry::Volume => floor,
+    }
+}
+
+/// Whether reading `i`'s counts are too high for neighbour `j` (distance `d`) to be true:
+/// `j`'s excess must be at least `a` times `i`'s, with `a` the attenuation bound over the
+/// tolerance. The test predicts `j`'s counts at that bound from `i`'s and asks whether `j`
+/// fell more than `Z_BOUND` standard deviations (of both counts) short of it.
+fn too_high(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64) -> bool {
+    let tolerance = 1.0 + (RATE_TOLERANCE - 1.0) * (d / radius).min(1.0);
+    let a = (r_min / (d + r_min)).powi(2) / tolerance * c.efficiency[j] / c.efficiency[i];
+    let excess_i = c.counts[i] / c.dwell[i] - c.background_cps;
+    if excess_i <= 0.0 {
+        return false;
+    }
+    let predicted = c.dwell[j] * (c.background_cps + a * excess_i);
+    let spread = a * c.dwell[j] / c.dwell[i];
+    let variance = predicted + spread * spread * c.counts[i] + 1.0;
+    predicted - c.counts[j] > Z_BOUND * variance.sqrt()
+}
+
+/// Flag the readings that no source configuration reconciles with their neighbours within
+/// `radius_m`. Returns one flag per reading.
+///
+/// A pair that breaks the bound says one of the two is wrong, not which. The blame goes to
+/// the reading that contradicts the larger share of its neighbours: a spike contradicts all of
+/// them, a stuck 0 beside a source contradicts the readings of the same spot and the nearest
+/// ones, while each of those contradicts only the bad reading. A reading is flagged when it
+/// contradicts at least `MIN_NEIGHBOURS` neighbours and a larger share than every neighbour
+/// it contradicts. Flagged readings then leave the neighbour sets and the screen repeats.
+pub fn screen(
+    readings: &[Reading],
+    detector: Detector,
+    geometry: Geometry,
+    radius_m: f64,
+) -> Vec<bool> {
+    let n = readings.len();
+    let mut flagged = vec![false; n];
+    if n <= MIN_NEIGHBOURS || !(radius_m.is_finite() && radius_m > 0.0) {
+        return flagged;
+    }
+    let c = counts(readings, detector);
+    let grid = Grid::new(readings, radius_m);
+    let r_min: Vec<f64> = readings
+        .iter()
+        .map(|r| closest_source_m(r, geometry))
+        .collect();
+    let mut near = Vec::new();
+    let mut neighbours: Vec<Vec<(f64, usize)>> = Vec::with_capacity(n);
+    for i in 0..n {
+        grid.neighbours(readings, i, radius_m, &mut near);
+        neighbours.push(near.clone());
+    }
+    for _round in 0..3 {
+        // Who each reading contradicts, and the share of its live neighbours that is.
+        let mut against: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut share = vec![0.0; n];
+        for i in (0..n).filter(|&i| !flagged[i]) {
+            let live: Vec<&(f64, usize)> =
+                neighbours[i].iter().filter(|(_, j)| !flagged[*j]).collect();
+            for &&(d, j) in &live {
+                if too_high(&c, i, j, d, r_min[i], radius_m)
+                    || too_high(&c, j, i, d, r_min[j], radius_m)
+                {
+                    against[i].push(j);
+                }
+            }
+            if !live.is_empty() {
+                share[i] = against[i].len() as f64 / live.len() as f64;
+            }
+        }
+        let blamed: Vec<usize> = (0..n)
+            .filter(|&i| {
+                against[i].len() >= MIN_NEIGHBOURS
+                    && against[i].iter().all(|&j| share[i] > share[j])
+            })
+            .collect();
+        if blamed.is_empty() {
+            break;
+        }
+        for i in blamed {
+            flagged[i] = true;
+        }
+    }
+    flagged
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Source;
+    use crate::model::physics::expected_rate;
+
+    const DET: Detector = Detector {
+        efficiency: 1e-3,
+        background_cps: 2.0,
+    };
+
+    /// A 10 x 10 lawnmower grid (2 m, 1 m high) read `passes` times with Poisson counts.
+    fn survey(truth: &[Source], passes: usize, seed: u64) -> Vec<Reading> {
+        survey_at(truth, passes, seed, 1.0)
+    }
+
+    fn survey_at(truth: &[Source], passes: usize, seed: u64, height: f64) -> Vec<Reading> {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        for _ in 0..passes {
+            for gx in 0..10 {
+                for gy in 0..10 {
+                    let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, height];
+                    let mean = expected_rate(DET, truth, p);
+                    out.push(Reading {
+                        t: 0.0,
+                        x: p[0],
+                        y: p[1],
+                        z: height,
+                        counts: crate::sim::poisson_count(mean, &mut rng),
+                        dwell_s: 1.0,
+                        pass: None,
+                        sensor: None,
+                        efficiency: None,
+                        line: 0,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    fn flagged(readings: &[Reading]) -> Vec<usize> {
+        screen(readings, DET, Geometry::Ground, 3.0)
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| **f)
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    #[test]
+    fn clean_surveys_over_strong_and_weak_sources_flag_nothing() {
+        // A 500 uCi source right under a reading (the steepest a real field gets), a weak
+        // one, and the detector at 0.3 m where the field falls off fastest.
+        let truth = [
+            Source::ground(9.0, 9.0, 500.0),
+            Source::ground(15.2, 4.1, 10.0),
+        ];
+        for seed in 0..5 {
+            assert_eq!(flagged(&survey(&truth, 4, seed)), Vec::<usize>::new());
+        }
+        assert_eq!(flagged(&survey_at(&truth, 2, 9, 0.3)), Vec::<usize>::new());
+    }
+
+    #[test]
+    fn a_spike_among_background_is_flagged_alone() {
+        let truth = [Source::ground(4.0, 4.0, 40.0)];
+        let mut rs = survey(&truth, 4, 1);
+        rs[177].counts = 20_000;
+        assert_eq!(flagged(&rs), vec![177]);
+        // Even with one pass, where the spike's only neighbours are the grid around it.
+        let mut one = survey(&truth, 1, 2);
+        one[77].counts = 20_000;
+        assert_eq!(flagged(&one), vec![77]);
+    }
+
+    #[test]
+    fn zeros_where_hundreds_are_expected_are_flagged_and_background_zeros_are_not() {
+        let truth = [Source::ground(9.0, 9.0, 80.0)];
+        let mut rs = survey(&truth, 4, 3);
+        // Reading 144 is (9, 9): right over the source, ~3,000 counts on every other pass.
+        rs[144].counts = 0;
+        // Reading 100 is at (1, 1), ~12 m away: 0 is a plausible background count there.
+        rs[100].counts = 0;
+        assert_eq!(flagged(&rs), vec![144]);
+    }
+
+    #[test]
+    fn a_lone_pair_that_disagrees_is_not_judged() {
+        let mut rs = survey(&[], 1, 4);
+        rs.truncate(2);
+        rs[0].counts = 50_000;
+        assert_eq!(flagged(&rs), Vec::<usize>::new());
+    }
+}
