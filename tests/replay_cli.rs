@@ -52,7 +52,10 @@ fn replay_of_fig5_resolves_its_three_sources_and_writes_the_contract_report() {
     );
     // A clean simulated survey: nothing to warn about, a background near the truth.
     assert_eq!(r["warnings"], serde_json::json!([]));
-    assert!((r["background_cps"].as_f64().unwrap() - 2.0).abs() < 3.0 * r["background_sd_cps"].as_f64().unwrap());
+    assert!(
+        (r["background_cps"].as_f64().unwrap() - 2.0).abs()
+            < 3.0 * r["background_sd_cps"].as_f64().unwrap()
+    );
     assert_eq!(r["readings"].as_u64(), Some(300));
     assert_eq!(r["time_steps"].as_u64(), Some(3));
 }
@@ -199,6 +202,65 @@ fn bad_lines_are_skipped_counted_and_named_and_the_run_goes_on() {
 }
 
 /// Run with a mission text and readings text; expect exit status 2 and a one-line message.
+#[test]
+fn implausible_readings_before_the_fig5_survey_are_rejected_by_line_and_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let survey = dir.path().join("fig5.ndjson");
+    let out = radloc(&[
+        "simulate",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--out",
+        survey.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let bad = [
+        r#"{"x": 5.0, "y": 5.0, "counts": 3, "dwell_s": 1e-300, "pass": 0}"#,
+        r#"{"x": 5.0, "y": 5.0, "counts": 3, "dwell_s": 1e300, "pass": 0}"#,
+        r#"{"x": 5.0, "y": 5.0, "counts": 1e15, "pass": 0}"#,
+    ];
+    let text = format!(
+        "{}\n{}",
+        bad.join("\n"),
+        std::fs::read_to_string(&survey).unwrap()
+    );
+    let dirty = dir.path().join("dirty.ndjson");
+    std::fs::write(&dirty, text).unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--readings",
+        dirty.to_str().unwrap(),
+        "--no-log",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    for (line, why) in [
+        ("line 1", "implausible `counts`"),
+        ("line 2", "implausible `dwell_s`"),
+        ("line 3", "implausible `counts`"),
+    ] {
+        assert!(
+            err.lines()
+                .any(|l| l.contains(&format!("{line}:")) && l.contains(why)),
+            "stderr does not name {line} with {why}: {err}"
+        );
+    }
+    let r = read_json(&report);
+    assert_eq!(r["input"]["rejected"].as_u64(), Some(3));
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+    let warnings = r["warnings"].as_array().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("3 input lines rejected")),
+        "{warnings:?}"
+    );
+    assert!(stdout(&out).contains("warning: 3 input lines rejected"));
+}
+
 fn expect_bad(mission_text: &str, readings_text: Option<&str>, extra: &[&str], needles: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
     let m = dir.path().join("bad.toml");

@@ -120,6 +120,8 @@ struct Runner {
     last_publish: Instant,
     busy: Duration,
     busy_readings: usize,
+    /// Warnings already written to the event log.
+    warned: std::collections::BTreeSet<String>,
 }
 
 /// Events kept for the log panel.
@@ -207,6 +209,15 @@ impl Runner {
         }
         self.slot.version.fetch_add(1, Ordering::Release);
         self.last_publish = Instant::now();
+    }
+
+    /// Write the engine's warnings that were not written yet to the event log and the log.
+    fn log_new_warnings(&mut self) {
+        for w in self.engine().warnings() {
+            if self.warned.insert(w.clone()) {
+                self.log(format!("warning: {w}"));
+            }
+        }
     }
 
     /// Log sources resolved now that were not (within one bandwidth) before.
@@ -336,6 +347,7 @@ impl Runner {
                 let text = estimate_summary(self.engine(), "estimate");
                 self.log(text);
                 self.describe_resolved(&before);
+                self.log_new_warnings();
                 if more {
                     let it = self.engine().stats().iteration;
                     self.log(format!("checksum over bg_thresh: iteration {it} starts"));
@@ -432,6 +444,7 @@ impl Runner {
         if resolved_now != before_resolved {
             let text = estimate_summary(self.engine(), "estimate");
             self.log(text);
+            self.log_new_warnings();
         }
         got
     }
@@ -584,6 +597,7 @@ impl Session {
             last_publish: Instant::now(),
             busy: Duration::ZERO,
             busy_readings: 0,
+            warned: Default::default(),
         };
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())

@@ -105,6 +105,8 @@ pub struct EngineView {
     pub events: Vec<Event>,
     /// Where the run's log is written, if it is.
     pub log_path: Option<String>,
+    /// Conditions under which the result should not be trusted (`Localizer::warnings`).
+    pub warnings: Vec<String>,
 }
 
 /// Particles drawn on the map at most: enough to show the shape of the cloud at 200x60
@@ -171,6 +173,7 @@ impl EngineView {
             particle_count: store.len(),
             events: ctx.events.iter().cloned().collect(),
             log_path: ctx.log_path.map(str::to_string),
+            warnings: engine.warnings(),
         }
     }
 }

@@ -16,8 +16,8 @@ pub use params::{Params, SurveyShape};
 
 use crate::estimate::confidence::ConfidenceParams;
 use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
-use crate::estimate::outliers;
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
+use crate::estimate::outliers;
 use crate::estimate::refit::RefitParams;
 use crate::estimate::sites::{Site, pool};
 use crate::filter::init::uniform;
@@ -346,7 +346,12 @@ impl Localizer {
     fn update_checksum(&mut self) {
         let det = self.detector();
         let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
-        for (r, _) in self.evidence.iter().zip(&self.outlier).filter(|(_, o)| !**o) {
+        for (r, _) in self
+            .evidence
+            .iter()
+            .zip(&self.outlier)
+            .filter(|(_, o)| !**o)
+        {
             let e = r.efficiency.unwrap_or(det.efficiency);
             let i =
                 r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
@@ -650,6 +655,99 @@ mod tests {
         let before = e.stats().assimilated;
         e.refilter_history();
         assert_eq!(e.stats().assimilated, before + 200);
+    }
+
+    /// A survey of `passes` lawnmower passes over the Table I square where source `late`
+    /// is present only from pass `from` on (the paper's reason for re-injection).
+    fn appearing_source(passes: usize, from: usize, seed: u64) -> Vec<Vec<Reading>> {
+        use crate::sim::{Pattern, Survey, simulate};
+        let p = Protocol::table1();
+        let early = [Source::ground(5.0, 5.0, 60.0)];
+        let late = [
+            Source::ground(5.0, 5.0, 60.0),
+            Source::ground(15.0, 14.0, 50.0),
+        ];
+        let survey = |n| Survey {
+            pattern: Pattern::Lawnmower,
+            area_min: [0.0, 0.0],
+            area_max: [20.0, 20.0],
+            spacing_m: 2.0,
+            passes: n,
+            height_m: 1.0,
+            dwell_s: 1.0,
+            detector: p.detector(),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = group_into_passes(simulate(&survey(from), &early, &mut rng));
+        out.extend(group_into_passes(simulate(
+            &survey(passes - from),
+            &late,
+            &mut rng,
+        )));
+        out
+    }
+
+    #[test]
+    fn reinjection_lets_the_filter_find_a_source_that_appears_late() {
+        // The filter alone (no estimate): a source that appears after three background
+        // passes needs fresh particles in its region, where the old ones have collapsed onto
+        // background-level strengths and climb back only by jitter. Measured: the relative
+        // strength error of the best-supported cluster within 1 m of it (1 when none), mean
+        // over 5 seeds: ~8 % with re-injection, ~30 % without.
+        let late = Source::ground(15.0, 14.0, 50.0);
+        let strength_error = |reinject: f64, seed: u64| {
+            let passes = appearing_source(6, 3, seed);
+            let all: Vec<Reading> = passes.iter().flatten().cloned().collect();
+            let mut params = trial_params(&Protocol::table1(), &all, 6, Method::Paper);
+            params.reinject_fraction = reinject;
+            let mut e = Localizer::new(EngineConfig {
+                geometry: Geometry::Ground,
+                area_min: vec![0.0, 0.0],
+                area_max: vec![20.0, 20.0],
+                detector: Protocol::table1().detector(),
+                params,
+                seed,
+            });
+            for pass in &passes {
+                for r in pass {
+                    e.observe(r);
+                }
+                e.end_time_step(true);
+            }
+            e.clusters()
+                .iter()
+                .filter(|c| c.source.horizontal_distance(&late) < 1.0)
+                .max_by_key(|c| c.support)
+                .map_or(1.0, |c| (c.source.strength_uci / 50.0 - 1.0).abs())
+        };
+        let mean = |reinject| (1..=5).map(|s| strength_error(reinject, s)).sum::<f64>() / 5.0;
+        let (with, without) = (mean(0.05), mean(0.0));
+        assert!(with < 0.12, "strength error {with:.3} with re-injection");
+        assert!(
+            without > 0.2,
+            "strength error {without:.3} without: the test is not sensitive"
+        );
+    }
+
+    #[test]
+    fn clustering_follows_the_particle_weights() {
+        // Two tight clouds 0.6 m apart (within one bandwidth: one mode); the one at x = 10
+        // carries 9 times the weight of the one at x = 10.6, so the mode sits near 10.
+        let mut store = ParticleStore::new(3);
+        for i in 0..400 {
+            let dy = (i % 20) as f64 * 0.005;
+            let (x, w) = if i < 200 { (10.0, 9.0) } else { (10.6, 1.0) };
+            store.push(&[x, 10.0 + dy, 50.0], w, i as u32);
+        }
+        let (e, _, _) = engine(1, 2, Method::Refit, 1);
+        let e = e.with_particles(store);
+        let clusters = e.clusters();
+        assert_eq!(clusters.len(), 1, "{clusters:?}");
+        assert!(
+            (clusters[0].source.x() - 10.06).abs() < 0.05,
+            "weighted mode at x = {} (unweighted would be 10.3)",
+            clusters[0].source.x()
+        );
     }
 
     #[test]

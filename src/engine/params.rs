@@ -138,7 +138,11 @@ impl Params {
                 },
                 height,
                 spacing,
-                if shape.dwell_s > 0.0 { shape.dwell_s } else { 1.0 },
+                if shape.dwell_s > 0.0 {
+                    shape.dwell_s
+                } else {
+                    1.0
+                },
             )
             .min(strength_max),
             confidence_thresh: 0.3,

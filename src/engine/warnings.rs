@@ -94,7 +94,7 @@ impl Localizer {
         if per_range < MIN_PARTICLES_PER_FUSION_RANGE {
             let needed = (p.particles as f64 * MIN_PARTICLES_PER_FUSION_RANGE / per_range).ceil();
             out.push(format!(
-                "only {per_range:.0} particles per fusion range over this area: raise filter.particles to {needed:.0} or more, or filter.fusion_range_m"
+                "only {per_range:.1} particles per fusion range over this area (a cluster needs {MIN_PARTICLES_PER_FUSION_RANGE:.0}): raise filter.particles to {needed:.0} or more, widen filter.fusion_range_m, or survey a smaller area"
             ));
         }
         out

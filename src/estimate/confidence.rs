@@ -151,6 +151,21 @@ mod tests {
     }
 
     #[test]
+    fn c_k_looks_at_k_distinct_positions_not_k_readings_of_one() {
+        // Three passes: every spot is read three times. A candidate one grid step off the
+        // truth, with the strength that explains the spot under it, fits that spot and no
+        // other. Over the 3 nearest distinct positions it scores low; over the 3 nearest
+        // readings (the same spot three times) it would score ~1.
+        let truth = Source::ground(9.0, 9.0, 40.0);
+        let sites = crate::estimate::sites::grid_survey(std::slice::from_ref(&truth), DET, 3, None);
+        let per_reading = 37.0 * 40.0 / 5.0;
+        let misplaced = Source::ground(11.0, 9.0, per_reading / 37.0);
+        let c = confidence(&misplaced, &[], &sites, DET, &params(0.05));
+        assert!(c < 0.5, "c_k {c}");
+        assert!(confidence(&truth, &[], &sites, DET, &params(0.05)) > 0.9);
+    }
+
+    #[test]
     fn the_local_strength_undoes_a_neighbours_inflation() {
         let a = Source::ground(8.0, 10.0, 54.0);
         let b = Source::ground(11.4, 10.0, 40.0);

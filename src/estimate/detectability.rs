@@ -121,7 +121,8 @@ mod tests {
         assert!(!detectable(&faint, &[], &sites, DET, 3));
         // Beside a 500 uCi source 1 m away, its counting noise hides 0.5 uCi.
         let strong = Source::ground(10.0, 9.0, 500.0);
-        let both = crate::estimate::sites::grid_survey(&[weak.clone(), strong.clone()], DET, 1, None);
+        let both =
+            crate::estimate::sites::grid_survey(&[weak.clone(), strong.clone()], DET, 1, None);
         assert!(!detectable(&weak, &[strong], &both, DET, 3));
     }
 
@@ -129,14 +130,21 @@ mod tests {
     fn a_ghost_in_the_tail_of_a_real_source_is_not_detected_and_a_real_neighbour_is() {
         let strong = Source::ground(9.0, 9.0, 80.0);
         let weak = Source::ground(15.0, 9.0, 10.0);
-        let sites = crate::estimate::sites::grid_survey(&[strong.clone(), weak.clone()], DET, 4, Some(2));
+        let sites =
+            crate::estimate::sites::grid_survey(&[strong.clone(), weak.clone()], DET, 4, Some(2));
         // A 5 uCi ghost 3 m from the strong source predicts counts over the limit, but the
         // strong source explains what was measured there.
         let ghost = Source::ground(9.0, 12.0, 5.0);
         let d = detection(&ghost, &[strong.clone(), weak.clone()], &sites, DET, 3);
         assert!(d.predicted_excess > d.limit && !d.detected(), "{d:?}");
         // Without the strong source in the model, the same counts look like a source.
-        assert!(detectable(&ghost, &[weak.clone()], &sites, DET, 3));
+        assert!(detectable(
+            &ghost,
+            std::slice::from_ref(&weak),
+            &sites,
+            DET,
+            3
+        ));
         // The real 10 uCi source 6 m away shows its own counts over the strong one's tail.
         assert!(detectable(&weak, &[strong], &sites, DET, 3));
     }

@@ -201,8 +201,7 @@ fn label_naive(
     for (id, c) in clusters.iter().enumerate() {
         // The same support and strength thresholds as the proposed methods, no c_k.
         let others = other_clusters(clusters, id, params);
-        let keep =
-            supported(c, params) && params.reportable(&c.source, &others, sites, detector);
+        let keep = supported(c, params) && params.reportable(&c.source, &others, sites, detector);
         let conf = confidence(&c.source, &[], sites, detector, &params.confidence);
         if keep {
             resolved.push(c.source.clone());
@@ -343,7 +342,11 @@ fn label_refit(
             out.push(c.candidate(out.len(), conf, Status::Rejected));
         }
     }
-    (out, now_resolved, (detector.background_cps, selection.background_sd_cps))
+    (
+        out,
+        now_resolved,
+        (detector.background_cps, selection.background_sd_cps),
+    )
 }
 
 #[cfg(test)]
@@ -418,7 +421,10 @@ mod tests {
         assert_eq!(resolved.len(), 1);
         assert!(resolved[0].horizontal_distance(&truth[0]) < 1e-9);
         // Its strength is taken where c_k looks (exact counts here: the truth).
-        assert!((resolved[0].strength_uci - 40.0).abs() < 0.5, "{resolved:?}");
+        assert!(
+            (resolved[0].strength_uci - 40.0).abs() < 0.5,
+            "{resolved:?}"
+        );
         let status: Vec<Status> = cands.iter().map(|c| c.status).collect();
         // Sorted by support (all equal: input order): true, weak (below source_thresh), and
         // wrong (no counts measured there over background: not detected).
@@ -433,7 +439,12 @@ mod tests {
         };
         let noisy = crate::estimate::sites::grid_survey(&truth, DET, 1, Some(1));
         let l = label(&clusters[..1], &[], &noisy, DET, &strict);
-        assert_eq!(l.candidates[0].status, Status::Candidate, "{:?}", l.candidates);
+        assert_eq!(
+            l.candidates[0].status,
+            Status::Candidate,
+            "{:?}",
+            l.candidates
+        );
     }
 
     #[test]

@@ -66,10 +66,7 @@ impl Grid {
     fn new(readings: &[Reading], cell: f64) -> Grid {
         let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
         for (i, r) in readings.iter().enumerate() {
-            buckets
-                .entry(Self::key(r, cell))
-                .or_default()
-                .push(i);
+            buckets.entry(Self::key(r, cell)).or_default().push(i);
         }
         Grid { cell, buckets }
     }
@@ -93,8 +90,8 @@ impl Grid {
                         continue;
                     }
                     let o = &readings[j];
-                    let d = ((o.x - r.x).powi(2) + (o.y - r.y).powi(2) + (o.z - r.z).powi(2))
-                        .sqrt();
+                    let d =
+                        ((o.x - r.x).powi(2) + (o.y - r.y).powi(2) + (o.z - r.z).powi(2)).sqrt();
                     if d <= radius {
                         out.push((d, j));
                     }

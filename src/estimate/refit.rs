@@ -206,7 +206,9 @@ fn fit_with(
     };
     let prior = params.background_prior.filter(|_| fit_background);
     let value_at = |theta: &[f64]| {
-        let penalty = prior.map_or(0.0, |(mean, sd)| 0.5 * ((theta[n_source] - mean) / sd).powi(2));
+        let penalty = prior.map_or(0.0, |(mean, sd)| {
+            0.5 * ((theta[n_source] - mean) / sd).powi(2)
+        });
         penalty
             + nll_with(
                 sites,
@@ -237,9 +239,8 @@ fn fit_with(
         for (n, site) in sites.iter().enumerate() {
             let [px, py, pz] = site.position;
             let k = site.dwell_s * BQ_PER_UCI * site.efficiency;
-            let mut expected = base.map_or(site.dwell_s * detector_at(&theta).background_cps, |b| {
-                b[n]
-            });
+            let mut expected =
+                base.map_or(site.dwell_s * detector_at(&theta).background_cps, |b| b[n]);
             if fit_background {
                 row[n_source] = site.dwell_s;
             }
@@ -407,19 +408,34 @@ pub fn fit_and_select(
 /// others are in (the dispersion is lower then). Last, any source whose removal costs less
 /// than `min_gain` after a refit is removed. A joint fit of every candidate at once costs
 /// O(candidates^2) per site and iteration; this keeps every fit small.
-fn select(
+fn select(sites: &[Site], detector: Detector, init: &[Source], params: &RefitParams) -> Selection {
+    let (model, value) = forward(sites, detector, init, params);
+    let (sources, nll) = backward(sites, detector, model, value, params);
+    Selection {
+        dispersion: dispersion(sites, detector, &sources, params.geometry.param_dims()),
+        sources,
+        nll,
+        background_cps: detector.background_cps,
+        background_sd_cps: None,
+    }
+}
+
+/// Forward selection (the background held at the detector's): each candidate in turn joins
+/// the model when it raises the log-likelihood by `min_gain` (per unit dispersion), fitted
+/// alone on top of the model or, when it shares readings with a model source, jointly with
+/// it. Returns the model and its NLL.
+fn forward(
     sites: &[Site],
     detector: Detector,
     init: &[Source],
     params: &RefitParams,
-) -> Selection {
+) -> (Vec<Source>, f64) {
     let per = params.geometry.param_dims();
-    let mut det = detector;
     let mut model: Vec<Source> = Vec::new();
     // Where each model source started (its candidate): joint fits restart from there, since
     // a source fitted alone may have slid between two real ones and absorbed both.
     let mut origins: Vec<Source> = Vec::new();
-    let mut value = nll(sites, det, &model);
+    let mut value = nll(sites, detector, &model);
     let mut queue: Vec<Source> = init.to_vec();
     for round in 0..2 {
         let mut turned_down = Vec::new();
@@ -430,17 +446,17 @@ fn select(
             {
                 continue;
             }
-            let base = baseline(sites, det, &model);
+            let base = baseline(sites, detector, &model);
             let alone = fit_with(
                 sites,
-                det,
+                detector,
                 Some(&base),
                 std::slice::from_ref(&candidate),
                 params,
             );
             let mut trial = model.clone();
             trial.extend(alone.sources);
-            let mut gain = (value - alone.nll) / dispersion(sites, det, &trial, per);
+            let mut gain = (value - alone.nll) / dispersion(sites, detector, &trial, per);
             let near = model
                 .iter()
                 .any(|s| s.horizontal_distance(&candidate) < params.interaction_radius_m);
@@ -457,22 +473,20 @@ fn select(
                     })
                     .collect();
                 joint_init.push(candidate.clone());
-                let joint = fit(sites, det, &joint_init, params);
+                let joint = fit(sites, detector, &joint_init, params);
                 let joint_gain =
-                    (value - joint.nll) / dispersion(sites, joint.detector(det), &joint.sources, per);
+                    (value - joint.nll) / dispersion(sites, detector, &joint.sources, per);
                 if joint_gain > gain {
                     (gain, trial) = (joint_gain, joint.sources);
                 }
             }
-            if std::env::var("RADLOC_DEBUG").is_ok() { eprintln!("cand {:?} gain {gain} value {value} bg {}", candidate, det.background_cps); }
             if gain >= params.min_gain {
                 origins.push(candidate);
-                let mut refit = fit(sites, det, &trial, params);
+                let mut refit = fit(sites, detector, &trial, params);
                 if merge_close(&mut refit.sources, params.merge_radius_m) {
-                    refit = fit(sites, refit.detector(det), &refit.sources, params);
+                    refit = fit(sites, detector, &refit.sources, params);
                     origins = refit.sources.clone();
                 }
-                det = refit.detector(det);
                 (model, value) = (refit.sources, refit.nll);
             } else if round == 0 {
                 turned_down.push(candidate);
@@ -480,41 +494,44 @@ fn select(
         }
         queue = turned_down;
     }
+    (model, value)
+}
+
+/// Backward elimination: while removing some source (and refitting the rest) costs less than
+/// `min_gain` (per unit dispersion), remove the cheapest. Returns the model and its NLL.
+fn backward(
+    sites: &[Site],
+    detector: Detector,
+    mut model: Vec<Source>,
+    mut value: f64,
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    let per = params.geometry.param_dims();
     loop {
         let before = model.len();
         model.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
         if model.is_empty() {
-            let none = fit(sites, det, &model, params);
-            (det, value) = (none.detector(det), none.nll);
-            break;
+            return (model, nll(sites, detector, &[]));
         }
         if model.len() != before {
-            let kept = fit(sites, det, &model, params);
-            (det, model, value) = (kept.detector(det), kept.sources, kept.nll);
+            let kept = fit(sites, detector, &model, params);
+            (model, value) = (kept.sources, kept.nll);
         }
-        let phi = dispersion(sites, det, &model, per);
+        let phi = dispersion(sites, detector, &model, per);
         let weakest = (0..model.len())
             .map(|j| {
                 let mut without = model.clone();
                 without.remove(j);
-                let refit = fit(sites, det, &without, params);
+                let refit = fit(sites, detector, &without, params);
                 ((refit.nll - value) / phi, refit)
             })
             .min_by(|a, b| a.0.total_cmp(&b.0));
         match weakest {
             Some((gain, refit)) if gain < params.min_gain => {
-                (det, model, value) = (refit.detector(det), refit.sources, refit.nll)
+                (model, value) = (refit.sources, refit.nll)
             }
-            _ => break,
+            _ => return (model, value),
         }
-    }
-    let dispersion = dispersion(sites, det, &model, per);
-    Selection {
-        sources: model,
-        nll: value,
-        dispersion,
-        background_cps: det.background_cps,
-        background_sd_cps: None,
     }
 }
 
@@ -598,6 +615,33 @@ mod tests {
     }
 
     #[test]
+    fn forward_selection_admits_only_candidates_that_gain_min_gain() {
+        let truth = [Source::ground(6.0, 6.0, 40.0)];
+        let sites = noisy_sites(&truth, 2, 6);
+        let ghost = Source::ground(15.0, 15.0, 0.3);
+        let (model, _) = forward(&sites, DET, &[truth[0].clone(), ghost.clone()], &params());
+        assert_eq!(model.len(), 1, "{model:?}");
+        assert!(model[0].horizontal_distance(&truth[0]) < 0.2);
+        // With min_gain at 0 the same ghost joins: the threshold is what kept it out.
+        let lax = RefitParams {
+            min_gain: 0.0,
+            ..params()
+        };
+        let (model, _) = forward(&sites, DET, &[truth[0].clone(), ghost], &lax);
+        assert_eq!(model.len(), 2, "{model:?}");
+    }
+
+    #[test]
+    fn backward_elimination_removes_what_costs_less_than_min_gain() {
+        let truth = [Source::ground(6.0, 6.0, 40.0)];
+        let sites = noisy_sites(&truth, 2, 6);
+        let model = vec![truth[0].clone(), Source::ground(15.0, 15.0, 0.3)];
+        let start = nll(&sites, DET, &model);
+        let (kept, _) = backward(&sites, DET, model, start, &params());
+        assert_eq!(kept.len(), 1, "{kept:?}");
+    }
+
+    #[test]
     fn a_real_weak_source_is_kept() {
         let truth = [
             Source::ground(5.0, 5.0, 80.0),
@@ -632,7 +676,11 @@ mod tests {
         };
         // The mission says 2 cps; the readings say 6.
         let sel = fit_and_select(&sites, DET, &truth, &with_background);
-        assert!((sel.background_cps - 6.0).abs() < 0.5, "{}", sel.background_cps);
+        assert!(
+            (sel.background_cps - 6.0).abs() < 0.5,
+            "{}",
+            sel.background_cps
+        );
         let sd = sel.background_sd_cps.unwrap();
         assert!(sd > 0.0 && sd < 0.5, "{sd}");
         assert_eq!(sel.sources.len(), 1, "{:?}", sel.sources);

@@ -211,12 +211,27 @@ mod tests {
             (r#"{"x": NaN, "y": 2, "counts": 2}"#, "bad JSON"),
             (r#"{"x": "a", "y": 2, "counts": 2}"#, "bad JSON"),
             (r#"{"x": 1, "y": 2, "counts": 2, "pass": -1}"#, "pass"),
-            (r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e-300}"#, "implausible `counts`"),
-            (r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e300}"#, "implausible `dwell_s`"),
-            (r#"{"x": 1, "y": 2, "counts": 1e15}"#, "implausible `counts`"),
-            (r#"{"x": 1, "y": 2, "counts": 2, "efficiency": 1.5}"#, "implausible `efficiency`"),
+            (
+                r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e-300}"#,
+                "implausible `counts`",
+            ),
+            (
+                r#"{"x": 1, "y": 2, "counts": 2, "dwell_s": 1e300}"#,
+                "implausible `dwell_s`",
+            ),
+            (
+                r#"{"x": 1, "y": 2, "counts": 1e15}"#,
+                "implausible `counts`",
+            ),
+            (
+                r#"{"x": 1, "y": 2, "counts": 2, "efficiency": 1.5}"#,
+                "implausible `efficiency`",
+            ),
             (r#"{"x": 1e300, "y": 2, "counts": 2}"#, "implausible `x`"),
-            (r#"{"x": 1, "y": 2, "z": -1e9, "counts": 2}"#, "implausible `z`"),
+            (
+                r#"{"x": 1, "y": 2, "z": -1e9, "counts": 2}"#,
+                "implausible `z`",
+            ),
             ("not json", "bad JSON"),
         ];
         for (line, why) in cases {

@@ -160,6 +160,15 @@ pub fn status_text(view: &EngineView, fps: f64, compact: bool) -> String {
         .as_deref()
         .map_or("log off".to_string(), |p| format!("log {p}"));
     let s = &view.stats;
+    // Warnings are spelled out in the event log; the status line keeps their count in view.
+    let warn = match view.warnings.len() {
+        0 => String::new(),
+        n if compact => format!("!{n} "),
+        n => format!(
+            "{n} warning{} (event log) | ",
+            if n == 1 { "" } else { "s" }
+        ),
+    };
     if compact {
         let log = if view.log_path.is_some() {
             "REC"
@@ -167,7 +176,7 @@ pub fn status_text(view: &EngineView, fps: f64, compact: bool) -> String {
             "log off"
         };
         return format!(
-            "{mode}{state} {log} t{:.0}s st{} it{} rd {} rej {} chk {:.0}/{:.0} {}p {:.0}r/s {:.0}fps ?",
+            "{warn}{mode}{state} {log} t{:.0}s st{} it{} rd {} rej {} chk {:.0}/{:.0} {}p {:.0}r/s {:.0}fps ?",
             view.time_s,
             s.time_steps,
             s.iteration,
@@ -181,7 +190,7 @@ pub fn status_text(view: &EngineView, fps: f64, compact: bool) -> String {
         );
     }
     format!(
-        "{mode}{state} | {log} | t {:.0}s | step {} it {} | readings {} rej {} | checksum {:.0}/{:.0} | particles {} | {:.0} r/s | {:.0} fps | ? help",
+        "{warn}{mode}{state} | {log} | t {:.0}s | step {} it {} | readings {} rej {} | checksum {:.0}/{:.0} | particles {} | {:.0} r/s | {:.0} fps | ? help",
         view.time_s,
         s.time_steps,
         s.iteration,
@@ -226,4 +235,19 @@ pub fn help(theme: &Theme, area: Rect, buf: &mut Buffer) {
     Paragraph::new(lines)
         .block(titled(" keys (Esc closes) ", theme))
         .render(popup, buf);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_status_line_counts_the_warnings_and_points_to_the_event_log() {
+        let mut view = crate::tui::testing::sample_view();
+        view.warnings.clear();
+        assert!(!status_text(&view, 25.0, true).starts_with('!'));
+        view.warnings = vec!["a".into(), "b".into()];
+        assert!(status_text(&view, 25.0, true).starts_with("!2 "));
+        assert!(status_text(&view, 25.0, false).starts_with("2 warnings (event log) | "));
+    }
 }

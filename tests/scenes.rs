@@ -1,0 +1,136 @@
+//! Field-like scenes under `tests/scenes/` (written by `scripts/make_scenes.py --seed 1`, an
+//! independent simulator): a weak source beside a strong one, a 50:1 dynamic range, a low
+//! detector, a glitch, a stuck channel, a wrong background, a source outside the area. The
+//! default method must find every source, and say what was odd about the data.
+
+use std::path::{Path, PathBuf};
+
+use radloc::app::replay::{ReplayOptions, replay};
+use radloc::report::Report;
+
+fn scene(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/scenes")
+        .join(name)
+        .join("mission.toml")
+}
+
+fn run(name: &str) -> Report {
+    replay(&ReplayOptions {
+        mission: scene(name),
+        ..ReplayOptions::default()
+    })
+    .unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+fn f1(r: &Report) -> f64 {
+    r.score.as_ref().expect("scenes know their truth").f1
+}
+
+fn warned(r: &Report, what: &str) -> bool {
+    r.warnings.iter().any(|w| w.contains(what))
+}
+
+#[test]
+fn every_scene_is_solved_by_the_default_method() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/scenes");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("tests/scenes exists")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("mission.toml").exists())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert!(names.len() >= 7, "{names:?}");
+    for name in names {
+        let r = run(&name);
+        assert_eq!(f1(&r), 1.0, "{name}: {:?}\n{}", r.sources, r.summary());
+    }
+}
+
+#[test]
+fn a_weak_source_beside_a_strong_one_is_kept_at_25_and_50_to_1() {
+    for name in ["weak-beside-strong", "dynamic-range-50"] {
+        let r = run(name);
+        let truth = r.truth.clone().expect("truth");
+        let weak = truth
+            .iter()
+            .min_by(|a, b| a.strength_uci.total_cmp(&b.strength_uci))
+            .expect("two sources");
+        let found = r
+            .sources
+            .iter()
+            .find(|s| (s.position[0] - weak.x()).hypot(s.position[1] - weak.y()) < 1.0)
+            .unwrap_or_else(|| panic!("{name}: weak source missing from {:?}", r.sources));
+        let error = (found.strength_uci / weak.strength_uci - 1.0).abs();
+        assert!(
+            error < 0.25,
+            "{name}: weak source strength {}",
+            found.strength_uci
+        );
+    }
+}
+
+#[test]
+fn a_glitch_is_one_outlier_named_by_its_line_and_does_not_move_the_result() {
+    let r = run("glitch");
+    assert_eq!(r.input.outliers, 1, "{:?}", r.warnings);
+    assert!(warned(&r, "line 100"), "{:?}", r.warnings);
+    // The result is the same as without the glitch: both sources within 5 % in strength.
+    for t in r.truth.as_ref().expect("truth") {
+        let s = r
+            .sources
+            .iter()
+            .find(|s| (s.position[0] - t.x()).hypot(s.position[1] - t.y()) < 0.3)
+            .expect("source found");
+        assert!(
+            (s.strength_uci / t.strength_uci - 1.0).abs() < 0.05,
+            "{s:?} vs {t:?}"
+        );
+    }
+    // Without the screen, the glitch costs the result.
+    let unscreened = replay(&ReplayOptions {
+        mission: scene("glitch"),
+        sets: vec![("estimate.outlier_screen".into(), "false".into())],
+        ..ReplayOptions::default()
+    })
+    .expect("runs");
+    assert_eq!(unscreened.input.outliers, 0);
+    assert!(
+        f1(&unscreened) < 1.0 || unscreened.checksum > unscreened.bg_thresh,
+        "the glitch should show without the screen: {}",
+        unscreened.summary()
+    );
+}
+
+#[test]
+fn a_stuck_channel_is_screened_out_and_counted() {
+    let r = run("stuck-channel");
+    assert!(r.input.outliers >= 10, "{}", r.input.outliers);
+    assert!(warned(&r, "treated as outliers"));
+}
+
+#[test]
+fn a_wrong_background_is_fitted_and_reported() {
+    let r = run("wrong-background");
+    assert!((r.background_cps - 6.0).abs() < 1.0, "{}", r.background_cps);
+    assert!(warned(&r, "fitted background"), "{:?}", r.warnings);
+    // Held at the mission's 2 cps, the fit is not told: no background warning, wrong value.
+    let fixed = replay(&ReplayOptions {
+        mission: scene("wrong-background"),
+        sets: vec![("estimate.fit_background".into(), "false".into())],
+        ..ReplayOptions::default()
+    })
+    .expect("runs");
+    assert_eq!(fixed.background_cps, 2.0);
+}
+
+#[test]
+fn a_source_outside_the_area_is_flagged_at_the_boundary_and_not_reported() {
+    let r = run("source-outside");
+    let edge: Vec<_> = r.candidates.iter().filter(|c| c.at_boundary).collect();
+    assert!(!edge.is_empty(), "{:?}", r.candidates);
+    assert!(edge.iter().all(|c| c.status != "resolved"));
+    assert!(warned(&r, "edge of the area"), "{:?}", r.warnings);
+    assert_eq!(r.sources.len(), 1);
+}
