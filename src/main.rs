@@ -177,6 +177,20 @@ enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// The three clustering methods side by side (F1, run time) at growing particle counts.
+    Clustering {
+        /// Scenes per row.
+        #[arg(long, default_value_t = 10)]
+        runs: usize,
+        #[arg(long, value_delimiter = ',', default_value = "3,4,8")]
+        sources: Vec<usize>,
+        #[arg(long, value_delimiter = ',', default_value = "1000,10000,100000")]
+        particles: Vec<usize>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 fn parse_sets(sets: &[String]) -> anyhow::Result<Vec<(String, String)>> {
@@ -303,6 +317,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     seed,
                 },
         } => bench_table1(runs, &sources, json.as_deref(), seed)?,
+        Command::Bench {
+            which:
+                BenchCommand::Clustering {
+                    runs,
+                    sources,
+                    particles,
+                    json,
+                    seed,
+                },
+        } => bench_clustering(runs, &sources, &particles, json.as_deref(), seed)?,
         Command::Simulate {
             mission,
             out,
@@ -519,6 +543,49 @@ fn inspect(path: &Path) -> anyhow::Result<String> {
     Ok(s)
 }
 
+/// A progress bar over `len` scenes, labelled `what`.
+fn scene_bar(what: &str, len: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} scenes {{elapsed}} (eta {{eta}})"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+fn bench_clustering(
+    runs: usize,
+    sources: &[usize],
+    particles: &[usize],
+    json: Option<&Path>,
+    seed: u64,
+) -> anyhow::Result<()> {
+    if runs == 0 {
+        return Err(bad_input("--runs must be at least 1"));
+    }
+    if let Some(n) = sources.iter().find(|&&n| n == 0 || n > 12) {
+        return Err(bad_input(format!("--sources: {n} is outside 1-12")));
+    }
+    if let Some(n) = particles.iter().find(|&&n| !(100..=2_000_000).contains(&n)) {
+        return Err(bad_input(format!(
+            "--particles: {n} is outside 100-2000000"
+        )));
+    }
+    let bar = scene_bar("clustering", sources.len() * particles.len() * runs);
+    let table =
+        radloc::bench::clustering::run_table(sources, particles, runs, seed, &|| bar.inc(1));
+    bar.finish_and_clear();
+    print!("{}", table.render());
+    if let Some(path) = json {
+        write_json(path, &table)?;
+        println!("json: {}", path.display());
+    }
+    Ok(())
+}
+
 fn bench_table1(
     runs: usize,
     sources: &[usize],
@@ -532,14 +599,7 @@ fn bench_table1(
         return Err(bad_input(format!("--sources: {n} is outside 1-12")));
     }
     let rows = radloc::bench::table1::rows_for(sources);
-    let bar = indicatif::ProgressBar::new((rows.len() * runs) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} table1 [{bar:40}] {pos}/{len} scenes {elapsed} (eta {eta})",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
+    let bar = scene_bar("table1", rows.len() * runs);
     let table = radloc::bench::table1::run_table(&rows, runs, seed, &|| bar.inc(1));
     bar.finish_and_clear();
     print!("{}", table.render());

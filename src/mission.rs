@@ -93,7 +93,7 @@ struct FilterSection {
 #[serde(deny_unknown_fields)]
 struct EstimateSection {
     method: Option<Method>,
-    clustering: Option<String>,
+    clustering: Option<crate::estimate::clustering::Clustering>,
     bandwidth_m: Option<f64>,
     bandwidth_uci: Option<f64>,
     min_support_fraction: Option<f64>,
@@ -323,13 +323,6 @@ impl Mission {
                 d.height_m
             ));
         }
-        if let Some(c) = &f.estimate.clustering
-            && c != "mean-shift"
-        {
-            return Err(format!(
-                "`estimate.clustering` = \"{c}\": this version clusters with \"mean-shift\" only (hierarchical and particle-id are not built yet)"
-            ));
-        }
         if let Some(s) = &f.simulate {
             if !(s.spacing_m.is_finite() && s.spacing_m > 0.0) {
                 return Err(format!(
@@ -555,6 +548,7 @@ impl Mission {
         set!(f.strength_min_uci => p.strength_min_uci);
         set!(f.strength_max_uci => p.strength_max_uci);
         set!(e.method => p.method);
+        set!(e.clustering => p.clustering);
         set!(e.bandwidth_m => p.bandwidth_m);
         set!(e.bandwidth_uci => p.bandwidth_uci);
         set!(e.min_support_fraction => p.min_support_fraction);
@@ -662,6 +656,32 @@ mod tests {
         assert!(e.contains("detector.efficiency"), "{e}");
         let e = err("[area\nmin = 1");
         assert!(e.contains("m.toml"), "{e}");
+    }
+
+    #[test]
+    fn the_three_clusterings_are_accepted_and_others_refused_naming_the_key() {
+        use crate::estimate::clustering::Clustering;
+        for (name, want) in [
+            ("mean-shift", Clustering::MeanShift),
+            ("hierarchical", Clustering::Hierarchical),
+            ("particle-id", Clustering::ParticleId),
+        ] {
+            let (_d, p) = write(&format!("{MINIMAL}[estimate]\nclustering = \"{name}\"\n"));
+            let m = Mission::load(&p, &[]).unwrap();
+            let shape = SurveyShape {
+                area_m2: 100.0,
+                spacing_m: 1.0,
+                height_m: 1.0,
+                peak_excess_cps: None,
+                efficiency: 1e-3,
+                background_cps: 2.0,
+                dwell_s: 1.0,
+                passes: 1,
+            };
+            assert_eq!(m.params(shape).unwrap().clustering, want);
+        }
+        let e = err(&format!("{MINIMAL}[estimate]\nclustering = \"kmeans\"\n"));
+        assert!(e.contains("clustering") && e.contains("kmeans"), "{e}");
     }
 
     #[test]

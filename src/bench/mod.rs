@@ -1,3 +1,4 @@
 //! Reproducing the paper's Table I: scenes, trials, the comparison table.
+pub mod clustering;
 pub mod scene;
 pub mod table1;

@@ -113,7 +113,7 @@ pub struct Table {
 
 /// Per-trial accumulators, summed across rayon workers in trial order.
 #[derive(Debug, Clone, Default)]
-struct Sums {
+pub(crate) struct Sums {
     runs: usize,
     iterations: f64,
     precision: f64,
@@ -127,7 +127,22 @@ struct Sums {
 }
 
 impl Sums {
-    fn finish(&self) -> MethodStats {
+    /// Count one trial that took `runtime_s`.
+    pub(crate) fn record(&mut self, t: &super::scene::Trial, runtime_s: f64) {
+        self.runtime_s += runtime_s;
+        self.runs += 1;
+        self.iterations += t.iterations as f64;
+        self.precision += t.score.precision;
+        self.recall += t.score.recall;
+        self.f1 += t.score.f1;
+        let m = t.score.matched as f64;
+        self.matched += t.score.matched;
+        self.pos2 += t.score.position_rmse_m.unwrap_or(0.0).powi(2) * m;
+        self.rel += t.score.strength_rel_error.unwrap_or(0.0) * m;
+        self.paper2 += t.score.paper_error.unwrap_or(0.0).powi(2) * m;
+    }
+
+    pub(crate) fn finish(&self) -> MethodStats {
         let r = self.runs.max(1) as f64;
         let m = self.matched.max(1) as f64;
         MethodStats {
@@ -143,7 +158,7 @@ impl Sums {
         }
     }
 
-    fn add(&mut self, o: &Sums) {
+    pub(crate) fn add(&mut self, o: &Sums) {
         self.runs += o.runs;
         self.iterations += o.iterations;
         self.precision += o.precision;
@@ -169,18 +184,7 @@ fn trial(protocol: &Protocol, row: RowSpec, seed: u64) -> [Sums; 3] {
         let params = trial_params(protocol, &readings, row.steps, method);
         let started = std::time::Instant::now();
         let t = run(protocol, &truth, &readings, params, seed);
-        let s = &mut out[k];
-        s.runtime_s += started.elapsed().as_secs_f64();
-        s.runs += 1;
-        s.iterations += t.iterations as f64;
-        s.precision += t.score.precision;
-        s.recall += t.score.recall;
-        s.f1 += t.score.f1;
-        let m = t.score.matched as f64;
-        s.matched += t.score.matched;
-        s.pos2 += t.score.position_rmse_m.unwrap_or(0.0).powi(2) * m;
-        s.rel += t.score.strength_rel_error.unwrap_or(0.0) * m;
-        s.paper2 += t.score.paper_error.unwrap_or(0.0).powi(2) * m;
+        out[k].record(&t, started.elapsed().as_secs_f64());
     }
     out
 }

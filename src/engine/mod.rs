@@ -14,6 +14,9 @@ use rand_chacha::ChaCha8Rng;
 
 pub use params::{Params, SurveyShape};
 
+use crate::estimate::clustering::{
+    Clustering, HIERARCHICAL_CUT, MAX_HIERARCHICAL, hierarchical, particle_id,
+};
 use crate::estimate::confidence::ConfidenceParams;
 use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
@@ -381,33 +384,54 @@ impl Localizer {
         let geometry = self.config.geometry;
         let mut bandwidth = vec![self.params.bandwidth_m; geometry.position_dims()];
         bandwidth.push(self.params.bandwidth_uci);
-        let ms = MeanShiftParams {
-            bandwidth,
-            seeding: Seeding::Bins { min_bin_freq: 1 },
-            max_iter: 300,
-            cluster_all: false,
+        // Above a method's size limit, cluster a systematic sample by weight: the particles
+        // are already a sample of the posterior, and the cost grows with the points (mean
+        // shift: measured at 1e5 particles, estimates held a live stream to ~600 readings/s;
+        // hierarchical: O(n^2) memory). Supports are scaled back to particle counts.
+        // Particle IDs need every particle, and cost O(n).
+        let limit = match self.params.clustering {
+            Clustering::MeanShift => MAX_CLUSTERED,
+            Clustering::Hierarchical => MAX_HIERARCHICAL,
+            Clustering::ParticleId => usize::MAX,
         };
-        // Above MAX_CLUSTERED particles, cluster a systematic sample by weight: the particles
-        // are already a sample of the posterior, and mean shift's cost grows with the points
-        // per kernel (measured: at 1e5 particles, estimates held a live stream to ~600
-        // readings/s). Supports are scaled back to particle counts.
-        let (sample, scale) = if store.len() > MAX_CLUSTERED {
+        let (sample, scale) = if store.len() > limit {
             (
-                Some(systematic_sample(store, MAX_CLUSTERED)),
-                store.len() as f64 / MAX_CLUSTERED as f64,
+                Some(systematic_sample(store, limit)),
+                store.len() as f64 / limit as f64,
             )
         } else {
             (None, 1.0)
         };
         let source = sample.as_ref().unwrap_or(store);
         let columns: Vec<&[f64]> = (0..source.dims()).map(|d| source.column(d)).collect();
-        let Ok(result) = mean_shift(&columns, source.weights(), &ms) else {
-            return Vec::new();
+        let weights = source.weights();
+        let (centers, support) = match self.params.clustering {
+            Clustering::MeanShift => {
+                let ms = MeanShiftParams {
+                    bandwidth,
+                    seeding: Seeding::Bins { min_bin_freq: 1 },
+                    max_iter: 300,
+                    cluster_all: false,
+                };
+                let Ok(result) = mean_shift(&columns, weights, &ms) else {
+                    return Vec::new();
+                };
+                let support = result.support(weights);
+                (result.centers, support)
+            }
+            Clustering::Hierarchical => {
+                let g = hierarchical(&columns, weights, &bandwidth, HIERARCHICAL_CUT);
+                let support = g.support(weights);
+                (g.centers, support)
+            }
+            Clustering::ParticleId => {
+                let g = particle_id(&columns, weights, source.ids());
+                let support = g.support(weights);
+                (g.centers, support)
+            }
         };
-        let support = result.support(source.weights());
         let strength = geometry.strength_index();
-        result
-            .centers
+        centers
             .iter()
             .zip(support)
             .map(|(c, (n, w))| Cluster {

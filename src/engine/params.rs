@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::estimate::clustering::Clustering;
 use crate::estimate::detectability::minimum_detectable_uci;
 use crate::estimate::labeling::Method;
 
@@ -9,6 +10,9 @@ use crate::estimate::labeling::Method;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Params {
     pub method: Method,
+    /// How particles are grouped into candidates.
+    #[serde(default)]
+    pub clustering: Clustering,
     pub particles: usize,
     /// Readings reweight particles within this horizontal distance (metres).
     pub fusion_range_m: f64,
@@ -100,6 +104,7 @@ impl Params {
             .max(1.0);
         Params {
             method: Method::Refit,
+            clustering: Clustering::MeanShift,
             // Five particles per square metre (the paper's Table I: 1000 on 400 m^2 = 2.5),
             // within what an interactive console can refilter quickly.
             particles: ((shape.area_m2 * 5.0) as usize).clamp(1000, 200_000),

@@ -1,5 +1,6 @@
 //! Source estimation: clustering particles into candidates, the joint refit, confidence
 //! `c_k`, and labeling (Alg. 1).
+pub mod clustering;
 pub mod confidence;
 pub mod detectability;
 pub mod labeling;

@@ -60,6 +60,9 @@ pub struct ParticleFilter {
     parent_ids: Vec<u32>,
     /// Scratch for `GridIndex::refile`: one flag per particle.
     mark: Vec<bool>,
+    /// The ID the next re-injected particle gets: never one in use before, so that
+    /// particle-ID clustering sees it as a new lineage.
+    next_id: u32,
 }
 
 impl ParticleFilter {
@@ -71,6 +74,7 @@ impl ParticleFilter {
         fusion_range_m: f64,
     ) -> Self {
         let index = Self::index_for(&store, &bounds, fusion_range_m);
+        let next_id = store.ids().iter().max().map_or(0, |m| m.saturating_add(1));
         let mut filter = ParticleFilter {
             geometry,
             bounds,
@@ -82,6 +86,7 @@ impl ParticleFilter {
             parents: Vec::new(),
             parent_ids: Vec::new(),
             mark: Vec::new(),
+            next_id,
         };
         filter.sort_spatially();
         filter
@@ -338,7 +343,8 @@ impl ParticleFilter {
             for (d, &v) in p.iter().enumerate() {
                 self.store.set(d, i, v);
             }
-            self.store.set_id(i, (n + i) as u32);
+            self.store.set_id(i, self.next_id);
+            self.next_id = self.next_id.wrapping_add(1);
             self.store.weights_mut()[i] = mean_weight;
         }
         // Re-injected particles land anywhere: re-sort, which also rebuilds the index.
@@ -473,6 +479,20 @@ mod tests {
         let fresh = f.store().ids().iter().filter(|&&id| id >= 1000).count();
         assert!((40..=50).contains(&fresh), "{fresh}");
         assert_eq!(before.iter().filter(|&&id| id >= 1000).count(), 0);
+        // A second round never reuses an ID of the first: every lineage is new.
+        f.reinject(0.05, &mut rng);
+        let mut ids: Vec<u32> = f
+            .store()
+            .ids()
+            .iter()
+            .copied()
+            .filter(|&id| id >= 1000)
+            .collect();
+        let total = ids.len();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), total);
+        assert!(ids.iter().any(|&id| id >= 1050), "{ids:?}");
         assert!((f.store().total_weight() - 1.0).abs() < 1e-9);
         assert_eq!(f.reinject(0.0, &mut rng), 0);
     }
