@@ -135,6 +135,7 @@ fn engine_for(
         detector: protocol.detector(),
         params,
         seed: 5,
+        prior: None,
     };
     (config, group_into_passes(readings.to_vec()))
 }
@@ -169,6 +170,7 @@ fn paper_timing(c: &mut Criterion) {
         spacing_m: 20.0 / 14.0,
         passes: 1,
         height_m: 1.0,
+        heights_m: Vec::new(),
         dwell_s: 1.0,
         detector: Detector {
             efficiency: 1e-3,
@@ -204,6 +206,7 @@ fn streaming(c: &mut Criterion) {
             spacing_m: 2.0,
             passes: 1,
             height_m: 1.0,
+            heights_m: Vec::new(),
             dwell_s: 1.0,
             detector: p.detector(),
         };

@@ -9,6 +9,7 @@ pub mod filter;
 pub mod log;
 pub mod mission;
 pub mod model;
+pub mod pointcloud;
 pub mod readings;
 pub mod report;
 pub mod score;

@@ -87,7 +87,24 @@ struct FilterSection {
     model_error: Option<f64>,
     strength_min_uci: Option<f64>,
     strength_max_uci: Option<f64>,
+    init: Option<InitKind>,
+    /// Guided initialization's point cloud (PLY or PCD), relative to the mission file.
+    point_cloud: Option<PathBuf>,
+    /// Voxel side for under-sampling the cloud (metres).
+    voxel_m: Option<f64>,
 }
+
+/// How the first particles are drawn (`filter.init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum InitKind {
+    Uniform,
+    PointCloud,
+}
+
+/// Default voxel for under-sampling a point cloud: surfaces every 10 cm, a few thousand
+/// prior points for a room (the office scan: 16,729 points at 5 cm -> 5,600 at 10 cm).
+const DEFAULT_VOXEL_M: f64 = 0.1;
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -127,6 +144,9 @@ struct SimulateSection {
     #[serde(default)]
     source: Vec<SourceSpec>,
     random: Option<RandomSources>,
+    /// Detector heights of a 3-D survey (each pass flies the pattern at every one).
+    #[serde(default)]
+    heights_m: Vec<f64>,
 }
 
 fn default_passes() -> usize {
@@ -201,8 +221,50 @@ pub struct Mission {
     /// `[geo] origin`, `[lat, lon]` degrees.
     pub geo_origin: Option<[f64; 2]>,
     simulate: Option<SimulateSection>,
+    /// Guided initialization: the point cloud's file and its voxel-sampled points.
+    cloud: Option<PriorCloud>,
     filter: FilterSection,
     estimate: EstimateSection,
+}
+
+/// A point cloud named by `filter.point_cloud`, under-sampled for the prior.
+#[derive(Debug, Clone)]
+pub struct PriorCloud {
+    pub path: PathBuf,
+    pub points: std::sync::Arc<Vec<[f64; 3]>>,
+    pub voxel_m: f64,
+    pub bounds: ([f64; 3], [f64; 3]),
+}
+
+/// Load `filter.point_cloud` when `filter.init` asks for it. Errors name the key and file.
+fn load_prior_cloud(base: &Path, f: &FilterSection) -> Result<Option<PriorCloud>, String> {
+    let file = match (f.init, &f.point_cloud) {
+        (None | Some(InitKind::Uniform), None) => return Ok(None),
+        (Some(InitKind::Uniform), Some(_)) => {
+            return Err(
+                "`filter.point_cloud` is set but `filter.init` is \"uniform\": set init = \"point-cloud\" or drop the cloud"
+                    .into(),
+            );
+        }
+        (Some(InitKind::PointCloud), None) => {
+            return Err("`filter.init` = \"point-cloud\" needs `filter.point_cloud` = FILE".into());
+        }
+        (_, Some(file)) => base.join(file),
+    };
+    let voxel_m = f.voxel_m.unwrap_or(DEFAULT_VOXEL_M);
+    if !(voxel_m.is_finite() && voxel_m > 0.0) {
+        return Err(format!("`filter.voxel_m` must be positive (got {voxel_m})"));
+    }
+    let cloud = crate::pointcloud::load(&file)
+        .map_err(|e| format!("`filter.point_cloud` {}: {e}", file.display()))?;
+    let bounds = cloud.bounds();
+    let points = crate::pointcloud::voxel_downsample(&cloud.points, voxel_m);
+    Ok(Some(PriorCloud {
+        path: file,
+        points: std::sync::Arc::new(points),
+        voxel_m,
+        bounds,
+    }))
 }
 
 /// Set `key` (dotted) in a TOML table to `value` (TOML syntax; a bare word is a string).
@@ -336,8 +398,15 @@ impl Mission {
             if area.is_none() {
                 return Err("a mission with [simulate] needs an [area]".into());
             }
-            if f.geometry != Geometry::Ground {
-                return Err("[simulate] supports geometry = \"ground\" only".into());
+            if f.geometry == Geometry::Volume && s.random.is_some() {
+                return Err(
+                    "`simulate.random` draws ground scenes only: list the 3-D sources as [[simulate.source]]"
+                        .into(),
+                );
+            }
+            finite_vec("simulate.heights_m", &s.heights_m)?;
+            if s.heights_m.len() > 1000 {
+                return Err("`simulate.heights_m` holds more than 1000 heights".into());
             }
             for (i, src) in s.source.iter().enumerate() {
                 if src.position.len() != dims {
@@ -381,6 +450,7 @@ impl Mission {
             ));
         }
         let base = path.parent().unwrap_or(Path::new("."));
+        let cloud = load_prior_cloud(base, &f.filter)?;
         let readings = match (&f.readings, &f.simulate) {
             (Some(r), _) => Some(ReadingsSource::File(base.join(&r.file))),
             (None, Some(_)) => Some(ReadingsSource::Simulated),
@@ -402,6 +472,7 @@ impl Mission {
             match_radius_m: f.score.match_radius_m,
             geo_origin: f.geo.map(|g| g.origin),
             simulate: f.simulate,
+            cloud,
             filter: f.filter,
             estimate: f.estimate,
         })
@@ -469,6 +540,7 @@ impl Mission {
             spacing_m: s.spacing_m,
             passes: s.passes,
             height_m: self.detector.height_m,
+            heights_m: s.heights_m.clone(),
             dwell_s: self.detector.dwell_s,
             detector: self.detector(),
         };
@@ -483,7 +555,7 @@ impl Mission {
             return a.clone();
         }
         let dims = self.geometry.position_dims();
-        let coord = |r: &Reading, d: usize| [r.x, r.y, 0.0][d];
+        let coord = |r: &Reading, d: usize| [r.x, r.y, r.z][d];
         let mut min = vec![f64::INFINITY; dims];
         let mut max = vec![f64::NEG_INFINITY; dims];
         for r in readings {
@@ -492,13 +564,69 @@ impl Mission {
                 max[d] = max[d].max(coord(r, d));
             }
         }
+        // The sources may sit anywhere on the cloud's surfaces, beyond the readings.
+        if let Some(c) = &self.cloud {
+            for d in 0..dims {
+                min[d] = min[d].min(c.bounds.0[d]);
+                max[d] = max[d].max(c.bounds.1[d]);
+            }
+        }
+        // A margin of one fusion range (the default one if unset): sources beyond the last
+        // reading, or beyond the last detector plane of a 3-D survey, are still inside.
+        let reach = self
+            .filter
+            .fusion_range_m
+            .unwrap_or_else(|| 1.5 * typical_spacing(readings));
         for d in 0..dims {
             let extent = (max[d] - min[d]).max(1.0);
-            let margin = (0.1 * extent).max(self.filter.fusion_range_m.unwrap_or(0.0));
+            let margin = (0.1 * extent).max(reach);
             min[d] -= margin;
             max[d] += margin;
         }
         (min, max)
+    }
+
+    /// The guided-initialization cloud, if the mission names one.
+    pub fn cloud(&self) -> Option<&PriorCloud> {
+        self.cloud.as_ref()
+    }
+
+    /// The particle prior for guided initialization: the cloud's voxel points, equally
+    /// weighted, spread by half a voxel.
+    pub fn prior(&self) -> Option<std::sync::Arc<crate::filter::init::PositionPrior>> {
+        let c = self.cloud.as_ref()?;
+        let dims = self.geometry.position_dims();
+        Some(std::sync::Arc::new(crate::filter::init::PositionPrior {
+            points: c.points.iter().map(|p| p[..dims].to_vec()).collect(),
+            weights: vec![1.0; c.points.len()],
+            spread_m: 0.5 * c.voxel_m,
+        }))
+    }
+
+    /// A cloud in another frame than the readings is a configuration error: no reading lies
+    /// within a metre of its bounding box.
+    pub fn check_cloud_frame(&self, readings: &[Reading]) -> Result<(), String> {
+        let Some(c) = &self.cloud else {
+            return Ok(());
+        };
+        let (lo, hi) = c.bounds;
+        let near = |r: &Reading| {
+            let p = r.position();
+            (0..3).all(|d| p[d] >= lo[d] - 1.0 && p[d] <= hi[d] + 1.0)
+        };
+        if readings.iter().any(near) {
+            return Ok(());
+        }
+        Err(format!(
+            "`filter.point_cloud` {}: no reading lies within its bounds ({:.2}..{:.2}, {:.2}..{:.2}, {:.2}..{:.2} m): is it in another frame than the readings?",
+            c.path.display(),
+            lo[0],
+            hi[0],
+            lo[1],
+            hi[1],
+            lo[2],
+            hi[2]
+        ))
     }
 
     /// The survey's shape as the defaults see it.

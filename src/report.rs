@@ -197,9 +197,16 @@ impl Report {
             self.input.outliers,
             if self.input.outliers == 1 { "" } else { "s" }
         );
+        // 3-D results get a z column; 2-D ones keep the contract's table.
+        let volume = self.candidates.iter().any(|c| c.position.len() > 2);
+        let z_head = if volume {
+            format!(" {:>8}", "z (m)")
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             s,
-            "{:>3} {:>8} {:>8} {:>14} {:>6} {:>8}  status",
+            "{:>3} {:>8} {:>8}{z_head} {:>14} {:>6} {:>8}  status",
             "#", "x (m)", "y (m)", "strength (uCi)", "c_k", "support"
         );
         for (i, c) in self
@@ -208,13 +215,18 @@ impl Report {
             .filter(|c| c.status != "rejected")
             .enumerate()
         {
-            let y = c.position.get(1).copied().unwrap_or(f64::NAN);
+            let at = |d: usize| c.position.get(d).copied().unwrap_or(f64::NAN);
+            let z = if volume {
+                format!(" {:>8.2}", at(2))
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 s,
-                "{:>3} {:>8.2} {:>8.2} {:>14.1} {:>6.2} {:>8}  {}",
+                "{:>3} {:>8.2} {:>8.2}{z} {:>14.1} {:>6.2} {:>8}  {}",
                 i + 1,
-                c.position[0],
-                y,
+                at(0),
+                at(1),
                 c.strength_uci,
                 c.confidence,
                 c.support,

@@ -31,7 +31,7 @@ pub fn match_sources(estimated: &[Source], truth: &[Source], radius: f64) -> Vec
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, e) in estimated.iter().enumerate() {
         for (j, t) in truth.iter().enumerate() {
-            let d = e.horizontal_distance(t);
+            let d = e.distance(t);
             if d <= radius {
                 pairs.push((d, i, j));
             }
@@ -73,8 +73,7 @@ pub fn score(estimated: &[Source], truth: &[Source], radius: f64) -> Score {
     let (mut pos2, mut rel, mut paper2) = (0.0, 0.0, 0.0);
     for &(i, j) in &matches {
         let (e, t) = (&estimated[i], &truth[j]);
-        let dz = e.z() - t.z();
-        let d2 = e.horizontal_distance(t).powi(2) + dz * dz;
+        let d2 = e.distance(t).powi(2);
         let ds = e.strength_uci - t.strength_uci;
         pos2 += d2;
         rel += ds.abs() / t.strength_uci.abs().max(1e-12);

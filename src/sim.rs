@@ -28,6 +28,9 @@ pub struct Survey {
     pub spacing_m: f64,
     pub passes: usize,
     pub height_m: f64,
+    /// Detector heights (z) of a 3-D survey: each pass flies the pattern once at every
+    /// height in turn. Empty: `height_m` only.
+    pub heights_m: Vec<f64>,
     pub dwell_s: f64,
     pub detector: Detector,
 }
@@ -77,14 +80,22 @@ pub fn simulate<R: Rng + ?Sized>(survey: &Survey, truth: &[Source], rng: &mut R)
                 })
                 .collect(),
         };
-        for p in points {
-            let pos = [p[0], p[1], survey.height_m];
+        let heights = if survey.heights_m.is_empty() {
+            std::slice::from_ref(&survey.height_m)
+        } else {
+            &survey.heights_m[..]
+        };
+        for (&z, p) in heights
+            .iter()
+            .flat_map(|z| points.iter().map(move |p| (z, p)))
+        {
+            let pos = [p[0], p[1], z];
             let mean = expected_rate(survey.detector, truth, pos) * survey.dwell_s;
             out.push(Reading {
                 t,
                 x: p[0],
                 y: p[1],
-                z: survey.height_m,
+                z,
                 counts: poisson_count(mean, rng),
                 dwell_s: survey.dwell_s,
                 pass: Some(pass as u32),
@@ -126,10 +137,7 @@ pub fn random_scene<R: Rng + ?Sized>(
                     rng.random_range(lo[1]..hi[1]),
                     0.0,
                 );
-                if scene
-                    .iter()
-                    .all(|o| o.horizontal_distance(&s) >= min_separation)
-                {
+                if scene.iter().all(|o| o.distance(&s) >= min_separation) {
                     scene.push(s);
                     placed = true;
                     break;
@@ -186,6 +194,7 @@ mod tests {
             spacing_m: 1.0,
             passes: 3,
             height_m: 1.0,
+            heights_m: Vec::new(),
             dwell_s: 2.0,
             detector: Detector {
                 efficiency: 1e-3,
@@ -219,7 +228,7 @@ mod tests {
                 assert!((20.0..100.0).contains(&s[i].strength_uci));
                 assert!((1.0..=19.0).contains(&s[i].x()));
                 for j in 0..i {
-                    assert!(s[i].horizontal_distance(&s[j]) >= 3.0);
+                    assert!(s[i].distance(&s[j]) >= 3.0);
                 }
             }
         }

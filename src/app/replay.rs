@@ -257,6 +257,9 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     let params = mission
         .params(shape)
         .map_err(|e| bad_input(format!("{}: {e}", mission.path.display())))?;
+    mission
+        .check_cloud_frame(&all)
+        .map_err(|e| bad_input(format!("{}: {e}", mission.path.display())))?;
     let config = EngineConfig {
         geometry: mission.geometry,
         area_min,
@@ -264,6 +267,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         detector: mission.detector(),
         params,
         seed,
+        prior: mission.prior(),
     };
     let truth = mission.truth(seed);
     Ok(Prepared {

@@ -229,9 +229,7 @@ impl Runner {
             .iter()
             .filter(|c| {
                 c.status == Status::Resolved
-                    && before
-                        .iter()
-                        .all(|b| b.horizontal_distance(&c.source) >= radius)
+                    && before.iter().all(|b| b.distance(&c.source) >= radius)
             })
             .map(|c| {
                 format!(
@@ -695,6 +693,7 @@ mod tests {
             detector: p.detector(),
             params,
             seed: 3,
+            prior: None,
         };
         ReplaySetup {
             engine: Localizer::new(config),

@@ -62,6 +62,7 @@ fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
         detector: mission.detector(),
         params,
         seed,
+        prior: mission.prior(),
     }))
 }
 

@@ -107,6 +107,7 @@ pub fn scene(
         spacing_m: protocol.spacing_m,
         passes: steps,
         height_m: protocol.height_m,
+        heights_m: Vec::new(),
         dwell_s: 1.0,
         detector: protocol.detector(),
     };
@@ -162,6 +163,7 @@ pub fn run(
         detector: protocol.detector(),
         params,
         seed: derive_seed(seed, 2),
+        prior: None,
     };
     let mut engine = Localizer::new(config);
     let passes = group_into_passes(readings.to_vec());

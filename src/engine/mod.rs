@@ -23,7 +23,7 @@ use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
 use crate::estimate::outliers;
 use crate::estimate::refit::RefitParams;
 use crate::estimate::sites::{Site, pool};
-use crate::filter::init::uniform;
+use crate::filter::init::{PositionPrior, guided, uniform};
 use crate::filter::update::{Jitter, Observation, ParticleFilter, UpdateSettings};
 use crate::filter::{ParamBounds, ParticleStore};
 use crate::model::physics::sources_rate;
@@ -65,6 +65,9 @@ pub struct EngineConfig {
     pub detector: Detector,
     pub params: Params,
     pub seed: u64,
+    /// Guided initialization: particles (initial, re-injected, and fresh each iteration)
+    /// are drawn from these positions; `None`: uniform over the area.
+    pub prior: Option<std::sync::Arc<PositionPrior>>,
 }
 
 /// Counters and the checksum, for the console and reports.
@@ -162,8 +165,14 @@ impl Localizer {
         rng: &mut ChaCha8Rng,
     ) -> ParticleFilter {
         let bounds = Self::bounds(config, params);
-        let store = uniform(params.particles, config.geometry, &bounds, rng);
+        let guided_store = config
+            .prior
+            .as_ref()
+            .and_then(|prior| guided(params.particles, config.geometry, &bounds, prior, rng));
+        let store = guided_store
+            .unwrap_or_else(|| uniform(params.particles, config.geometry, &bounds, rng));
         ParticleFilter::new(store, config.geometry, bounds, params.fusion_range_m)
+            .with_prior(config.prior.clone())
     }
 
     /// Start from particles drawn from a prior instead (guided initialization).
@@ -515,11 +524,9 @@ impl Localizer {
             })
             .collect();
         let radius = self.params.bandwidth_m;
-        self.stats.progressed = resolved.iter().any(|s| {
-            self.resolved
-                .iter()
-                .all(|o| o.horizontal_distance(s) >= radius)
-        });
+        self.stats.progressed = resolved
+            .iter()
+            .any(|s| self.resolved.iter().all(|o| o.distance(s) >= radius));
         self.candidates = candidates;
         self.resolved = resolved;
         self.stats.estimates += 1;
@@ -599,6 +606,7 @@ mod tests {
             detector: p.detector(),
             params,
             seed,
+            prior: None,
         };
         (Localizer::new(config), group_into_passes(readings), truth)
     }
@@ -698,6 +706,7 @@ mod tests {
             spacing_m: 2.0,
             passes: n,
             height_m: 1.0,
+            heights_m: Vec::new(),
             dwell_s: 1.0,
             detector: p.detector(),
         };
@@ -731,6 +740,7 @@ mod tests {
                 detector: Protocol::table1().detector(),
                 params,
                 seed,
+                prior: None,
             });
             for pass in &passes {
                 for r in pass {
@@ -740,7 +750,7 @@ mod tests {
             }
             e.clusters()
                 .iter()
-                .filter(|c| c.source.horizontal_distance(&late) < 1.0)
+                .filter(|c| c.source.distance(&late) < 1.0)
                 .max_by_key(|c| c.support)
                 .map_or(1.0, |c| (c.source.strength_uci / 50.0 - 1.0).abs())
         };

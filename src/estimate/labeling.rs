@@ -172,7 +172,7 @@ fn other_clusters(clusters: &[Cluster], id: usize, params: &LabelParams) -> Vec<
         .filter(|(k, c)| {
             *k != id
                 && supported(c, params)
-                && c.source.horizontal_distance(me) >= 2.0 * params.refit.merge_radius_m
+                && c.source.distance(me) >= 2.0 * params.refit.merge_radius_m
         })
         .map(|(_, c)| c.source.clone())
         .collect()
@@ -237,7 +237,7 @@ fn label_paper(
         let c = &clusters[k];
         let duplicate = resolved
             .iter()
-            .any(|r| r.horizontal_distance(&c.source) < params.refit.merge_radius_m);
+            .any(|r| r.distance(&c.source) < params.refit.merge_radius_m);
         // The smallest change that lets the paper's labeling work (measured in the README):
         // a cluster mode next to another source carries an inflated strength (single-source
         // particles explain both), and c_k of an inflated strength is ~0. Its strength is
@@ -292,9 +292,7 @@ fn label_refit(
     let support_near = |s: &Source| -> usize {
         clusters
             .iter()
-            .filter(|c| {
-                c.source.horizontal_distance(s) < params.refit.merge_radius_m.max(1e-9) * 2.0
-            })
+            .filter(|c| c.source.distance(s) < params.refit.merge_radius_m.max(1e-9) * 2.0)
             .map(|c| c.support)
             .sum()
     };
@@ -330,7 +328,7 @@ fn label_refit(
         let kept = selection
             .sources
             .iter()
-            .any(|s| s.horizontal_distance(&c.source) < params.refit.merge_radius_m);
+            .any(|s| s.distance(&c.source) < params.refit.merge_radius_m);
         if !kept {
             let conf = confidence(
                 &c.source,
@@ -419,7 +417,7 @@ mod tests {
             ..
         } = label(&clusters, &[], &s, DET, &params(Method::Paper));
         assert_eq!(resolved.len(), 1);
-        assert!(resolved[0].horizontal_distance(&truth[0]) < 1e-9);
+        assert!(resolved[0].distance(&truth[0]) < 1e-9);
         // Its strength is taken where c_k looks (exact counts here: the truth).
         assert!(
             (resolved[0].strength_uci - 40.0).abs() < 0.5,
@@ -495,7 +493,7 @@ mod tests {
         } = label(&clusters, &[], &s, DET, &params(Method::Refit));
         assert_eq!(resolved.len(), 2, "{cands:?}");
         for t in &truth {
-            assert!(resolved.iter().any(|r| r.horizontal_distance(t) < 0.1));
+            assert!(resolved.iter().any(|r| r.distance(t) < 0.1));
         }
         assert!(cands.iter().any(|c| c.status == Status::Rejected));
     }

@@ -319,7 +319,7 @@ fn merge_close(sources: &mut Vec<Source>, radius: f64) -> bool {
     while i < sources.len() {
         let mut j = i + 1;
         while j < sources.len() {
-            if sources[i].horizontal_distance(&sources[j]) < radius
+            if sources[i].distance(&sources[j]) < radius
                 && (sources[i].z() - sources[j].z()).abs() < radius
             {
                 let b = sources.remove(j);
@@ -442,7 +442,7 @@ fn forward(
         for candidate in queue {
             if model
                 .iter()
-                .any(|s| s.horizontal_distance(&candidate) < params.merge_radius_m)
+                .any(|s| s.distance(&candidate) < params.merge_radius_m)
             {
                 continue;
             }
@@ -459,13 +459,13 @@ fn forward(
             let mut gain = (value - alone.nll) / dispersion(sites, detector, &trial, per);
             let near = model
                 .iter()
-                .any(|s| s.horizontal_distance(&candidate) < params.interaction_radius_m);
+                .any(|s| s.distance(&candidate) < params.interaction_radius_m);
             if gain < params.min_gain && near {
                 let mut joint_init: Vec<Source> = model
                     .iter()
                     .zip(&origins)
                     .map(|(s, o)| {
-                        if s.horizontal_distance(&candidate) < params.interaction_radius_m {
+                        if s.distance(&candidate) < params.interaction_radius_m {
                             o.clone()
                         } else {
                             s.clone()
@@ -580,7 +580,7 @@ mod tests {
         ];
         let fitted = fit(&sites, DET, &init, &params()).sources;
         for (f, t) in fitted.iter().zip(&truth) {
-            assert!(f.horizontal_distance(t) < 0.15, "{f:?} vs {t:?}");
+            assert!(f.distance(t) < 0.15, "{f:?} vs {t:?}");
             assert!(
                 (f.strength_uci / t.strength_uci - 1.0).abs() < 0.05,
                 "{f:?} vs {t:?}"
@@ -607,7 +607,7 @@ mod tests {
         assert!(sel.dispersion < 2.0);
         for t in &truth {
             assert!(
-                sel.sources.iter().any(|s| s.horizontal_distance(t) < 0.3),
+                sel.sources.iter().any(|s| s.distance(t) < 0.3),
                 "{t:?} missing in {:?}",
                 sel.sources
             );
@@ -621,7 +621,7 @@ mod tests {
         let ghost = Source::ground(15.0, 15.0, 0.3);
         let (model, _) = forward(&sites, DET, &[truth[0].clone(), ghost.clone()], &params());
         assert_eq!(model.len(), 1, "{model:?}");
-        assert!(model[0].horizontal_distance(&truth[0]) < 0.2);
+        assert!(model[0].distance(&truth[0]) < 0.2);
         // With min_gain at 0 the same ghost joins: the threshold is what kept it out.
         let lax = RefitParams {
             min_gain: 0.0,

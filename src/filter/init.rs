@@ -87,6 +87,71 @@ pub struct PositionPrior {
 /// `n` particles drawn from a prior: a point is picked with probability proportional to its
 /// weight, the position gets Gaussian spread, the strength is uniform in the window.
 /// Returns `None` when the prior has no point with positive weight.
+impl PositionPrior {
+    /// Cumulative weights, for drawing points by weight (`None` when no weight is positive
+    /// or the lengths differ).
+    fn cumulative(&self) -> Option<(Vec<f64>, f64)> {
+        let mut cumulative = Vec::with_capacity(self.weights.len());
+        let mut total = 0.0;
+        for &w in &self.weights {
+            total += if w.is_finite() && w > 0.0 { w } else { 0.0 };
+            cumulative.push(total);
+        }
+        (total > 0.0 && self.points.len() == self.weights.len()).then_some((cumulative, total))
+    }
+
+    /// Draw one particle's parameters into `out`: a prior point by weight, spread, clamped to
+    /// the bounds, and a strength from the window.
+    pub fn sample_into<R: Rng + ?Sized>(
+        &self,
+        geometry: Geometry,
+        bounds: &ParamBounds,
+        rng: &mut R,
+        out: &mut [f64],
+    ) -> bool {
+        let Some((cumulative, total)) = self.cumulative() else {
+            return false;
+        };
+        let Ok(spread) = Normal::new(0.0, self.spread_m.max(0.0)) else {
+            return false;
+        };
+        draw(
+            self,
+            &cumulative,
+            total,
+            &spread,
+            geometry,
+            bounds,
+            rng,
+            out,
+        );
+        true
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn draw<R: Rng + ?Sized>(
+    prior: &PositionPrior,
+    cumulative: &[f64],
+    total: f64,
+    spread: &Normal<f64>,
+    geometry: Geometry,
+    bounds: &ParamBounds,
+    rng: &mut R,
+    p: &mut [f64],
+) {
+    let u = rng.random_range(0.0..total);
+    let k = cumulative
+        .partition_point(|&c| c <= u)
+        .min(prior.points.len() - 1);
+    let point = &prior.points[k];
+    for (d, v) in p.iter_mut().enumerate().take(geometry.position_dims()) {
+        let base = point.get(d).copied().unwrap_or(0.0);
+        *v = bounds.clamp_position(d, base + spread.sample(rng));
+    }
+    p[geometry.strength_index()] = bounds.sample_strength(rng);
+}
+
 pub fn guided<R: Rng + ?Sized>(
     n: usize,
     geometry: Geometry,
@@ -94,30 +159,22 @@ pub fn guided<R: Rng + ?Sized>(
     prior: &PositionPrior,
     rng: &mut R,
 ) -> Option<ParticleStore> {
-    let mut cumulative = Vec::with_capacity(prior.weights.len());
-    let mut total = 0.0;
-    for &w in &prior.weights {
-        total += if w.is_finite() && w > 0.0 { w } else { 0.0 };
-        cumulative.push(total);
-    }
-    if total <= 0.0 || prior.points.len() != prior.weights.len() {
-        return None;
-    }
+    let (cumulative, total) = prior.cumulative()?;
     let spread = Normal::new(0.0, prior.spread_m.max(0.0)).ok()?;
     let mut store = ParticleStore::new(geometry.param_dims());
     let mut p = vec![0.0; geometry.param_dims()];
     let w = 1.0 / n.max(1) as f64;
     for i in 0..n {
-        let u = rng.random_range(0.0..total);
-        let k = cumulative
-            .partition_point(|&c| c <= u)
-            .min(prior.points.len() - 1);
-        let point = &prior.points[k];
-        for (d, v) in p.iter_mut().enumerate().take(geometry.position_dims()) {
-            let base = point.get(d).copied().unwrap_or(0.0);
-            *v = bounds.clamp_position(d, base + spread.sample(rng));
-        }
-        p[geometry.strength_index()] = bounds.sample_strength(rng);
+        draw(
+            prior,
+            &cumulative,
+            total,
+            &spread,
+            geometry,
+            bounds,
+            rng,
+            &mut p,
+        );
         store.push(&p, w, i as u32);
     }
     Some(store)

@@ -60,6 +60,9 @@ pub struct ParticleFilter {
     parent_ids: Vec<u32>,
     /// Scratch for `GridIndex::refile`: one flag per particle.
     mark: Vec<bool>,
+    /// Where re-injected particles are drawn from: the same prior as the initial ones (guided
+    /// initialization), or uniformly over the bounds.
+    prior: Option<std::sync::Arc<super::init::PositionPrior>>,
     /// The ID the next re-injected particle gets: never one in use before, so that
     /// particle-ID clustering sees it as a new lineage.
     next_id: u32,
@@ -86,10 +89,17 @@ impl ParticleFilter {
             parents: Vec::new(),
             parent_ids: Vec::new(),
             mark: Vec::new(),
+            prior: None,
             next_id,
         };
         filter.sort_spatially();
         filter
+    }
+
+    /// Re-inject from `prior` instead of uniformly.
+    pub fn with_prior(mut self, prior: Option<std::sync::Arc<super::init::PositionPrior>>) -> Self {
+        self.prior = prior;
+        self
     }
 
     /// Store particles in grid-cell order, so a fusion-range subset is a few runs of
@@ -339,7 +349,13 @@ impl ParticleFilter {
         for _ in 0..count {
             let i = rng.random_range(0..n);
             self.store.params_into(i, &mut p);
-            self.bounds.sample_uniform(self.geometry, rng, &mut p);
+            let from_prior = self
+                .prior
+                .as_ref()
+                .is_some_and(|prior| prior.sample_into(self.geometry, &self.bounds, rng, &mut p));
+            if !from_prior {
+                self.bounds.sample_uniform(self.geometry, rng, &mut p);
+            }
             for (d, &v) in p.iter().enumerate() {
                 self.store.set(d, i, v);
             }

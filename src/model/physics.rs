@@ -74,6 +74,12 @@ impl Source {
         self.position.get(2).copied().unwrap_or(0.0)
     }
 
+    /// Distance to another source in space (ground sources are at z = 0, where it is the
+    /// horizontal distance).
+    pub fn distance(&self, other: &Source) -> f64 {
+        (self.horizontal_distance(other).powi(2) + (self.z() - other.z()).powi(2)).sqrt()
+    }
+
     /// Distance to another source in the horizontal plane.
     pub fn horizontal_distance(&self, other: &Source) -> f64 {
         (self.x() - other.x()).hypot(self.y() - other.y())

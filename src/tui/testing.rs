@@ -32,6 +32,7 @@ fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
         spacing_m: 1.0,
         passes: 3,
         height_m: 1.0,
+        heights_m: Vec::new(),
         dwell_s: 1.0,
         detector,
     };
@@ -54,6 +55,7 @@ fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
         detector,
         params,
         seed: 7,
+        prior: None,
     };
     (Localizer::new(config), readings)
 }

@@ -1,0 +1,184 @@
+//! 3-D localization with guided initialization from a real point cloud (the paper's Fig. 8):
+//! `missions/office-3d.toml`, and the bad point clouds a user can hand it.
+
+mod common;
+
+use common::{mission, radloc, stderr};
+use radloc::app::replay::{ReplayOptions, replay};
+
+fn run(sets: &[(&str, &str)], seed: u64) -> radloc::report::Report {
+    replay(&ReplayOptions {
+        mission: mission("office-3d.toml"),
+        seed: Some(seed),
+        sets: sets
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+        ..ReplayOptions::default()
+    })
+    .expect("the office mission runs")
+}
+
+#[test]
+fn guided_2000_particles_find_both_sources_within_30_cm_in_3d() {
+    let r = run(&[], 3);
+    let score = r.score.as_ref().expect("truth");
+    assert_eq!(score.f1, 1.0, "{}", r.summary());
+    for t in r.truth.as_ref().expect("truth") {
+        let nearest = r
+            .sources
+            .iter()
+            .map(|s| {
+                let p = &s.position;
+                assert_eq!(p.len(), 3, "3-D positions in the report");
+                ((p[0] - t.x()).powi(2) + (p[1] - t.y()).powi(2) + (p[2] - t.z()).powi(2)).sqrt()
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(nearest < 0.3, "{t:?}: nearest source {nearest:.3} m away");
+    }
+    assert!(r.summary().contains("z (m)"));
+}
+
+#[test]
+fn the_cloud_prior_helps_the_filter_where_no_refit_covers_for_it() {
+    // Paper mode (no refit): mean F1 over 8 seeds with 2,000 particles from the cloud's
+    // surfaces against 2,000 uniform ones (measured 0.71 against 0.42).
+    let mean = |uniform: bool| {
+        (1..=8)
+            .map(|seed| run_maybe_uniform(&[("estimate.method", "\"paper\"")], seed, uniform))
+            .sum::<f64>()
+            / 8.0
+    };
+    let (guided, uniform) = (mean(false), mean(true));
+    assert!(
+        guided > uniform + 0.1,
+        "guided {guided:.3}, uniform {uniform:.3}"
+    );
+}
+
+/// The office mission, or a copy of it without the cloud (uniform initialization).
+fn run_maybe_uniform(sets: &[(&str, &str)], seed: u64, uniform: bool) -> f64 {
+    if !uniform {
+        return run(sets, seed).score.expect("truth").f1;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(mission("office-3d.toml")).unwrap();
+    let text: String = text
+        .lines()
+        .filter(|l| !l.starts_with("init =") && !l.starts_with("point_cloud ="))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let path = dir.path().join("uniform.toml");
+    std::fs::write(&path, text).unwrap();
+    let r = replay(&ReplayOptions {
+        mission: path,
+        seed: Some(seed),
+        sets: vec![("estimate.method".into(), "\"paper\"".into())],
+        ..ReplayOptions::default()
+    })
+    .expect("runs");
+    r.score.expect("truth").f1
+}
+
+/// The office mission with its `[filter]` cloud lines replaced by `filter`.
+fn expect_exit_2(filter: &str, extra: &[(&str, &[u8])], needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(mission("office-3d.toml")).unwrap();
+    let text: String = text
+        .lines()
+        .filter(|l| !l.starts_with("init =") && !l.starts_with("point_cloud ="))
+        .map(|l| {
+            if l == "particles = 2000" {
+                format!("{l}\n{filter}\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    for (name, bytes) in extra {
+        std::fs::write(dir.path().join(name), bytes).unwrap();
+    }
+    let path = dir.path().join("m.toml");
+    std::fs::write(&path, text).unwrap();
+    let out = radloc(&["replay", path.to_str().unwrap(), "--no-tui", "--no-log"]);
+    assert_eq!(out.status.code(), Some(2), "{filter}: {}", stderr(&out));
+    let err = stderr(&out);
+    for n in needles {
+        assert!(err.contains(n), "{filter}: stderr lacks {n}: {err}");
+    }
+}
+
+#[test]
+fn bad_point_clouds_are_exit_2_naming_the_file_and_what_is_wrong() {
+    let header = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+    expect_exit_2(
+        "init = \"point-cloud\"\npoint_cloud = \"gone.ply\"",
+        &[],
+        &["filter.point_cloud", "gone.ply", "no such file"],
+    );
+    expect_exit_2(
+        "init = \"point-cloud\"\npoint_cloud = \"room.obj\"",
+        &[("room.obj", b"v 1 2 3\n")],
+        &["room.obj", "unknown point cloud format"],
+    );
+    expect_exit_2(
+        "init = \"point-cloud\"\npoint_cloud = \"empty.ply\"",
+        &[(
+            "empty.ply",
+            header.replace("vertex 1", "vertex 0").as_bytes(),
+        )],
+        &["empty.ply", "no points"],
+    );
+    expect_exit_2(
+        "init = \"point-cloud\"\npoint_cloud = \"far.ply\"",
+        &[("far.ply", format!("{header}500 500 500\n").as_bytes())],
+        &["far.ply", "another frame"],
+    );
+    let mut nan = b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec();
+    for v in [f32::NAN, 0.0, 0.0] {
+        nan.extend_from_slice(&v.to_le_bytes());
+    }
+    expect_exit_2(
+        "init = \"point-cloud\"\npoint_cloud = \"nan.ply\"",
+        &[("nan.ply", &nan)],
+        &["nan.ply", "not finite"],
+    );
+    expect_exit_2("init = \"point-cloud\"", &[], &["filter.point_cloud"]);
+}
+
+#[test]
+fn a_volume_mission_without_an_area_takes_z_from_its_readings() {
+    let dir = tempfile::tempdir().unwrap();
+    let readings = dir.path().join("r.ndjson");
+    let out = radloc(&[
+        "simulate",
+        mission("office-3d.toml").to_str().unwrap(),
+        "--out",
+        readings.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let path = dir.path().join("m.toml");
+    std::fs::write(
+        &path,
+        "geometry = \"volume\"\n[detector]\nefficiency = 1e-3\nbackground_cps = 2.0\n[filter]\nparticles = 4000\n[readings]\nfile = \"r.ndjson\"\n",
+    )
+    .unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        path.to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = common::read_json(&report);
+    let sources = r["sources"].as_array().unwrap();
+    assert_eq!(sources.len(), 2, "{r}");
+    // z is localized (the readings span depths 2.3-4.3), not collapsed to 0.
+    for s in sources {
+        let z = s["position"][2].as_f64().unwrap();
+        assert!(z > 3.0 && z < 5.0, "{s}");
+    }
+}
