@@ -543,6 +543,30 @@ fn inspect(path: &Path) -> anyhow::Result<String> {
     Ok(s)
 }
 
+fn check_bench_args(runs: usize, sources: &[usize]) -> anyhow::Result<()> {
+    if runs == 0 {
+        return Err(bad_input("--runs must be at least 1"));
+    }
+    if let Some(n) = sources.iter().find(|&&n| n == 0 || n > 12) {
+        return Err(bad_input(format!("--sources: {n} is outside 1-12")));
+    }
+    Ok(())
+}
+
+/// Print a bench table, and write it as JSON when asked.
+fn print_bench<T: serde::Serialize>(
+    text: &str,
+    table: &T,
+    json: Option<&Path>,
+) -> anyhow::Result<()> {
+    print!("{text}");
+    if let Some(path) = json {
+        write_json(path, table)?;
+        println!("json: {}", path.display());
+    }
+    Ok(())
+}
+
 /// A progress bar over `len` scenes, labelled `what`.
 fn scene_bar(what: &str, len: usize) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(len as u64);
@@ -563,12 +587,7 @@ fn bench_clustering(
     json: Option<&Path>,
     seed: u64,
 ) -> anyhow::Result<()> {
-    if runs == 0 {
-        return Err(bad_input("--runs must be at least 1"));
-    }
-    if let Some(n) = sources.iter().find(|&&n| n == 0 || n > 12) {
-        return Err(bad_input(format!("--sources: {n} is outside 1-12")));
-    }
+    check_bench_args(runs, sources)?;
     if let Some(n) = particles.iter().find(|&&n| !(100..=2_000_000).contains(&n)) {
         return Err(bad_input(format!(
             "--particles: {n} is outside 100-2000000"
@@ -578,12 +597,7 @@ fn bench_clustering(
     let table =
         radloc::bench::clustering::run_table(sources, particles, runs, seed, &|| bar.inc(1));
     bar.finish_and_clear();
-    print!("{}", table.render());
-    if let Some(path) = json {
-        write_json(path, &table)?;
-        println!("json: {}", path.display());
-    }
-    Ok(())
+    print_bench(&table.render(), &table, json)
 }
 
 fn bench_table1(
@@ -592,22 +606,12 @@ fn bench_table1(
     json: Option<&Path>,
     seed: u64,
 ) -> anyhow::Result<()> {
-    if runs == 0 {
-        return Err(bad_input("--runs must be at least 1"));
-    }
-    if let Some(n) = sources.iter().find(|&&n| n == 0 || n > 12) {
-        return Err(bad_input(format!("--sources: {n} is outside 1-12")));
-    }
+    check_bench_args(runs, sources)?;
     let rows = radloc::bench::table1::rows_for(sources);
     let bar = scene_bar("table1", rows.len() * runs);
     let table = radloc::bench::table1::run_table(&rows, runs, seed, &|| bar.inc(1));
     bar.finish_and_clear();
-    print!("{}", table.render());
-    if let Some(path) = json {
-        write_json(path, &table)?;
-        println!("json: {}", path.display());
-    }
-    Ok(())
+    print_bench(&table.render(), &table, json)
 }
 
 fn main() -> ExitCode {

@@ -738,6 +738,20 @@ mod tests {
 
     const MINIMAL: &str = "[area]\nmin = [0.0, 0.0]\nmax = [10.0, 10.0]\n[detector]\nefficiency = 1e-3\n[readings]\nfile = \"r.ndjson\"\n";
 
+    /// A 10 m x 10 m survey on a 1 m grid, with no readings known.
+    fn unit_shape() -> SurveyShape {
+        SurveyShape {
+            area_m2: 100.0,
+            spacing_m: 1.0,
+            height_m: 1.0,
+            peak_excess_cps: None,
+            efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
+            passes: 1,
+        }
+    }
+
     fn err(text: &str) -> String {
         let (_d, p) = write(text);
         Mission::load(&p, &[]).unwrap_err().to_string()
@@ -796,16 +810,7 @@ mod tests {
         ] {
             let (_d, p) = write(&format!("{MINIMAL}[estimate]\nclustering = \"{name}\"\n"));
             let m = Mission::load(&p, &[]).unwrap();
-            let shape = SurveyShape {
-                area_m2: 100.0,
-                spacing_m: 1.0,
-                height_m: 1.0,
-                peak_excess_cps: None,
-                efficiency: 1e-3,
-                background_cps: 2.0,
-                dwell_s: 1.0,
-                passes: 1,
-            };
+            let shape = unit_shape();
             assert_eq!(m.params(shape).unwrap().clustering, want);
         }
         let e = err(&format!("{MINIMAL}[estimate]\nclustering = \"kmeans\"\n"));
@@ -816,16 +821,7 @@ mod tests {
     fn zero_particles_is_refused_by_params() {
         let (_d, p) = write(&format!("{MINIMAL}[filter]\nparticles = 0\n"));
         let m = Mission::load(&p, &[]).unwrap();
-        let shape = SurveyShape {
-            area_m2: 100.0,
-            spacing_m: 1.0,
-            height_m: 1.0,
-            peak_excess_cps: None,
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
-        };
+        let shape = unit_shape();
         assert!(m.params(shape).unwrap_err().contains("particles"));
     }
 
@@ -841,16 +837,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(m.seed, 9);
-        let shape = SurveyShape {
-            area_m2: 100.0,
-            spacing_m: 1.0,
-            height_m: 1.0,
-            peak_excess_cps: None,
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
-        };
+        let shape = unit_shape();
         assert_eq!(m.params(shape).unwrap().fusion_range_m, 4.0);
         let e = Mission::load(&p, &[("filter.fusion".into(), "4".into())])
             .unwrap_err()

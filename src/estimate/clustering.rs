@@ -39,6 +39,18 @@ pub const MAX_HIERARCHICAL: usize = 2_000;
 /// parts sources 3 m apart.
 pub const HIERARCHICAL_CUT: f64 = 2.0;
 
+/// Number of points with each of `groups` labels, and their total weight.
+pub fn support(labels: &[Option<usize>], weights: &[f64], groups: usize) -> Vec<(usize, f64)> {
+    let mut out = vec![(0usize, 0.0f64); groups];
+    for (label, &w) in labels.iter().zip(weights) {
+        if let Some(c) = *label {
+            out[c].0 += 1;
+            out[c].1 += w;
+        }
+    }
+    out
+}
+
 /// Groups of points: a centre per group and each point's group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Groups {
@@ -49,14 +61,7 @@ pub struct Groups {
 impl Groups {
     /// Number of points in each group, and their total weight.
     pub fn support(&self, weights: &[f64]) -> Vec<(usize, f64)> {
-        let mut out = vec![(0usize, 0.0f64); self.centers.len()];
-        for (label, &w) in self.labels.iter().zip(weights) {
-            if let Some(c) = *label {
-                out[c].0 += 1;
-                out[c].1 += w;
-            }
-        }
-        out
+        support(&self.labels, weights, self.centers.len())
     }
 
     /// Groups from per-point labels `0..k`: weighted centres, largest groups first.

@@ -72,14 +72,7 @@ pub struct MeanShiftResult {
 impl MeanShiftResult {
     /// Number of points labelled with each centre, and their total weight.
     pub fn support(&self, weights: &[f64]) -> Vec<(usize, f64)> {
-        let mut out = vec![(0usize, 0.0f64); self.centers.len()];
-        for (label, &w) in self.labels.iter().zip(weights) {
-            if let Some(c) = *label {
-                out[c].0 += 1;
-                out[c].1 += w;
-            }
-        }
-        out
+        super::clustering::support(&self.labels, weights, self.centers.len())
     }
 }
 

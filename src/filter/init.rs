@@ -87,21 +87,61 @@ pub struct PositionPrior {
 /// `n` particles drawn from a prior: a point is picked with probability proportional to its
 /// weight, the position gets Gaussian spread, the strength is uniform in the window.
 /// Returns `None` when the prior has no point with positive weight.
-impl PositionPrior {
-    /// Cumulative weights, for drawing points by weight (`None` when no weight is positive
-    /// or the lengths differ).
-    fn cumulative(&self) -> Option<(Vec<f64>, f64)> {
-        let mut cumulative = Vec::with_capacity(self.weights.len());
+/// Draws particles from a `PositionPrior` by weight.
+struct PriorSampler<'a> {
+    prior: &'a PositionPrior,
+    cumulative: Vec<f64>,
+    total: f64,
+    spread: Normal<f64>,
+}
+
+impl<'a> PriorSampler<'a> {
+    /// `None` when no weight is positive, the lengths differ, or the spread is not finite.
+    fn new(prior: &'a PositionPrior) -> Option<Self> {
+        let mut cumulative = Vec::with_capacity(prior.weights.len());
         let mut total = 0.0;
-        for &w in &self.weights {
+        for &w in &prior.weights {
             total += if w.is_finite() && w > 0.0 { w } else { 0.0 };
             cumulative.push(total);
         }
-        (total > 0.0 && self.points.len() == self.weights.len()).then_some((cumulative, total))
+        if total <= 0.0 || prior.points.len() != prior.weights.len() {
+            return None;
+        }
+        let spread = Normal::new(0.0, prior.spread_m.max(0.0)).ok()?;
+        Some(PriorSampler {
+            prior,
+            cumulative,
+            total,
+            spread,
+        })
     }
 
-    /// Draw one particle's parameters into `out`: a prior point by weight, spread, clamped to
-    /// the bounds, and a strength from the window.
+    /// One particle's parameters into `p`: a prior point by weight, spread, clamped to the
+    /// bounds, and a strength from the window.
+    fn draw<R: Rng + ?Sized>(
+        &self,
+        geometry: Geometry,
+        bounds: &ParamBounds,
+        rng: &mut R,
+        p: &mut [f64],
+    ) {
+        let u = rng.random_range(0.0..self.total);
+        let k = self
+            .cumulative
+            .partition_point(|&c| c <= u)
+            .min(self.prior.points.len() - 1);
+        let point = &self.prior.points[k];
+        for (d, v) in p.iter_mut().enumerate().take(geometry.position_dims()) {
+            let base = point.get(d).copied().unwrap_or(0.0);
+            *v = bounds.clamp_position(d, base + self.spread.sample(rng));
+        }
+        p[geometry.strength_index()] = bounds.sample_strength(rng);
+    }
+}
+
+impl PositionPrior {
+    /// Draw one particle's parameters into `out` (re-injection); false when the prior is
+    /// unusable (no positive weight).
     pub fn sample_into<R: Rng + ?Sized>(
         &self,
         geometry: Geometry,
@@ -109,47 +149,14 @@ impl PositionPrior {
         rng: &mut R,
         out: &mut [f64],
     ) -> bool {
-        let Some((cumulative, total)) = self.cumulative() else {
-            return false;
-        };
-        let Ok(spread) = Normal::new(0.0, self.spread_m.max(0.0)) else {
-            return false;
-        };
-        draw(
-            self,
-            &cumulative,
-            total,
-            &spread,
-            geometry,
-            bounds,
-            rng,
-            out,
-        );
-        true
+        match PriorSampler::new(self) {
+            Some(sampler) => {
+                sampler.draw(geometry, bounds, rng, out);
+                true
+            }
+            None => false,
+        }
     }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn draw<R: Rng + ?Sized>(
-    prior: &PositionPrior,
-    cumulative: &[f64],
-    total: f64,
-    spread: &Normal<f64>,
-    geometry: Geometry,
-    bounds: &ParamBounds,
-    rng: &mut R,
-    p: &mut [f64],
-) {
-    let u = rng.random_range(0.0..total);
-    let k = cumulative
-        .partition_point(|&c| c <= u)
-        .min(prior.points.len() - 1);
-    let point = &prior.points[k];
-    for (d, v) in p.iter_mut().enumerate().take(geometry.position_dims()) {
-        let base = point.get(d).copied().unwrap_or(0.0);
-        *v = bounds.clamp_position(d, base + spread.sample(rng));
-    }
-    p[geometry.strength_index()] = bounds.sample_strength(rng);
 }
 
 pub fn guided<R: Rng + ?Sized>(
@@ -159,22 +166,12 @@ pub fn guided<R: Rng + ?Sized>(
     prior: &PositionPrior,
     rng: &mut R,
 ) -> Option<ParticleStore> {
-    let (cumulative, total) = prior.cumulative()?;
-    let spread = Normal::new(0.0, prior.spread_m.max(0.0)).ok()?;
+    let sampler = PriorSampler::new(prior)?;
     let mut store = ParticleStore::new(geometry.param_dims());
     let mut p = vec![0.0; geometry.param_dims()];
     let w = 1.0 / n.max(1) as f64;
     for i in 0..n {
-        draw(
-            prior,
-            &cumulative,
-            total,
-            &spread,
-            geometry,
-            bounds,
-            rng,
-            &mut p,
-        );
+        sampler.draw(geometry, bounds, rng, &mut p);
         store.push(&p, w, i as u32);
     }
     Some(store)
