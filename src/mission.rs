@@ -111,6 +111,7 @@ const DEFAULT_VOXEL_M: f64 = 0.1;
 struct EstimateSection {
     method: Option<Method>,
     clustering: Option<crate::estimate::clustering::Clustering>,
+    source_models: Option<Vec<crate::engine::params::SourceModel>>,
     bandwidth_m: Option<f64>,
     bandwidth_uci: Option<f64>,
     min_support_fraction: Option<f64>,
@@ -156,8 +157,25 @@ fn default_passes() -> usize {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SourceSpec {
+    /// A point source's position...
+    #[serde(default)]
     position: Vec<f64>,
+    /// ...or a uniform line source's two ends (a wall, a pipe).
+    ends: Option<[Vec<f64>; 2]>,
     strength_uci: f64,
+}
+
+impl SourceSpec {
+    fn source(&self) -> Source {
+        match &self.ends {
+            Some([a, b]) => Source::line(a, b, self.strength_uci),
+            None => Source {
+                position: self.position.clone(),
+                strength_uci: self.strength_uci,
+                extent: None,
+            },
+        }
+    }
 }
 
 /// Random ground truth drawn from the seed (the Table I protocol).
@@ -409,12 +427,31 @@ impl Mission {
                 return Err("`simulate.heights_m` holds more than 1000 heights".into());
             }
             for (i, src) in s.source.iter().enumerate() {
-                if src.position.len() != dims {
-                    return Err(format!(
-                        "`simulate.source[{i}].position` needs {dims} coordinates"
-                    ));
+                match &src.ends {
+                    Some(ends) => {
+                        if !src.position.is_empty() {
+                            return Err(format!(
+                                "`simulate.source[{i}]`: give `position` (a point) or `ends` (a line), not both"
+                            ));
+                        }
+                        for (k, end) in ends.iter().enumerate() {
+                            if end.len() != dims {
+                                return Err(format!(
+                                    "`simulate.source[{i}].ends[{k}]` needs {dims} coordinates"
+                                ));
+                            }
+                            finite_vec(&format!("simulate.source[{i}].ends[{k}]"), end)?;
+                        }
+                    }
+                    None => {
+                        if src.position.len() != dims {
+                            return Err(format!(
+                                "`simulate.source[{i}].position` needs {dims} coordinates"
+                            ));
+                        }
+                        finite_vec(&format!("simulate.source[{i}].position"), &src.position)?;
+                    }
                 }
-                finite_vec(&format!("simulate.source[{i}].position"), &src.position)?;
                 if !(src.strength_uci.is_finite() && src.strength_uci >= 0.0) {
                     return Err(format!(
                         "`simulate.source[{i}].strength_uci` must be non-negative"
@@ -512,15 +549,7 @@ impl Mission {
         if s.source.is_empty() {
             return None;
         }
-        Some(
-            s.source
-                .iter()
-                .map(|src| Source {
-                    position: src.position.clone(),
-                    strength_uci: src.strength_uci,
-                })
-                .collect(),
-        )
+        Some(s.source.iter().map(SourceSpec::source).collect())
     }
 
     /// Simulate the mission's survey for this seed (None without a [simulate] table).
@@ -677,6 +706,7 @@ impl Mission {
         set!(f.strength_max_uci => p.strength_max_uci);
         set!(e.method => p.method);
         set!(e.clustering => p.clustering);
+        set!(e.source_models => p.source_models);
         set!(e.bandwidth_m => p.bandwidth_m);
         set!(e.bandwidth_uci => p.bandwidth_uci);
         set!(e.min_support_fraction => p.min_support_fraction);

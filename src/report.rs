@@ -14,6 +14,10 @@ pub struct SourceEntry {
     pub position: Vec<f64>,
     pub strength_uci: f64,
     pub confidence: f64,
+    /// "point" or "line"; a line's `position` is its midpoint and `strength_uci` its total.
+    pub kind: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ends: Option<[Vec<f64>; 2]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -25,6 +29,9 @@ pub struct CandidateEntry {
     pub status: String,
     /// At or beyond the area's edge: never reported among `sources`.
     pub at_boundary: bool,
+    pub kind: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ends: Option<[Vec<f64>; 2]>,
 }
 
 /// `{"lines": n, "readings": n, "rejected": n}`, and for streams the rejections by reason
@@ -89,6 +96,13 @@ fn entry(c: &Candidate) -> CandidateEntry {
         support: c.support,
         status: c.status.name().to_string(),
         at_boundary: c.at_boundary,
+        kind: c.source.kind().to_string(),
+        ends: c.source.ends().map(|(a, b)| {
+            [
+                a.iter().map(|&v| round(v, 4)).collect(),
+                b.iter().map(|&v| round(v, 4)).collect(),
+            ]
+        }),
     }
 }
 
@@ -152,6 +166,8 @@ impl Report {
                         position: e.position,
                         strength_uci: e.strength_uci,
                         confidence: e.confidence,
+                        kind: e.kind,
+                        ends: e.ends,
                     }
                 })
                 .collect(),
@@ -230,10 +246,21 @@ impl Report {
                 c.strength_uci,
                 c.confidence,
                 c.support,
-                if c.at_boundary {
-                    format!("{} (at the area's edge)", c.status)
-                } else {
-                    c.status.clone()
+                {
+                    let mut status = c.status.clone();
+                    if let Some([a, b]) = &c.ends {
+                        let end = |p: &Vec<f64>| {
+                            p.iter()
+                                .map(|v| format!("{v:.2}"))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        };
+                        status.push_str(&format!(" line ({}) to ({})", end(a), end(b)));
+                    }
+                    if c.at_boundary {
+                        status.push_str(" (at the area's edge)");
+                    }
+                    status
                 }
             );
         }

@@ -69,7 +69,7 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
     let mut params = session.latest().1.params.clone();
     params.bandwidth_m *= 1.5;
     params.confidence_thresh = 0.4;
-    session.send(Command::SetParams(params));
+    session.send(Command::SetParams(Box::new(params)));
     session.send(Command::Relabel);
     session.send(Command::SetPaused(false));
     wait_until(&session, |v| v.finished);

@@ -135,7 +135,7 @@ pub fn apply_engine_command(
     match cmd {
         Command::SetParams(p) => {
             let old = engine.params().clone();
-            match engine.set_params(p.clone()) {
+            match engine.set_params(p.as_ref().clone()) {
                 Ok(()) => {
                     lines = param_changes(&old, engine.params());
                     if let Some(rec) = recorder.as_deref_mut() {

@@ -99,7 +99,7 @@ pub fn recorded_commands(
         let cmd = match v["command"].as_str() {
             Some("set_params") => {
                 match serde_json::from_value::<crate::engine::Params>(v["params"].clone()) {
-                    Ok(p) => Command::SetParams(p),
+                    Ok(p) => Command::SetParams(Box::new(p)),
                     Err(_) => continue,
                 }
             }

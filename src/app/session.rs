@@ -29,7 +29,7 @@ pub enum Command {
     SetPaused(bool),
     /// Replay speed factor (`f64::INFINITY`: as fast as the engine goes).
     SetSpeed(f64),
-    SetParams(Params),
+    SetParams(Box<Params>),
     /// Cluster and label again now, on the current particles.
     Relabel,
     /// Rebuild the particles from every reading so far, then relabel.
@@ -743,7 +743,7 @@ mod tests {
         assert_eq!(session.latest().1.stats.readings, seen);
         let mut p = v.params.clone();
         p.bandwidth_m = 0.7;
-        session.send(Command::SetParams(p));
+        session.send(Command::SetParams(Box::new(p)));
         let v = wait_for(&session, |v| v.params.bandwidth_m == 0.7);
         assert!(
             v.events
@@ -754,7 +754,7 @@ mod tests {
         );
         let mut bad = v.params.clone();
         bad.fusion_range_m = -1.0;
-        session.send(Command::SetParams(bad));
+        session.send(Command::SetParams(Box::new(bad)));
         let v = wait_for(&session, |v| {
             v.events.iter().any(|e| e.text.starts_with("refused"))
         });

@@ -447,6 +447,7 @@ impl Localizer {
                 source: Source {
                     position: c[..strength].to_vec(),
                     strength_uci: c[strength],
+                    extent: None,
                 },
                 support: (n as f64 * scale).round() as usize,
                 weight: w,
@@ -492,6 +493,7 @@ impl Localizer {
             // A quarter bandwidth: the refit places interior sources to a few centimetres,
             // and one pinned at (or beyond) the edge comes out within this of it.
             edge_m: 0.25 * p.bandwidth_m,
+            lines: p.source_models.contains(&params::SourceModel::Line),
         }
     }
 

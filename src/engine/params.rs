@@ -13,6 +13,9 @@ pub struct Params {
     /// How particles are grouped into candidates.
     #[serde(default)]
     pub clustering: Clustering,
+    /// Which source shapes may explain the readings (the refit's model selection chooses).
+    #[serde(default = "points_only")]
+    pub source_models: Vec<SourceModel>,
     pub particles: usize,
     /// Readings reweight particles within this horizontal distance (metres).
     pub fusion_range_m: f64,
@@ -64,6 +67,21 @@ fn yes() -> bool {
     true
 }
 
+fn points_only() -> Vec<SourceModel> {
+    vec![SourceModel::Point]
+}
+
+/// A source shape the model may use (`estimate.source_models`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SourceModel {
+    Point,
+    /// A uniform line segment (a wall, a pipe): two ends and a total strength.
+    Line,
+    /// The paper's multipole form (not built: refused with a message).
+    Dipole,
+}
+
 /// What the defaults are derived from: the survey, not fixed numbers.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurveyShape {
@@ -105,6 +123,7 @@ impl Params {
         Params {
             method: Method::Refit,
             clustering: Clustering::MeanShift,
+            source_models: points_only(),
             // Five particles per square metre (the paper's Table I: 1000 on 400 m^2 = 2.5),
             // within what an interactive console can refilter quickly.
             particles: ((shape.area_m2 * 5.0) as usize).clamp(1000, 200_000),
@@ -166,6 +185,24 @@ impl Params {
 
     /// A value is allowed when it keeps the engine well defined. Returns the reason if not.
     pub fn validate(&self) -> Result<(), String> {
+        if self.source_models.is_empty() || !self.source_models.contains(&SourceModel::Point) {
+            return Err(
+                "`estimate.source_models` must include \"point\" (lines are found from rows of points)"
+                    .into(),
+            );
+        }
+        if self.source_models.contains(&SourceModel::Dipole) {
+            return Err(
+                "`estimate.source_models`: \"dipole\" (the paper's multipole form) is not built yet; use \"point\" and \"line\""
+                    .into(),
+            );
+        }
+        if self.source_models.contains(&SourceModel::Line) && self.method != Method::Refit {
+            return Err(format!(
+                "`estimate.source_models` with \"line\" needs method \"refit\" (the line is chosen by its model selection), not \"{}\"",
+                self.method.name()
+            ));
+        }
         let positive = [
             ("filter.fusion_range_m", self.fusion_range_m),
             ("estimate.bandwidth_m", self.bandwidth_m),

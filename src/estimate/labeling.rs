@@ -116,6 +116,8 @@ pub struct LabelParams {
     pub area_min: Vec<f64>,
     pub area_max: Vec<f64>,
     pub edge_m: f64,
+    /// Line sources may explain rows of points (refit method, `source_models` has "line").
+    pub lines: bool,
 }
 
 impl LabelParams {
@@ -271,8 +273,12 @@ fn label_refit(
     params: &LabelParams,
 ) -> Labels {
     // Resolved sources first, then clusters by support: forward selection takes the most
-    // credible first.
-    let mut pool: Vec<Source> = resolved.to_vec();
+    // credible first. A resolved line re-enters as the row of points it stands for, and is
+    // re-derived from them below.
+    let mut pool: Vec<Source> = resolved
+        .iter()
+        .flat_map(|s| super::lines::as_points(s, params.refit.merge_radius_m))
+        .collect();
     let mut pooled: Vec<usize> = (0..clusters.len())
         .filter(|&k| supported(&clusters[k], params))
         .collect();
@@ -283,12 +289,17 @@ fn label_refit(
             .then(a.cmp(&b))
     });
     pool.extend(pooled.iter().map(|&k| clusters[k].source.clone()));
-    let selection = fit_and_select(sites, detector, &pool, &params.refit);
+    let mut selection = fit_and_select(sites, detector, &pool, &params.refit);
     // c_k and detectability are taken against the fitted background.
     let detector = Detector {
         background_cps: selection.background_cps,
         ..detector
     };
+    if params.lines {
+        let points = std::mem::take(&mut selection.sources);
+        selection.sources =
+            super::lines::merge_into_lines(sites, detector, points, &params.refit).0;
+    }
     let support_near = |s: &Source| -> usize {
         clusters
             .iter()
@@ -391,6 +402,7 @@ mod tests {
             area_min: vec![0.0, 0.0],
             area_max: vec![20.0, 20.0],
             edge_m: 0.25,
+            lines: false,
         }
     }
 

@@ -4,6 +4,7 @@ pub mod clustering;
 pub mod confidence;
 pub mod detectability;
 pub mod labeling;
+pub mod lines;
 pub mod mean_shift;
 pub mod outliers;
 pub mod refit;

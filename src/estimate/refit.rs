@@ -127,6 +127,7 @@ fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
         .map(|c| Source {
             position: c[..d - 1].to_vec(),
             strength_uci: c[d - 1],
+            extent: None,
         })
         .collect()
 }
@@ -174,6 +175,20 @@ impl Fit {
 /// background.
 pub fn fit(sites: &[Site], detector: Detector, init: &[Source], params: &RefitParams) -> Fit {
     fit_with(sites, detector, None, init, params)
+}
+
+/// Fit point sources `init` on top of `fixed` sources of any shape (held as they are).
+/// Returns the fitted points and the NLL of the whole model.
+pub fn fit_on_baseline(
+    sites: &[Site],
+    detector: Detector,
+    fixed: &[Source],
+    init: &[Source],
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    let base = baseline(sites, detector, fixed);
+    let f = fit_with(sites, detector, Some(&base), init, params);
+    (f.sources, f.nll)
 }
 
 /// `fit` on top of a fixed baseline of expected counts per site (`None`: background only).

@@ -48,9 +48,14 @@ impl Geometry {
 /// One source, resolved or hypothesised.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Source {
-    /// Metres; `[x, y]` for ground sources, `[x, y, z]` in 3-D.
+    /// Metres; `[x, y]` for ground sources, `[x, y, z]` in 3-D. A line's midpoint.
     pub position: Vec<f64>,
+    /// Total strength (a line's activity, spread uniformly along it).
     pub strength_uci: f64,
+    /// A line source (a bulk source such as a wall): the vector from `position` to one end;
+    /// the other end is `position - extent`. `None`: a point source.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extent: Option<Vec<f64>>,
 }
 
 impl Source {
@@ -58,6 +63,51 @@ impl Source {
         Source {
             position: vec![x, y],
             strength_uci,
+            extent: None,
+        }
+    }
+
+    /// A uniform line source from `a` to `b` holding `strength_uci` in all.
+    pub fn line(a: &[f64], b: &[f64], strength_uci: f64) -> Self {
+        Source {
+            position: a.iter().zip(b).map(|(p, q)| 0.5 * (p + q)).collect(),
+            strength_uci,
+            extent: Some(a.iter().zip(b).map(|(p, q)| 0.5 * (p - q)).collect()),
+        }
+    }
+
+    /// "point" or "line".
+    pub fn kind(&self) -> &'static str {
+        if self.extent.is_some() {
+            "line"
+        } else {
+            "point"
+        }
+    }
+
+    /// A line's two ends.
+    pub fn ends(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        let e = self.extent.as_ref()?;
+        let a = self.position.iter().zip(e).map(|(p, h)| p + h).collect();
+        let b = self.position.iter().zip(e).map(|(p, h)| p - h).collect();
+        Some((a, b))
+    }
+
+    /// Count rate (cps) this source adds at detector position `p`: the one place that
+    /// answers it for every source shape (eq. 1 for a point; for a uniform segment, eq. 1
+    /// integrated along it, in closed form).
+    pub fn rate_at(&self, efficiency: f64, p: [f64; 3]) -> f64 {
+        let c = [self.x(), self.y(), self.z()];
+        match &self.extent {
+            None => source_rate(
+                efficiency,
+                self.strength_uci,
+                distance_sq(p[0], p[1], p[2], c[0], c[1], c[2]),
+            ),
+            Some(e) => {
+                let h = [e[0], e[1], e.get(2).copied().unwrap_or(0.0)];
+                line_rate(efficiency, self.strength_uci, c, h, p)
+            }
         }
     }
 
@@ -109,15 +159,36 @@ pub fn source_rate(efficiency: f64, strength_uci: f64, r2: f64) -> f64 {
     BQ_PER_UCI * efficiency * strength_uci / r2
 }
 
+/// Rate of a uniform segment from `c - h` to `c + h` holding `strength_uci` in all:
+/// `K (A / L) integral dt / (d^2 + (t - t0)^2) = K (A / L) (atan((L - t0) / d) + atan(t0 / d)) / d`,
+/// with `d` the distance from `p` to the segment's line (floored like a point's) and `t0` the
+/// position of its foot along the segment from the first end.
+pub fn line_rate(efficiency: f64, strength_uci: f64, c: [f64; 3], h: [f64; 3], p: [f64; 3]) -> f64 {
+    let length = 2.0 * (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt();
+    if length < 1e-9 {
+        return source_rate(
+            efficiency,
+            strength_uci,
+            distance_sq(p[0], p[1], p[2], c[0], c[1], c[2]),
+        );
+    }
+    let u = [
+        2.0 * h[0] / length,
+        2.0 * h[1] / length,
+        2.0 * h[2] / length,
+    ];
+    let a = [c[0] - h[0], c[1] - h[1], c[2] - h[2]];
+    let w = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
+    let t0 = w[0] * u[0] + w[1] * u[1] + w[2] * u[2];
+    let d2 = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - t0 * t0).max(MIN_DISTANCE_SQ);
+    let d = d2.sqrt();
+    let integral = ((length - t0) / d).atan() + (t0 / d).atan();
+    BQ_PER_UCI * efficiency * strength_uci / length * integral / d
+}
+
 /// Count rate (cps) that a set of sources adds at detector position `p` (no background).
 pub fn sources_rate(efficiency: f64, sources: &[Source], p: [f64; 3]) -> f64 {
-    sources
-        .iter()
-        .map(|s| {
-            let r2 = distance_sq(p[0], p[1], p[2], s.x(), s.y(), s.z());
-            source_rate(efficiency, s.strength_uci, r2)
-        })
-        .sum()
+    sources.iter().map(|s| s.rate_at(efficiency, p)).sum()
 }
 
 /// Expected rate of eq. 2 at `p`: sources plus background, counts per second.
@@ -140,6 +211,38 @@ mod tests {
         assert!((expected_rate(det, &s, [0.0, 0.0, 1.0]) - 1852.0).abs() < 1e-9);
         // 2 m to the side at 1 m height: h^2 + d^2 = 5.
         assert!((expected_rate(det, &s, [2.0, 0.0, 1.0]) - (1850.0 / 5.0 + 2.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_line_source_is_the_integral_of_points_along_it() {
+        // 6 m wall on the ground, 100 uCi in all, read from 1 m up at several places: the
+        // closed form against 6,000 points of 1/60 uCi each.
+        let wall = Source::line(&[2.0, 5.0], &[8.0, 5.0], 100.0);
+        assert_eq!(wall.kind(), "line");
+        assert_eq!(wall.position, vec![5.0, 5.0]);
+        let points: Vec<Source> = (0..6000)
+            .map(|i| Source::ground(2.0 + (i as f64 + 0.5) * 0.001, 5.0, 100.0 / 6000.0))
+            .collect();
+        for p in [
+            [5.0, 5.0, 1.0],
+            [1.0, 3.0, 1.0],
+            [9.5, 5.5, 1.0],
+            [5.0, 9.0, 1.0],
+        ] {
+            let closed = wall.rate_at(1e-3, p);
+            let summed = sources_rate(1e-3, &points, p);
+            assert!(
+                (closed / summed - 1.0).abs() < 1e-4,
+                "{p:?}: {closed} vs {summed}"
+            );
+        }
+        let (a, b) = wall.ends().unwrap();
+        assert_eq!((a, b), (vec![2.0, 5.0], vec![8.0, 5.0]));
+        // A segment of zero length is a point.
+        let dot = Source::line(&[3.0, 3.0], &[3.0, 3.0], 10.0);
+        let point = Source::ground(3.0, 3.0, 10.0);
+        let p = [4.0, 3.0, 1.0];
+        assert!((dot.rate_at(1e-3, p) - point.rate_at(1e-3, p)).abs() < 1e-9);
     }
 
     #[test]
@@ -167,6 +270,7 @@ mod tests {
         let s = Source {
             position: vec![0.0, 0.0, 3.0],
             strength_uci: 1.0,
+            extent: None,
         };
         assert_eq!(s.z(), 3.0);
         let r = sources_rate(1.0, &[s], [0.0, 0.0, 1.0]);

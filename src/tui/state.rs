@@ -240,7 +240,7 @@ impl UiState {
         let mut params = view.params.clone();
         (spec.set)(&mut params, value);
         match params.validate() {
-            Ok(()) => vec![Command::SetParams(params)],
+            Ok(()) => vec![Command::SetParams(Box::new(params))],
             Err(why) => {
                 self.message = Some(format!("refused: {why}"));
                 Vec::new()
@@ -269,7 +269,7 @@ impl UiState {
                 if spec.name == "bg_thresh" && text.eq_ignore_ascii_case("auto") {
                     let mut params = view.params.clone();
                     params.bg_thresh = None;
-                    return vec![Command::SetParams(params)];
+                    return vec![Command::SetParams(Box::new(params))];
                 }
                 return match text.parse::<f64>() {
                     Ok(v) if v.is_finite() => self.propose(view, spec, v),

@@ -1,0 +1,339 @@
+//! Bulk sources: whether evidence that the point refit split into several points along a
+//! row is better explained by one uniform line source (the paper's Fig. 7, a wall).
+//!
+//! Each pair of selected point sources within `LINK_RADII` interaction radii seeds a line
+//! through both, extended half a merge radius past each; the points within a merge radius
+//! of that segment are the ones it would replace. The line (its two ends and its total
+//! strength) is fitted by Poisson maximum likelihood on top of the other sources, which are
+//! then refitted on top of it. It replaces its points when the model gets better by more
+//! than the parameters it saves cost: `PENALTY_PER_PARAMETER` NLL units each, a point
+//! costing 3 (x, y, strength) and a 2-D line 5.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::refit::{RefitParams, fit_on_baseline, nll};
+use super::sites::Site;
+use crate::model::poisson::MIN_EXPECTED;
+use crate::model::{Detector, Source};
+
+/// How far apart (in interaction radii) two points may be to seed a line.
+const LINK_RADII: f64 = 1.0;
+
+/// A line must beat the points it replaces by this many NLL units per parameter it adds
+/// (negative when it saves parameters: a line of 5 replacing 3 points of 3 each saves 4).
+/// One third of `min_gain` per parameter, the same price the point selection pays.
+fn penalty_per_parameter(params: &RefitParams) -> f64 {
+    params.min_gain / 3.0
+}
+
+/// Parameters of a line: both ends (position dims each) and the total strength.
+fn line_params(line: &Source) -> Vec<f64> {
+    let (a, b) = line
+        .ends()
+        .unwrap_or((line.position.clone(), line.position.clone()));
+    let mut theta = a;
+    theta.extend(b);
+    theta.push(line.strength_uci);
+    theta
+}
+
+fn line_from(theta: &[f64], dims: usize) -> Source {
+    Source::line(
+        &theta[..dims],
+        &theta[dims..2 * dims],
+        theta[2 * dims].max(1e-6),
+    )
+}
+
+/// Expected counts at each site from background, `fixed` and `line`.
+fn expected(sites: &[Site], base: &[f64], line: &Source) -> Vec<f64> {
+    sites
+        .iter()
+        .zip(base)
+        .map(|(s, b)| b + s.dwell_s * line.rate_at(s.efficiency, s.position))
+        .collect()
+}
+
+fn nll_of(sites: &[Site], expected: &[f64]) -> f64 {
+    sites
+        .iter()
+        .zip(expected)
+        .map(|(s, &i)| {
+            let i = i.max(MIN_EXPECTED);
+            i - s.counts * i.ln()
+        })
+        .sum()
+}
+
+/// Fit a line's ends and strength on top of `base` (expected counts per site from everything
+/// else): Levenberg-Marquardt with Fisher scoring on a numerical Jacobian.
+fn fit_line(sites: &[Site], base: &[f64], init: &Source) -> (Source, f64) {
+    let dims = init.position.len();
+    let mut theta = line_params(init);
+    let p = theta.len();
+    let mut current = nll_of(sites, &expected(sites, base, &line_from(&theta, dims)));
+    let mut lambda = 1e-3;
+    for _ in 0..80 {
+        let now = expected(sites, base, &line_from(&theta, dims));
+        let mut jac = DMatrix::<f64>::zeros(sites.len(), p);
+        for k in 0..p {
+            let step = if k == p - 1 {
+                1e-4 * theta[k].abs().max(1e-3)
+            } else {
+                1e-4
+            };
+            let mut t = theta.clone();
+            t[k] += step;
+            let moved = expected(sites, base, &line_from(&t, dims));
+            for i in 0..sites.len() {
+                jac[(i, k)] = (moved[i] - now[i]) / step;
+            }
+        }
+        let mut grad = DVector::<f64>::zeros(p);
+        let mut fisher = DMatrix::<f64>::zeros(p, p);
+        for (i, s) in sites.iter().enumerate() {
+            let e = now[i].max(MIN_EXPECTED);
+            let residual = 1.0 - s.counts / e;
+            for a in 0..p {
+                grad[a] += residual * jac[(i, a)];
+                for b in 0..p {
+                    fisher[(a, b)] += jac[(i, a)] * jac[(i, b)] / e;
+                }
+            }
+        }
+        let mut improved = false;
+        while lambda < 1e12 {
+            let mut m = fisher.clone();
+            for a in 0..p {
+                m[(a, a)] += lambda * fisher[(a, a)].max(1e-12) + 1e-12;
+            }
+            let Some(step) = m.cholesky().map(|c| c.solve(&(-&grad))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
+            trial[p - 1] = trial[p - 1].max(1e-6);
+            let value = nll_of(sites, &expected(sites, base, &line_from(&trial, dims)));
+            if value < current {
+                improved = current - value > 1e-9 * current.abs().max(1.0);
+                theta = trial;
+                current = value;
+                lambda = (lambda * 0.3).max(1e-9);
+                break;
+            }
+            lambda *= 5.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (line_from(&theta, dims), current)
+}
+
+/// A source as points: a point as itself, a line as points at most `spacing` apart along it
+/// sharing its strength.
+pub fn as_points(s: &Source, spacing: f64) -> Vec<Source> {
+    let Some((a, b)) = s.ends() else {
+        return vec![s.clone()];
+    };
+    let len = a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| (p - q).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let n = ((len / spacing.max(1e-3)).ceil() as usize).clamp(1, 64) + 1;
+    (0..n)
+        .map(|k| {
+            let t = k as f64 / (n - 1) as f64;
+            Source {
+                position: a.iter().zip(&b).map(|(p, q)| p + t * (q - p)).collect(),
+                strength_uci: s.strength_uci / n as f64,
+                extent: None,
+            }
+        })
+        .collect()
+}
+
+/// Distance from point `q` to the segment of `line`.
+fn distance_to_segment(line: &Source, q: &Source) -> f64 {
+    let Some((a, b)) = line.ends() else {
+        return line.distance(q);
+    };
+    let ab: Vec<f64> = a.iter().zip(&b).map(|(x, y)| y - x).collect();
+    let aq: Vec<f64> = a.iter().zip(&q.position).map(|(x, y)| y - x).collect();
+    let len2: f64 = ab.iter().map(|v| v * v).sum();
+    let t = if len2 > 0.0 {
+        (ab.iter().zip(&aq).map(|(u, v)| u * v).sum::<f64>() / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    ab.iter()
+        .zip(&aq)
+        .map(|(u, v)| (v - t * u).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Replace rows of point sources in `model` by line sources while that pays (see the module
+/// doc). A line already made may grow by a point beyond either end the same way. Returns
+/// the new model and its NLL.
+pub fn merge_into_lines(
+    sites: &[Site],
+    detector: Detector,
+    mut model: Vec<Source>,
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    let mut value = nll(sites, detector, &model);
+    let per_param = penalty_per_parameter(params);
+    let link = LINK_RADII * params.interaction_radius_m;
+    loop {
+        // Seeds: (start, end, sources it replaces besides the points along it).
+        let mut seeds: Vec<(Vec<f64>, Vec<f64>, Vec<usize>)> = Vec::new();
+        let points: Vec<usize> = (0..model.len())
+            .filter(|&i| model[i].extent.is_none())
+            .collect();
+        for (x, &i) in points.iter().enumerate() {
+            for &j in &points[x + 1..] {
+                if model[i].distance(&model[j]) <= link {
+                    seeds.push((model[i].position.clone(), model[j].position.clone(), vec![]));
+                }
+            }
+        }
+        for (l, line) in model.iter().enumerate() {
+            let Some((a, b)) = line.ends() else { continue };
+            for &j in &points {
+                let p = &model[j].position;
+                let dist = |e: &Vec<f64>| {
+                    e.iter()
+                        .zip(p)
+                        .map(|(u, v)| (u - v).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                };
+                // Grow from the far end through the point.
+                let far = if dist(&a) < dist(&b) { &b } else { &a };
+                if dist(&a).min(dist(&b)) <= link {
+                    seeds.push((far.clone(), p.clone(), vec![l]));
+                }
+            }
+        }
+        let mut best: Option<(f64, Vec<Source>, f64)> = None;
+        for (start, end, also) in seeds {
+            let dir: Vec<f64> = start.iter().zip(&end).map(|(a, b)| b - a).collect();
+            let len = dir.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-9);
+            let pad = 0.5 * params.merge_radius_m / len;
+            let a: Vec<f64> = start.iter().zip(&dir).map(|(p, d)| p - pad * d).collect();
+            let b: Vec<f64> = end.iter().zip(&dir).map(|(p, d)| p + pad * d).collect();
+            let seed = Source::line(&a, &b, 0.0);
+            let mut replaced: Vec<usize> = points
+                .iter()
+                .copied()
+                .filter(|&k| distance_to_segment(&seed, &model[k]) < params.merge_radius_m)
+                .collect();
+            replaced.extend(also);
+            let total: f64 = replaced.iter().map(|&k| model[k].strength_uci).sum();
+            let rest: Vec<Source> = (0..model.len())
+                .filter(|k| !replaced.contains(k))
+                .map(|k| model[k].clone())
+                .collect();
+            let base: Vec<f64> = sites.iter().map(|s| s.expected(detector, &rest)).collect();
+            let (line, _) = fit_line(sites, &base, &Source::line(&a, &b, total));
+            // The other sources refitted on top of the line.
+            let (rest_points, rest_lines): (Vec<Source>, Vec<Source>) =
+                rest.into_iter().partition(|s| s.extent.is_none());
+            let mut fixed = rest_lines;
+            fixed.push(line);
+            let (refit_rest, trial_value) =
+                fit_on_baseline(sites, detector, &fixed, &rest_points, params);
+            let dims = seed.position.len();
+            let cost = |s: &Source| {
+                if s.extent.is_some() {
+                    2 * dims + 1
+                } else {
+                    dims + 1
+                }
+            };
+            let saved = replaced.iter().map(|&k| cost(&model[k])).sum::<usize>() as f64
+                - (2 * dims + 1) as f64;
+            let gain = value - trial_value + per_param * saved;
+            if gain > 0.0 && best.as_ref().is_none_or(|b| gain > b.0) {
+                let mut next = refit_rest;
+                next.extend(fixed);
+                best = Some((gain, next, trial_value));
+            }
+        }
+        match best {
+            Some((_, next, next_value)) => (model, value) = (next, next_value),
+            None => return (model, value),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filter::ParamBounds;
+    use crate::model::Geometry;
+
+    const DET: Detector = Detector {
+        efficiency: 1e-3,
+        background_cps: 2.0,
+    };
+
+    fn params() -> RefitParams {
+        RefitParams {
+            geometry: Geometry::Ground,
+            bounds: ParamBounds {
+                min: vec![0.0, 0.0],
+                max: vec![20.0, 20.0],
+                strength_min: 1.0,
+                strength_max: 500.0,
+            },
+            max_iter: 60,
+            min_gain: 12.0,
+            merge_radius_m: 1.0,
+            interaction_radius_m: 6.0,
+            fit_background: false,
+            background_prior: None,
+        }
+    }
+
+    #[test]
+    fn three_points_along_a_wall_become_one_line_with_its_ends() {
+        let wall = Source::line(&[4.0, 12.0], &[10.0, 12.0], 150.0);
+        let sites =
+            crate::estimate::sites::grid_survey(std::slice::from_ref(&wall), DET, 4, Some(7));
+        // What the point refit makes of it: three points along the wall.
+        let points = vec![
+            Source::ground(4.8, 12.0, 50.0),
+            Source::ground(7.9, 12.0, 90.0),
+            Source::ground(10.5, 12.0, 9.0),
+        ];
+        let (model, _) = merge_into_lines(&sites, DET, points, &params());
+        assert_eq!(model.len(), 1, "{model:?}");
+        let (a, b) = model[0].ends().expect("a line");
+        let (lo, hi) = if a[0] < b[0] { (a, b) } else { (b, a) };
+        assert!(
+            (lo[0] - 4.0).abs() < 1.0 && (hi[0] - 10.0).abs() < 1.0,
+            "{lo:?} {hi:?}"
+        );
+        assert!(
+            (model[0].strength_uci / 150.0 - 1.0).abs() < 0.25,
+            "{}",
+            model[0].strength_uci
+        );
+    }
+
+    #[test]
+    fn two_real_points_are_not_joined_into_a_line() {
+        let truth = [
+            Source::ground(6.0, 6.0, 40.0),
+            Source::ground(10.0, 6.0, 30.0),
+        ];
+        let sites = crate::estimate::sites::grid_survey(&truth, DET, 4, Some(8));
+        let (model, _) = merge_into_lines(&sites, DET, truth.to_vec(), &params());
+        assert!(model.iter().all(|s| s.extent.is_none()), "{model:?}");
+        assert_eq!(model.len(), 2);
+    }
+}
