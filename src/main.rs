@@ -177,6 +177,22 @@ enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// What guided initialization buys: a mission with uniform and point-cloud particles at
+    /// growing particle counts (F1, error, run time).
+    Init {
+        mission: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        #[arg(long, value_delimiter = ',', default_value = "500,2000,20000")]
+        particles: Vec<usize>,
+        /// naive, paper or refit.
+        #[arg(long, default_value = "refit")]
+        method: String,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// The three clustering methods side by side (F1, run time) at growing particle counts.
     Clustering {
         /// Scenes per row.
@@ -317,6 +333,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     seed,
                 },
         } => bench_table1(runs, &sources, json.as_deref(), seed)?,
+        Command::Bench {
+            which:
+                BenchCommand::Init {
+                    mission,
+                    runs,
+                    particles,
+                    method,
+                    json,
+                    seed,
+                },
+        } => bench_init(&mission, runs, &particles, &method, json.as_deref(), seed)?,
         Command::Bench {
             which:
                 BenchCommand::Clustering {
@@ -578,6 +605,30 @@ fn scene_bar(what: &str, len: usize) -> indicatif::ProgressBar {
         .progress_chars("=> "),
     );
     bar
+}
+
+fn bench_init(
+    mission: &Path,
+    runs: usize,
+    particles: &[usize],
+    method: &str,
+    json: Option<&Path>,
+    seed: u64,
+) -> anyhow::Result<()> {
+    check_bench_args(runs, &[1])?;
+    if let Some(n) = particles.iter().find(|&&n| !(100..=2_000_000).contains(&n)) {
+        return Err(bad_input(format!(
+            "--particles: {n} is outside 100-2000000"
+        )));
+    }
+    let method: radloc::estimate::labeling::Method =
+        serde_json::from_value(serde_json::Value::String(method.to_string()))
+            .map_err(|_| bad_input(format!("--method {method}: naive, paper or refit")))?;
+    let bar = scene_bar("init", 2 * particles.len() * runs);
+    let table =
+        radloc::bench::init::run_table(mission, particles, method, runs, seed, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    print_bench(&table.render(), &table, json)
 }
 
 fn bench_clustering(
