@@ -25,7 +25,14 @@ pub fn candidates(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, bu
         view.resolved.len(),
         rejected
     );
-    let header = Row::new(["#", "x", "y", "uCi", "supp", "c_k", "status"]).style(theme.title);
+    // 3-D runs get a z column; a line source says so in its status.
+    let volume = view.candidates.iter().any(|c| c.source.position.len() > 2);
+    let mut names = vec!["#", "x", "y"];
+    if volume {
+        names.push("z");
+    }
+    names.extend(["uCi", "supp", "c_k", "status"]);
+    let header = Row::new(names).style(theme.title);
     let rows = list.iter().enumerate().map(|(n, c)| {
         let style = if Some(n) == ui.selected_candidate {
             theme.selected
@@ -34,34 +41,42 @@ pub fn candidates(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, bu
         } else {
             Style::default()
         };
-        Row::new(vec![
-            Cell::from(format!(
-                "{}{}",
-                if c.status == Status::Resolved {
-                    "*"
-                } else {
-                    ""
-                },
-                n + 1
-            )),
+        let mark = if c.status == Status::Resolved { "*" } else { "" };
+        let mut cells = vec![
+            Cell::from(format!("{mark}{}", n + 1)),
             Cell::from(format!("{:.2}", c.source.x())),
             Cell::from(format!("{:.2}", c.source.y())),
+        ];
+        if volume {
+            cells.push(Cell::from(format!("{:.2}", c.source.z())));
+        }
+        let status = match (c.source.extent.is_some(), c.at_boundary) {
+            (true, _) => format!("{} line", c.status.name()),
+            (false, true) => format!("{} edge", c.status.name()),
+            (false, false) => c.status.name().to_string(),
+        };
+        cells.extend([
             Cell::from(format!("{:.1}", c.source.strength_uci)),
             Cell::from(format!("{}", c.support)),
             Cell::from(format!("{:.2}", c.confidence)),
-            Cell::from(c.status.name()),
-        ])
-        .style(style)
+            Cell::from(status),
+        ]);
+        Row::new(cells).style(style)
     });
-    let widths = [
+    let mut widths = vec![
         Constraint::Length(3),
         Constraint::Length(6),
         Constraint::Length(6),
+    ];
+    if volume {
+        widths.push(Constraint::Length(6));
+    }
+    widths.extend([
         Constraint::Length(6),
         Constraint::Length(6),
         Constraint::Length(4),
         Constraint::Min(8),
-    ];
+    ]);
     let table = Table::new(rows, widths)
         .header(header)
         .column_spacing(1)
@@ -240,6 +255,49 @@ pub fn help(theme: &Theme, area: Rect, buf: &mut Buffer) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_candidate_table_gets_a_z_column_for_3d_sources_and_names_lines() {
+        use crate::estimate::labeling::Candidate;
+        use crate::model::Source;
+        let mut view = crate::tui::testing::sample_view();
+        let candidate = |source: Source| Candidate {
+            id: 0,
+            source,
+            support: 50,
+            confidence: 0.9,
+            status: Status::Resolved,
+            at_boundary: false,
+        };
+        view.candidates = vec![
+            candidate(Source {
+                position: vec![1.0, 2.0, 3.25],
+                strength_uci: 40.0,
+                extent: None,
+            }),
+            candidate(Source::line(&[4.0, 5.0, 1.0], &[6.0, 5.0, 1.0], 80.0)),
+        ];
+        let area = Rect::new(0, 0, 60, 6);
+        let mut buf = Buffer::empty(area);
+        let ui = crate::tui::state::UiState::default();
+        let theme = Theme::new(
+            crate::tui::theme::ThemeKind::Default,
+            crate::tui::theme::MarkerKind::Braille,
+            true,
+        );
+        candidates(&view, &ui, &theme, area, &mut buf);
+        let text: String = (0..area.height)
+            .map(|y| {
+                (0..area.width)
+                    .map(|x| buf[(x, y)].symbol().to_string())
+                    .collect::<String>()
+                    + "\n"
+            })
+            .collect();
+        assert!(text.contains(" z "), "{text}");
+        assert!(text.contains("3.25"), "{text}");
+        assert!(text.contains("resolved line"), "{text}");
+    }
 
     #[test]
     fn the_status_line_counts_the_warnings_and_points_to_the_event_log() {
