@@ -1,5 +1,29 @@
 //! The `radloc` command line (DESIGN.md, "Command line").
 
+/// Print to stdout. A closed stdout (`radloc ... | head -c1`) costs the output, never the
+/// run: the result is in the report and the log, and the exit status stays true.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
+/// The same for stderr.
+macro_rules! errln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr().lock(), $($t)*);
+    }};
+}
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -250,15 +274,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 let (report, log_path) = console_replay(&opts, speed, &console)?;
                 (report, log_path, false)
             };
-            print!("{}", result.summary());
+            out!("{}", result.summary());
             if let Some(path) = report {
-                println!("report: {}", path.display());
+                outln!("report: {}", path.display());
             }
             if let Some(path) = log_path {
-                println!("log: {path}");
+                outln!("log: {path}");
             }
             if interrupted {
-                eprintln!("radloc: stopped by a signal; the log and report hold what was done");
+                errln!("radloc: stopped by a signal; the log and report hold what was done");
                 return Ok(ExitCode::from(INTERRUPTED));
             }
         }
@@ -296,34 +320,34 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             // stream runs headless.
             if !no_tui && radloc::tui::available() && opts.listen != "-" {
                 let (report, log_path) = console_stream(&opts, &console.options())?;
-                print!("{}", report.summary());
+                out!("{}", report.summary());
                 if let Some(path) = &opts.report {
-                    println!("report: {}", path.display());
+                    outln!("report: {}", path.display());
                 }
                 if let Some(path) = log_path {
-                    println!("log: {path}");
+                    outln!("log: {path}");
                 }
                 return Ok(ExitCode::SUCCESS);
             }
             let run = radloc::app::stream::run_stream(&opts)?;
-            print!("{}", run.report.summary());
-            println!("sustained {:.0} readings/s", run.sustained_rate);
+            out!("{}", run.report.summary());
+            outln!("sustained {:.0} readings/s", run.sustained_rate);
             if let Some(path) = report {
-                println!("report: {}", path.display());
+                outln!("report: {}", path.display());
             }
             if let Some(path) = run.log_path {
-                println!("log: {path}");
+                outln!("log: {path}");
             }
             if run.interrupted {
-                eprintln!("radloc: stopped by a signal; the log and report hold what was done");
+                errln!("radloc: stopped by a signal; the log and report hold what was done");
                 return Ok(ExitCode::from(INTERRUPTED));
             }
         }
         Command::Feed { file, to, speed } => {
             let sent = radloc::app::stream::feed(&file, &to, speed)?;
-            println!("sent {sent} lines to {to}");
+            outln!("sent {sent} lines to {to}");
         }
-        Command::Inspect { log } => print!("{}", inspect(&log)?),
+        Command::Inspect { log } => out!("{}", inspect(&log)?),
         Command::Bench {
             which:
                 BenchCommand::Table1 {
@@ -361,7 +385,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sets,
         } => {
             let (n, passes) = simulate_to(&mission, &out, seed, &parse_sets(&sets)?)?;
-            println!("wrote {n} readings ({passes} passes) to {}", out.display());
+            outln!("wrote {n} readings ({passes} passes) to {}", out.display());
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -586,10 +610,10 @@ fn print_bench<T: serde::Serialize>(
     table: &T,
     json: Option<&Path>,
 ) -> anyhow::Result<()> {
-    print!("{text}");
+    out!("{text}");
     if let Some(path) = json {
         write_json(path, table)?;
-        println!("json: {}", path.display());
+        outln!("json: {}", path.display());
     }
     Ok(())
 }
@@ -670,7 +694,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("radloc: error: {err:#}");
+            errln!("radloc: error: {err:#}");
             ExitCode::from(exit_status(&err) as u8)
         }
     }

@@ -285,6 +285,36 @@ fn load_prior_cloud(base: &Path, f: &FilterSection) -> Result<Option<PriorCloud>
     }))
 }
 
+/// A mission file is a page of TOML; anything over this is not one (`/dev/zero`).
+pub const MAX_MISSION_BYTES: u64 = 1024 * 1024;
+
+/// Most readings a `[simulate]` table may ask for (all passes and heights): 10 M readings
+/// are ~1 GB in memory; a typo in `spacing_m` must be an error, not an abort.
+pub const MAX_SIMULATED_READINGS: f64 = 1e7;
+
+/// Most random sources a scene may draw.
+pub const MAX_RANDOM_SOURCES: usize = 1000;
+
+/// Read a mission file, at most `MAX_MISSION_BYTES`.
+pub fn read_mission_text(path: &Path) -> anyhow::Result<String> {
+    use std::io::Read as _;
+    let name = path.display();
+    let file = std::fs::File::open(path)
+        .map_err(|e| bad_input(format!("{name}: cannot read mission: {e}")))?;
+    let mut bytes = Vec::new();
+    file.take(MAX_MISSION_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| bad_input(format!("{name}: cannot read mission: {e}")))?;
+    if bytes.len() as u64 > MAX_MISSION_BYTES {
+        return Err(bad_input(format!(
+            "{name}: more than {} KB: not a mission file",
+            MAX_MISSION_BYTES >> 10
+        )));
+    }
+    String::from_utf8(bytes)
+        .map_err(|_| bad_input(format!("{name}: not UTF-8 text: not a mission file")))
+}
+
 /// Set `key` (dotted) in a TOML table to `value` (TOML syntax; a bare word is a string).
 fn apply_override(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
     let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
@@ -326,8 +356,7 @@ fn finite_vec(key: &str, v: &[f64]) -> Result<(), String> {
 impl Mission {
     /// Read, override and validate a mission file.
     pub fn load(path: &Path, overrides: &[(String, String)]) -> anyhow::Result<Mission> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| bad_input(format!("{}: cannot read mission: {e}", path.display())))?;
+        let text = read_mission_text(path)?;
         Mission::from_text(path, &text, overrides)
     }
 
@@ -413,6 +442,17 @@ impl Mission {
             if s.passes == 0 {
                 return Err("`simulate.passes` must be at least 1".into());
             }
+            if let Some(a) = &area {
+                let per_axis = |d: usize| ((a.1[d] - a.0[d]) / s.spacing_m).floor().max(1.0);
+                let total =
+                    per_axis(0) * per_axis(1) * s.heights_m.len().max(1) as f64 * s.passes as f64;
+                if total > MAX_SIMULATED_READINGS {
+                    return Err(format!(
+                        "`simulate.spacing_m` = {} with `passes` = {} asks for {total:.0} readings, more than {MAX_SIMULATED_READINGS:e}",
+                        s.spacing_m, s.passes
+                    ));
+                }
+            }
             if area.is_none() {
                 return Err("a mission with [simulate] needs an [area]".into());
             }
@@ -459,7 +499,16 @@ impl Mission {
                 }
             }
             if let Some(r) = &s.random {
-                if !(r.strength_uci[0] > 0.0 && r.strength_uci[1] >= r.strength_uci[0]) {
+                if r.count > MAX_RANDOM_SOURCES {
+                    return Err(format!(
+                        "`simulate.random.count` = {} is more than {MAX_RANDOM_SOURCES}",
+                        r.count
+                    ));
+                }
+                if !(r.strength_uci[0] > 0.0
+                    && r.strength_uci[1] >= r.strength_uci[0]
+                    && r.strength_uci[1].is_finite())
+                {
                     return Err(
                         "`simulate.random.strength_uci` must be [low, high] with 0 < low <= high"
                             .into(),

@@ -357,3 +357,137 @@ fn a_readings_file_without_a_valid_line_is_exit_2_naming_the_file_and_line() {
     expect_bad(GOOD, Some(""), &[], &["r.ndjson", "no valid reading"]);
     expect_bad(GOOD, None, &[], &["r.ndjson", "cannot open"]);
 }
+
+#[test]
+fn a_closed_stdout_costs_the_output_not_the_run() {
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args([
+            "replay",
+            mission("fig5-three-sources.toml").to_str().unwrap(),
+            "--no-tui",
+            "--no-log",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("radloc starts");
+    // Close the read end before radloc writes its summary: every write gets EPIPE.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("radloc ends");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+}
+
+#[test]
+fn endless_inputs_and_absurd_sizes_are_exit_2_naming_what() {
+    let fig5 = mission("fig5-three-sources.toml");
+    let fig5 = fig5.to_str().unwrap();
+    let cases: [(&[&str], &str); 6] = [
+        (&["replay", "/dev/zero"], "not a mission file"),
+        (&["replay", fig5, "--readings", "/dev/zero"], "no line end"),
+        (
+            &["replay", fig5, "--set", "simulate.spacing_m=1e-4"],
+            "simulate.spacing_m",
+        ),
+        (
+            &["replay", fig5, "--set", "simulate.passes=100000000"],
+            "readings",
+        ),
+        (
+            &["replay", fig5, "--set", "filter.particles=50000000"],
+            "filter.particles",
+        ),
+        (
+            &[
+                "replay",
+                fig5,
+                "--set",
+                "estimate.steps_per_estimate=1000000000",
+            ],
+            "steps_per_estimate",
+        ),
+    ];
+    for (args, needle) in cases {
+        let mut all = args.to_vec();
+        all.extend(["--no-tui", "--no-log"]);
+        let out = radloc(&all);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(needle), "{args:?}: {}", stderr(&out));
+    }
+    let t1 = mission("table1-2src.toml");
+    for (set, needle) in [
+        (
+            "simulate.random.count=1000000000000",
+            "simulate.random.count",
+        ),
+        (
+            "simulate.random.strength_uci=[1.0, inf]",
+            "simulate.random.strength_uci",
+        ),
+    ] {
+        let out = radloc(&[
+            "replay",
+            t1.to_str().unwrap(),
+            "--no-tui",
+            "--no-log",
+            "--set",
+            set,
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{set}: {}", stderr(&out));
+        assert!(stderr(&out).contains(needle), "{set}: {}", stderr(&out));
+    }
+}
+
+#[test]
+fn a_report_through_a_symlink_or_into_a_fifo_leaves_the_node_in_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let real = dir.path().join("real.json");
+    std::fs::write(&real, "old").unwrap();
+    let link = dir.path().join("link.json");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let fig5 = mission("fig5-three-sources.toml");
+    let out = radloc(&[
+        "replay",
+        fig5.to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        link.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert!(read_json(&real)["sources"].is_array());
+    // A FIFO is written into, not replaced by a file.
+    let fifo = dir.path().join("report.fifo");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    if made.map(|s| s.success()).unwrap_or(false) {
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+        };
+        let out = radloc(&[
+            "replay",
+            fig5.to_str().unwrap(),
+            "--no-tui",
+            "--no-log",
+            "--report",
+            fifo.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let text = reader.join().unwrap();
+        assert!(text.contains("\"sources\""), "{text}");
+        use std::os::unix::fs::FileTypeExt as _;
+        assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    }
+}

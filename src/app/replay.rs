@@ -206,12 +206,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
             )
         }
         None => {
-            let text = std::fs::read_to_string(&opts.mission).map_err(|e| {
-                bad_input(format!(
-                    "{}: cannot read mission: {e}",
-                    opts.mission.display()
-                ))
-            })?;
+            let text = crate::mission::read_mission_text(&opts.mission)?;
             (text, opts.mission.clone())
         }
     };
@@ -390,13 +385,41 @@ pub fn replay(opts: &ReplayOptions) -> anyhow::Result<Report> {
 }
 
 /// Write a value as pretty JSON, atomically (temporary file, then rename).
+///
+/// Only a regular file (or a new one) is replaced that way, through a symlink's target. A
+/// FIFO, a device or `/dev/stdout` is written in place: renaming over it would replace the
+/// node itself (as root, system-wide).
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(value).context("serializing the report")?;
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text + "\n")
-        .map_err(|e| bad_input(format!("{}: cannot write: {e}", path.display())))?;
-    std::fs::rename(&tmp, path)
-        .map_err(|e| bad_input(format!("{}: cannot write: {e}", path.display())))?;
+    let text = serde_json::to_string_pretty(value).context("serializing the report")? + "\n";
+    let cannot = |e: std::io::Error| bad_input(format!("{}: cannot write: {e}", path.display()));
+    let target = match std::fs::canonicalize(path) {
+        Ok(real) => real,
+        Err(_) => path.to_path_buf(),
+    };
+    if let Ok(meta) = std::fs::metadata(&target)
+        && !meta.is_file()
+    {
+        if meta.is_dir() {
+            return Err(bad_input(format!(
+                "{}: is a directory, not a report file",
+                path.display()
+            )));
+        }
+        use std::io::Write as _;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&target)
+            .map_err(cannot)?;
+        return f.write_all(text.as_bytes()).map_err(cannot);
+    }
+    let mut tmp = target.clone().into_os_string();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, text).map_err(cannot)?;
+    std::fs::rename(&tmp, &target).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        cannot(e)
+    })?;
     Ok(())
 }
 

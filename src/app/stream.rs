@@ -79,12 +79,7 @@ pub struct StreamSetup {
 /// Load the mission, build the engine and the log, and start listening.
 pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let listen = parse_listen(&opts.listen)?;
-    let text = std::fs::read_to_string(&opts.mission).map_err(|e| {
-        bad_input(format!(
-            "{}: cannot read mission: {e}",
-            opts.mission.display()
-        ))
-    })?;
+    let text = crate::mission::read_mission_text(&opts.mission)?;
     let mission = Mission::from_text(&opts.mission, &text, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
     let engine = live_engine(&mission, seed)?;

@@ -6,6 +6,15 @@ use crate::estimate::clustering::Clustering;
 use crate::estimate::detectability::minimum_detectable_uci;
 use crate::estimate::labeling::Method;
 
+/// Most particles: 1e6 take 171 MB (measured), so 1e7 about 1.7 GB, and a re-filter of them
+/// still answers a signal within seconds.
+pub const MAX_PARTICLES: usize = 10_000_000;
+
+/// Most time steps before an estimate, and outer-loop iterations: beyond these a replay
+/// re-reads its passes for hours.
+pub const MAX_STEPS_PER_ESTIMATE: usize = 1000;
+pub const MAX_ITERATIONS: usize = 100;
+
 /// Engine parameters. All can change between readings (the console tunes them live).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Params {
@@ -241,10 +250,16 @@ impl Params {
         if self.particles == 0 {
             return Err("`filter.particles` must be at least 1".into());
         }
-        if self.particles > 50_000_000 {
+        if self.particles > MAX_PARTICLES {
             return Err(format!(
-                "`filter.particles` = {} is more than this machine can hold",
+                "`filter.particles` = {} is more than {MAX_PARTICLES} (about 1.7 GB)",
                 self.particles
+            ));
+        }
+        if self.steps_per_estimate > MAX_STEPS_PER_ESTIMATE || self.max_iterations > MAX_ITERATIONS
+        {
+            return Err(format!(
+                "`estimate.steps_per_estimate` (at most {MAX_STEPS_PER_ESTIMATE}) or `estimate.max_iterations` (at most {MAX_ITERATIONS}) is out of range"
             ));
         }
         if !(self.strength_max_uci.is_finite() && self.strength_max_uci > self.strength_min_uci) {

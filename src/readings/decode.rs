@@ -36,7 +36,8 @@ impl LineDecoder {
         let Ok(text) = std::str::from_utf8(bytes) else {
             return Decoded::Rejected("not UTF-8".into());
         };
-        let text = text.trim();
+        // A UTF-8 byte-order mark (editors on Windows write one) is not part of the line.
+        let text = text.trim_start_matches('\u{feff}').trim();
         if text.is_empty() || text.starts_with('#') {
             return Decoded::Skip;
         }
@@ -111,6 +112,22 @@ mod tests {
         assert_eq!(d.decode(b"  # comment"), Decoded::Skip);
         assert!(matches!(d.decode(b"hello"), Decoded::Rejected(r) if r.contains("unknown format")));
         assert!(matches!(d.decode(&[0xff, 0xfe]), Decoded::Rejected(r) if r == "not UTF-8"));
+    }
+
+    #[test]
+    fn a_byte_order_mark_before_the_first_line_is_ignored() {
+        let mut d = LineDecoder::new(
+            ReadingDefaults {
+                height_m: 1.0,
+                dwell_s: 1.0,
+            },
+            None,
+        );
+        let line = "\u{feff}{\"x\": 1, \"y\": 2, \"counts\": 3}";
+        assert!(matches!(
+            d.decode(line.as_bytes()),
+            Decoded::Record(Record::Reading(_))
+        ));
     }
 
     #[test]

@@ -13,6 +13,10 @@ use crate::error::bad_input;
 /// Longest accepted input line; a longer one is rejected without being held in memory.
 pub const MAX_LINE_BYTES: usize = 64 * 1024;
 
+/// A "line" this long without a line end is not text of lines at all (`/dev/zero`, a binary
+/// file): reading stops with an error instead of skipping it forever.
+pub const MAX_UNTERMINATED_BYTES: usize = 64 * 1024 * 1024;
+
 /// How many rejected lines are named individually in warnings.
 pub const NAMED_REJECTIONS: usize = 5;
 
@@ -87,6 +91,15 @@ pub fn read_bounded_line<R: BufRead>(
             None => (chunk.len(), false),
         };
         total += take;
+        if total > MAX_UNTERMINATED_BYTES {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "no line end in {} MB: not a line-oriented readings file",
+                    MAX_UNTERMINATED_BYTES >> 20
+                ),
+            ));
+        }
         if !too_long {
             if buf.len() + take > limit + 1 {
                 too_long = true;

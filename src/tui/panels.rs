@@ -41,7 +41,11 @@ pub fn candidates(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, bu
         } else {
             Style::default()
         };
-        let mark = if c.status == Status::Resolved { "*" } else { "" };
+        let mark = if c.status == Status::Resolved {
+            "*"
+        } else {
+            ""
+        };
         let mut cells = vec![
             Cell::from(format!("{mark}{}", n + 1)),
             Cell::from(format!("{:.2}", c.source.x())),
