@@ -408,9 +408,16 @@ fn console_replay(
         return Err(bad_input("--with-commands replays headless: add --no-tui"));
     }
     let prep = prepare(opts)?;
-    let recorder = radloc::app::replay::open_recorder(&prep, opts)?;
+    let (recorder, log_warning) =
+        radloc::app::replay::without_log_on_error(radloc::app::replay::open_recorder(&prep, opts));
     let log_path = recorder.as_ref().map(|r| r.path_display());
     let mut events = Vec::new();
+    if let Some(w) = log_warning {
+        events.push(Event {
+            t: 0.0,
+            text: format!("warning: {w}"),
+        });
+    }
     if let Some(p) = &log_path {
         events.push(Event {
             t: 0.0,
@@ -468,6 +475,12 @@ fn console_stream(
         t: 0.0,
         text: format!("listening on {}", setup.inputs.bound),
     }];
+    if let Some(w) = &setup.log_warning {
+        events.push(Event {
+            t: 0.0,
+            text: format!("warning: {w}"),
+        });
+    }
     if let Some(p) = &setup.log_path {
         events.push(Event {
             t: 0.0,

@@ -491,3 +491,34 @@ fn a_report_through_a_symlink_or_into_a_fifo_leaves_the_node_in_place() {
         assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
     }
 }
+
+#[test]
+fn a_log_that_cannot_be_written_costs_the_log_not_the_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission("fig5-three-sources.toml").to_str().unwrap(),
+        "--no-tui",
+        "--log",
+        "/dev/full",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("the log could not be written"),
+        "{}",
+        stderr(&out)
+    );
+    let r = read_json(&report);
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+    assert!(
+        r["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("log could not be written")),
+        "{r}"
+    );
+}

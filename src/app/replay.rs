@@ -320,6 +320,21 @@ pub fn open_recorder(
     Ok(Some(rec))
 }
 
+/// A log that cannot be opened costs the log, never the result: the warning (said on
+/// stderr at once, and kept for the report), and no recorder.
+pub fn without_log_on_error<T>(opened: anyhow::Result<Option<T>>) -> (Option<T>, Option<String>) {
+    match opened {
+        Ok(r) => (r, None),
+        Err(e) => {
+            let w = format!(
+                "the log could not be written ({e:#}): the run went on without one; check --log or the logs/ folder"
+            );
+            eprintln!("radloc: warning: {w}");
+            (None, Some(w))
+        }
+    }
+}
+
 /// Open a run's log where `target` says (`None` for `--no-log`).
 pub fn open_log(
     target: &LogTarget,
@@ -351,7 +366,7 @@ pub struct HeadlessRun {
 pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     use std::sync::atomic::Ordering;
     let prep = prepare(opts)?;
-    let recorder = open_recorder(&prep, opts)?;
+    let (recorder, log_warning) = without_log_on_error(open_recorder(&prep, opts));
     let log_path = recorder.as_ref().map(|r| r.path_display());
     let stop = crate::app::signals::stop_flag()?;
     let started = Instant::now();
@@ -364,7 +379,8 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     if let Some(e) = drive.finish_log() {
         eprintln!("radloc: warning: the log is incomplete: {e}");
     }
-    let report = report_for(&prep, &drive.engine, started.elapsed().as_secs_f64());
+    let mut report = report_for(&prep, &drive.engine, started.elapsed().as_secs_f64());
+    report.warnings.extend(log_warning);
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }

@@ -74,6 +74,8 @@ pub struct StreamSetup {
     pub live: Live,
     pub log_path: Option<String>,
     pub inputs: super::inputs::Inputs,
+    /// Why there is no log, when it could not be opened.
+    pub log_warning: Option<String>,
 }
 
 /// Load the mission, build the engine and the log, and start listening.
@@ -89,7 +91,11 @@ pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
         params: engine.params(),
         mission_text: Some(&text),
     };
-    let recorder = super::replay::open_log(&opts.log, &meta, opts.log_points)?;
+    let (recorder, log_warning) = super::replay::without_log_on_error(super::replay::open_log(
+        &opts.log,
+        &meta,
+        opts.log_points,
+    ));
     let log_path = recorder.as_ref().map(Recorder::path_display);
     let decoder = LineDecoder::new(mission.reading_defaults(), mission.geo_origin);
     let live = Live::new(engine, decoder, recorder, opts.estimate_every);
@@ -100,6 +106,7 @@ pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
         live,
         log_path,
         inputs,
+        log_warning,
     })
 }
 
@@ -138,6 +145,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         mut live,
         log_path,
         inputs,
+        log_warning,
     } = prepare_stream(opts)?;
     let stop = super::signals::stop_flag()?;
     eprintln!("radloc: listening on {}", inputs.bound);
@@ -204,13 +212,14 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     };
     let input = live.input_counts(inputs.dropped.load(Ordering::Relaxed));
     crate::app::replay::warn_rejections(&live.tally, &opts.listen);
-    let report = stream_report(
+    let mut report = stream_report(
         &mission,
         seed,
         &live.engine,
         input,
         started.elapsed().as_secs_f64(),
     );
+    report.warnings.extend(log_warning);
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
     }

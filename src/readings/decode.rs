@@ -81,11 +81,40 @@ impl LineDecoder {
     }
 }
 
+/// The readings contract's field names: the only quoted text a reason's name keeps.
+const FIELD_NAMES: [&str; 10] = [
+    "t",
+    "x",
+    "y",
+    "z",
+    "counts",
+    "dwell_s",
+    "pass",
+    "sensor",
+    "efficiency",
+    "event",
+];
+
+/// Longest name a rejection reason is counted under (characters).
+const MAX_KIND_CHARS: usize = 80;
+
 /// A short, stable name for a rejection reason, for counting by reason: the text before
-/// any `:` or `(` detail.
+/// any `:` or `(` detail, with quoted input (anything in backticks but a field name)
+/// replaced by `…`, so that the bytes of hostile input never become keys.
 pub fn reason_kind(reason: &str) -> String {
     let end = reason.find([':', '(']).unwrap_or(reason.len());
-    reason[..end].trim().to_string()
+    let mut out = String::new();
+    for (i, part) in reason[..end].split('`').enumerate() {
+        if i % 2 == 0 {
+            out.push_str(part);
+        } else {
+            let name = FIELD_NAMES.contains(&part);
+            out.push('`');
+            out.push_str(if name { part } else { "…" });
+            out.push('`');
+        }
+    }
+    out.trim().chars().take(MAX_KIND_CHARS).collect()
 }
 
 #[cfg(test)]
@@ -112,6 +141,18 @@ mod tests {
         assert_eq!(d.decode(b"  # comment"), Decoded::Skip);
         assert!(matches!(d.decode(b"hello"), Decoded::Rejected(r) if r.contains("unknown format")));
         assert!(matches!(d.decode(&[0xff, 0xfe]), Decoded::Rejected(r) if r == "not UTF-8"));
+    }
+
+    #[test]
+    fn hostile_input_never_becomes_a_reason_key() {
+        let long = "x".repeat(50_000);
+        assert_eq!(
+            reason_kind(&format!("unknown event `{long}`")),
+            "unknown event `…`"
+        );
+        assert_eq!(reason_kind("bad CPM `4x5`"), "bad CPM `…`");
+        assert_eq!(reason_kind("missing field `y`"), "missing field `y`");
+        assert!(reason_kind(&long).chars().count() <= 80);
     }
 
     #[test]

@@ -17,6 +17,14 @@ pub const MAX_LINE_BYTES: usize = 64 * 1024;
 /// file): reading stops with an error instead of skipping it forever.
 pub const MAX_UNTERMINATED_BYTES: usize = 64 * 1024 * 1024;
 
+/// Distinct rejection reasons counted by name; the rest are counted together under
+/// `OTHER_REASONS` (a stream of lines each wrong in its own way must not grow the tally).
+pub const MAX_REASON_KINDS: usize = 64;
+pub const OTHER_REASONS: &str = "other reasons";
+
+/// A named rejection keeps this much of its reason (characters).
+pub const MAX_REASON_CHARS: usize = 200;
+
 /// How many rejected lines are named individually in warnings.
 pub const NAMED_REJECTIONS: usize = 5;
 
@@ -44,8 +52,18 @@ impl LoadedReadings {
     /// Count a rejected line.
     pub fn reject(&mut self, line: u64, reason: String) {
         self.rejected += 1;
-        *self.by_reason.entry(reason_kind(&reason)).or_insert(0) += 1;
+        let mut kind = reason_kind(&reason);
+        if !self.by_reason.contains_key(&kind) && self.by_reason.len() >= MAX_REASON_KINDS {
+            kind = OTHER_REASONS.to_string();
+        }
+        *self.by_reason.entry(kind).or_insert(0) += 1;
         if self.first_rejections.len() < NAMED_REJECTIONS {
+            let reason = if reason.chars().count() > MAX_REASON_CHARS {
+                let cut: String = reason.chars().take(MAX_REASON_CHARS).collect();
+                format!("{cut}…")
+            } else {
+                reason
+            };
             self.first_rejections.push(Rejection { line, reason });
         }
     }
@@ -242,6 +260,30 @@ pub fn load(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rejection_reasons_are_bounded_in_kinds_and_length() {
+        let mut loaded = LoadedReadings::default();
+        for i in 0..500 {
+            loaded.reject(
+                i,
+                format!("reason number {i} with a long tail {}", "z".repeat(10_000)),
+            );
+        }
+        assert_eq!(loaded.rejected, 500);
+        assert_eq!(loaded.by_reason.len(), MAX_REASON_KINDS + 1);
+        assert_eq!(
+            loaded.by_reason[OTHER_REASONS],
+            500 - MAX_REASON_KINDS as u64
+        );
+        assert!(loaded.by_reason.keys().all(|k| k.chars().count() <= 80));
+        assert!(
+            loaded
+                .first_rejections
+                .iter()
+                .all(|r| r.reason.chars().count() <= MAX_REASON_CHARS + 1)
+        );
+    }
 
     const D: ReadingDefaults = ReadingDefaults {
         height_m: 1.0,

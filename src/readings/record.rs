@@ -39,6 +39,9 @@ pub enum Record {
     EndPass,
 }
 
+/// Longest `sensor` id kept with a reading (bytes): an id, not a payload.
+pub const MAX_SENSOR_BYTES: usize = 64;
+
 /// Longest dwell accepted: one day. A longer one is a unit error (ms for s) or a corrupt field.
 pub const MAX_DWELL_S: f64 = 86_400.0;
 
@@ -90,6 +93,14 @@ pub fn check_plausible(r: &Reading) -> Result<(), String> {
     }
     if !r.t.is_finite() {
         return Err("`t` is not a finite number".into());
+    }
+    if let Some(s) = &r.sensor
+        && s.len() > MAX_SENSOR_BYTES
+    {
+        return Err(format!(
+            "`sensor` id longer than {MAX_SENSOR_BYTES} bytes ({} bytes)",
+            s.len()
+        ));
     }
     Ok(())
 }
