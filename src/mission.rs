@@ -173,6 +173,7 @@ impl SourceSpec {
                 position: self.position.clone(),
                 strength_uci: self.strength_uci,
                 extent: None,
+                dipole: None,
             },
         }
     }

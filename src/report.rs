@@ -18,6 +18,9 @@ pub struct SourceEntry {
     pub kind: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ends: Option<[Vec<f64>; 2]>,
+    /// A dipole's moment (uCi m), eq. 13.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dipole_moment: Option<Vec<f64>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -32,6 +35,9 @@ pub struct CandidateEntry {
     pub kind: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ends: Option<[Vec<f64>; 2]>,
+    /// A dipole's moment (uCi m), eq. 13.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dipole_moment: Option<Vec<f64>>,
 }
 
 /// `{"lines": n, "readings": n, "rejected": n}`, and for streams the rejections by reason
@@ -103,6 +109,11 @@ fn entry(c: &Candidate) -> CandidateEntry {
                 b.iter().map(|&v| round(v, 4)).collect(),
             ]
         }),
+        dipole_moment: c
+            .source
+            .dipole
+            .as_ref()
+            .map(|m| m.iter().map(|&v| round(v, 4)).collect()),
     }
 }
 
@@ -168,6 +179,7 @@ impl Report {
                         confidence: e.confidence,
                         kind: e.kind,
                         ends: e.ends,
+                        dipole_moment: e.dipole_moment,
                     }
                 })
                 .collect(),

@@ -51,7 +51,6 @@ fn without_line_models_the_wall_is_a_row_of_points_and_unknown_models_are_refuse
     assert!(r.sources.len() >= 3, "{:?}", r.sources);
     for (value, needle) in [
         ("[\"point\", \"blob\"]", "blob"),
-        ("[\"point\", \"dipole\"]", "dipole"),
         ("[\"line\"]", "must include"),
     ] {
         let out = common::radloc(&[

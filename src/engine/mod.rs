@@ -448,6 +448,7 @@ impl Localizer {
                     position: c[..strength].to_vec(),
                     strength_uci: c[strength],
                     extent: None,
+                    dipole: None,
                 },
                 support: (n as f64 * scale).round() as usize,
                 weight: w,
@@ -494,6 +495,7 @@ impl Localizer {
             // and one pinned at (or beyond) the edge comes out within this of it.
             edge_m: 0.25 * p.bandwidth_m,
             lines: p.source_models.contains(&params::SourceModel::Line),
+            dipoles: p.source_models.contains(&params::SourceModel::Dipole),
         }
     }
 

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::estimate::clustering::Clustering;
 use crate::estimate::detectability::minimum_detectable_uci;
 use crate::estimate::labeling::Method;
+use crate::model::physics::strength_for_rate;
 
 /// Most particles: 1e6 take 171 MB (measured), so 1e7 about 1.7 GB, and a re-filter of them
 /// still answers a signal within seconds.
@@ -87,7 +88,7 @@ pub enum SourceModel {
     Point,
     /// A uniform line segment (a wall, a pipe): two ends and a total strength.
     Line,
-    /// The paper's multipole form (not built: refused with a message).
+    /// The paper's multipole form (eq. 13): a monopole and a dipole moment.
     Dipole,
 }
 
@@ -126,7 +127,7 @@ impl Params {
         let strength_max = shape
             .peak_excess_cps
             .filter(|c| c.is_finite() && *c > 0.0)
-            .map(|c| 3.0 * c * worst_r2 / (crate::model::physics::BQ_PER_UCI * shape.efficiency))
+            .map(|c| 3.0 * strength_for_rate(shape.efficiency, c, worst_r2))
             .unwrap_or(1000.0)
             .max(1.0);
         Params {
@@ -200,15 +201,11 @@ impl Params {
                     .into(),
             );
         }
-        if self.source_models.contains(&SourceModel::Dipole) {
-            return Err(
-                "`estimate.source_models`: \"dipole\" (the paper's multipole form) is not built yet; use \"point\" and \"line\""
-                    .into(),
-            );
-        }
-        if self.source_models.contains(&SourceModel::Line) && self.method != Method::Refit {
+        if self.source_models.iter().any(|m| *m != SourceModel::Point)
+            && self.method != Method::Refit
+        {
             return Err(format!(
-                "`estimate.source_models` with \"line\" needs method \"refit\" (the line is chosen by its model selection), not \"{}\"",
+                "`estimate.source_models` beyond \"point\" needs method \"refit\" (bulk shapes are chosen by its model selection), not \"{}\"",
                 self.method.name()
             ));
         }

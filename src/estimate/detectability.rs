@@ -6,7 +6,7 @@
 //! excess that is detected with 95 % probability at a 5 % false-positive rate.
 
 use super::sites::{Site, nearest};
-use crate::model::physics::BQ_PER_UCI;
+use crate::model::physics::strength_for_rate;
 use crate::model::{Detector, Source};
 
 /// Currie's detection limit `L_D` in counts over a known mean of `mean_counts`.
@@ -84,7 +84,7 @@ pub fn minimum_detectable_uci(
 ) -> f64 {
     let r2 = height_m * height_m + 0.5 * spacing_m * spacing_m;
     let limit = currie_detection_limit(detector.background_cps * dwell_s);
-    limit / dwell_s * r2 / (BQ_PER_UCI * detector.efficiency)
+    strength_for_rate(detector.efficiency, limit / dwell_s, r2)
 }
 
 #[cfg(test)]

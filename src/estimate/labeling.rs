@@ -118,6 +118,8 @@ pub struct LabelParams {
     pub edge_m: f64,
     /// Line sources may explain rows of points (refit method, `source_models` has "line").
     pub lines: bool,
+    /// Points may carry a dipole moment (`source_models` has "dipole").
+    pub dipoles: bool,
 }
 
 impl LabelParams {
@@ -277,7 +279,7 @@ fn label_refit(
     // re-derived from them below.
     let mut pool: Vec<Source> = resolved
         .iter()
-        .flat_map(|s| super::lines::as_points(s, params.refit.merge_radius_m))
+        .flat_map(|s| super::bulk::as_points(s, params.refit.merge_radius_m))
         .collect();
     let mut pooled: Vec<usize> = (0..clusters.len())
         .filter(|&k| supported(&clusters[k], params))
@@ -297,8 +299,12 @@ fn label_refit(
     };
     if params.lines {
         let points = std::mem::take(&mut selection.sources);
+        selection.sources = super::bulk::merge_into_lines(sites, detector, points, &params.refit).0;
+    }
+    if params.dipoles {
+        let sources = std::mem::take(&mut selection.sources);
         selection.sources =
-            super::lines::merge_into_lines(sites, detector, points, &params.refit).0;
+            super::bulk::upgrade_to_dipoles(sites, detector, sources, &params.refit).0;
     }
     let support_near = |s: &Source| -> usize {
         clusters
@@ -403,6 +409,7 @@ mod tests {
             area_max: vec![20.0, 20.0],
             edge_m: 0.25,
             lines: false,
+            dipoles: false,
         }
     }
 

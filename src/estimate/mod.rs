@@ -1,10 +1,10 @@
 //! Source estimation: clustering particles into candidates, the joint refit, confidence
 //! `c_k`, and labeling (Alg. 1).
+pub mod bulk;
 pub mod clustering;
 pub mod confidence;
 pub mod detectability;
 pub mod labeling;
-pub mod lines;
 pub mod mean_shift;
 pub mod outliers;
 pub mod refit;

@@ -12,7 +12,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::sites::Site;
 use crate::filter::ParamBounds;
-use crate::model::physics::{BQ_PER_UCI, MIN_DISTANCE_SQ};
+use crate::model::physics::point_rate_and_gradient;
 use crate::model::poisson::MIN_EXPECTED;
 use crate::model::{Detector, Geometry, Source};
 
@@ -128,6 +128,7 @@ fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
             position: c[..d - 1].to_vec(),
             strength_uci: c[d - 1],
             extent: None,
+            dipole: None,
         })
         .collect()
 }
@@ -253,7 +254,6 @@ fn fit_with(
         let mut fisher = DMatrix::<f64>::zeros(p, p);
         for (n, site) in sites.iter().enumerate() {
             let [px, py, pz] = site.position;
-            let k = site.dwell_s * BQ_PER_UCI * site.efficiency;
             let mut expected =
                 base.map_or(site.dwell_s * detector_at(&theta).background_cps, |b| b[n]);
             if fit_background {
@@ -261,21 +261,14 @@ fn fit_with(
             }
             for (j, c) in theta[..n_source].chunks(d).enumerate() {
                 let diff = [px - c[0], py - c[1], pz - if pd == 3 { c[2] } else { 0.0 }];
-                let raw = diff.iter().map(|v| v * v).sum::<f64>();
-                let r2 = raw.max(MIN_DISTANCE_SQ);
-                let a = c[d - 1];
-                expected += k * a / r2;
+                let (rate, g, per_uci) = point_rate_and_gradient(site.efficiency, c[d - 1], diff);
+                let dt = site.dwell_s;
+                expected += dt * rate;
                 let base = j * d;
-                // d(1/r^2)/d(source coordinate) = 2 (p - s) / r^4, zero inside the floor.
-                let g = if raw > MIN_DISTANCE_SQ {
-                    2.0 * k * a / (r2 * r2)
-                } else {
-                    0.0
-                };
                 for q in 0..pd {
-                    row[base + q] = g * diff[q];
+                    row[base + q] = dt * g * diff[q];
                 }
-                row[base + d - 1] = k / r2;
+                row[base + d - 1] = dt * per_uci;
             }
             let expected = expected.max(MIN_EXPECTED);
             let residual = 1.0 - site.counts / expected;

@@ -56,6 +56,10 @@ pub struct Source {
     /// the other end is `position - extent`. `None`: a point source.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub extent: Option<Vec<f64>>,
+    /// The paper's multipole form (eq. 13): a dipole moment `P` (uCi m, one component per
+    /// position dimension) on top of the monopole `strength_uci`. `None`: no dipole term.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dipole: Option<Vec<f64>>,
 }
 
 impl Source {
@@ -64,6 +68,7 @@ impl Source {
             position: vec![x, y],
             strength_uci,
             extent: None,
+            dipole: None,
         }
     }
 
@@ -73,16 +78,22 @@ impl Source {
             position: a.iter().zip(b).map(|(p, q)| 0.5 * (p + q)).collect(),
             strength_uci,
             extent: Some(a.iter().zip(b).map(|(p, q)| 0.5 * (p - q)).collect()),
+            dipole: None,
         }
     }
 
-    /// "point" or "line".
+    /// "point", "line" or "dipole".
     pub fn kind(&self) -> &'static str {
-        if self.extent.is_some() {
-            "line"
-        } else {
-            "point"
+        match (&self.extent, &self.dipole) {
+            (Some(_), _) => "line",
+            (None, Some(_)) => "dipole",
+            (None, None) => "point",
         }
+    }
+
+    /// Whether this is a plain point source (the shape particles and the point refit use).
+    pub fn is_point(&self) -> bool {
+        self.extent.is_none() && self.dipole.is_none()
     }
 
     /// A line's two ends.
@@ -98,16 +109,20 @@ impl Source {
     /// integrated along it, in closed form).
     pub fn rate_at(&self, efficiency: f64, p: [f64; 3]) -> f64 {
         let c = [self.x(), self.y(), self.z()];
-        match &self.extent {
-            None => source_rate(
+        match (&self.extent, &self.dipole) {
+            (Some(e), _) => {
+                let h = [e[0], e[1], e.get(2).copied().unwrap_or(0.0)];
+                line_rate(efficiency, self.strength_uci, c, h, p)
+            }
+            (None, Some(m)) => {
+                let m = [m[0], m[1], m.get(2).copied().unwrap_or(0.0)];
+                multipole_rate(efficiency, self.strength_uci, m, c, p)
+            }
+            (None, None) => source_rate(
                 efficiency,
                 self.strength_uci,
                 distance_sq(p[0], p[1], p[2], c[0], c[1], c[2]),
             ),
-            Some(e) => {
-                let h = [e[0], e[1], e.get(2).copied().unwrap_or(0.0)];
-                line_rate(efficiency, self.strength_uci, c, h, p)
-            }
         }
     }
 
@@ -159,6 +174,23 @@ pub fn source_rate(efficiency: f64, strength_uci: f64, r2: f64) -> f64 {
     BQ_PER_UCI * efficiency * strength_uci / r2
 }
 
+/// The paper's multipole rate (eq. 13, the field of the potential `Q0 / r + P . r_hat / r^2`):
+/// `K (A / r^2 + 2 P . r_hat / r^3)` with `r_hat` from the source to the detector, and never
+/// below 0 (a flux cannot be negative; the expansion holds away from the source).
+pub fn multipole_rate(
+    efficiency: f64,
+    strength_uci: f64,
+    moment: [f64; 3],
+    c: [f64; 3],
+    p: [f64; 3],
+) -> f64 {
+    let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+    let r2 = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).max(MIN_DISTANCE_SQ);
+    let r = r2.sqrt();
+    let p_dot_rhat = (moment[0] * d[0] + moment[1] * d[1] + moment[2] * d[2]) / r;
+    (BQ_PER_UCI * efficiency * (strength_uci / r2 + 2.0 * p_dot_rhat / (r2 * r))).max(0.0)
+}
+
 /// Rate of a uniform segment from `c - h` to `c + h` holding `strength_uci` in all:
 /// `K (A / L) integral dt / (d^2 + (t - t0)^2) = K (A / L) (atan((L - t0) / d) + atan(t0 / d)) / d`,
 /// with `d` the distance from `p` to the segment's line (floored like a point's) and `t0` the
@@ -184,6 +216,32 @@ pub fn line_rate(efficiency: f64, strength_uci: f64, c: [f64; 3], h: [f64; 3], p
     let d = d2.sqrt();
     let integral = ((length - t0) / d).atan() + (t0 / d).atan();
     BQ_PER_UCI * efficiency * strength_uci / length * integral / d
+}
+
+/// A point source's rate at detector offset `diff = p - s` and its derivatives: the rate
+/// (cps), the factor `g` with `d rate / d s_q = g * diff_q` for each source coordinate, and
+/// `d rate / d strength`. `d(1/r^2)/ds = 2 (p - s) / r^4`, zero inside the distance floor.
+#[inline]
+pub fn point_rate_and_gradient(
+    efficiency: f64,
+    strength_uci: f64,
+    diff: [f64; 3],
+) -> (f64, f64, f64) {
+    let raw = diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2];
+    let r2 = raw.max(MIN_DISTANCE_SQ);
+    let per_uci = BQ_PER_UCI * efficiency / r2;
+    let g = if raw > MIN_DISTANCE_SQ {
+        2.0 * per_uci * strength_uci / r2
+    } else {
+        0.0
+    };
+    (per_uci * strength_uci, g, per_uci)
+}
+
+/// The strength (uCi) of a point source that adds `rate_cps` at squared distance `r2`: eq. 1
+/// solved for the strength (thresholds and prior windows are set from rates).
+pub fn strength_for_rate(efficiency: f64, rate_cps: f64, r2: f64) -> f64 {
+    rate_cps * r2 / (BQ_PER_UCI * efficiency)
 }
 
 /// Count rate (cps) that a set of sources adds at detector position `p` (no background).
@@ -271,6 +329,7 @@ mod tests {
             position: vec![0.0, 0.0, 3.0],
             strength_uci: 1.0,
             extent: None,
+            dipole: None,
         };
         assert_eq!(s.z(), 3.0);
         let r = sources_rate(1.0, &[s], [0.0, 0.0, 1.0]);

@@ -278,6 +278,7 @@ mod tests {
                 position: vec![1.0, 2.0, 3.25],
                 strength_uci: 40.0,
                 extent: None,
+                dipole: None,
             }),
             candidate(Source::line(&[4.0, 5.0, 1.0], &[6.0, 5.0, 1.0], 80.0)),
         ];

@@ -8,6 +8,10 @@
 //! then refitted on top of it. It replaces its points when the model gets better by more
 //! than the parameters it saves cost: `PENALTY_PER_PARAMETER` NLL units each, a point
 //! costing 3 (x, y, strength) and a 2-D line 5.
+//!
+//! The paper's own bulk model, the multipole form of eq. 13 (a monopole and a dipole
+//! moment: 5 parameters in 2-D), is tried on each remaining point the same way
+//! (`upgrade_to_dipoles`).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -66,25 +70,41 @@ fn nll_of(sites: &[Site], expected: &[f64]) -> f64 {
 }
 
 /// Fit a line's ends and strength on top of `base` (expected counts per site from everything
-/// else): Levenberg-Marquardt with Fisher scoring on a numerical Jacobian.
+/// else).
 fn fit_line(sites: &[Site], base: &[f64], init: &Source) -> (Source, f64) {
     let dims = init.position.len();
-    let mut theta = line_params(init);
+    let p = 2 * dims + 1;
+    fit_shape(sites, base, line_params(init), p - 1, &|t| {
+        line_from(t, dims)
+    })
+}
+
+/// Poisson maximum likelihood for one source of any shape, given as a parameter vector and
+/// how to read a source from it (`strength_at` indexes the strength, kept positive), on top of
+/// `base`: Levenberg-Marquardt with Fisher scoring on a numerical Jacobian. Returns the
+/// fitted source and the NLL of the whole model.
+pub(crate) fn fit_shape(
+    sites: &[Site],
+    base: &[f64],
+    mut theta: Vec<f64>,
+    strength_at: usize,
+    source: &dyn Fn(&[f64]) -> Source,
+) -> (Source, f64) {
     let p = theta.len();
-    let mut current = nll_of(sites, &expected(sites, base, &line_from(&theta, dims)));
+    let mut current = nll_of(sites, &expected(sites, base, &source(&theta)));
     let mut lambda = 1e-3;
     for _ in 0..80 {
-        let now = expected(sites, base, &line_from(&theta, dims));
+        let now = expected(sites, base, &source(&theta));
         let mut jac = DMatrix::<f64>::zeros(sites.len(), p);
         for k in 0..p {
-            let step = if k == p - 1 {
+            let step = if k == strength_at {
                 1e-4 * theta[k].abs().max(1e-3)
             } else {
                 1e-4
             };
             let mut t = theta.clone();
             t[k] += step;
-            let moved = expected(sites, base, &line_from(&t, dims));
+            let moved = expected(sites, base, &source(&t));
             for i in 0..sites.len() {
                 jac[(i, k)] = (moved[i] - now[i]) / step;
             }
@@ -112,8 +132,8 @@ fn fit_line(sites: &[Site], base: &[f64], init: &Source) -> (Source, f64) {
                 continue;
             };
             let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
-            trial[p - 1] = trial[p - 1].max(1e-6);
-            let value = nll_of(sites, &expected(sites, base, &line_from(&trial, dims)));
+            trial[strength_at] = trial[strength_at].max(1e-6);
+            let value = nll_of(sites, &expected(sites, base, &source(&trial)));
             if value < current {
                 improved = current - value > 1e-9 * current.abs().max(1.0);
                 theta = trial;
@@ -127,14 +147,60 @@ fn fit_line(sites: &[Site], base: &[f64], init: &Source) -> (Source, f64) {
             break;
         }
     }
-    (line_from(&theta, dims), current)
+    (source(&theta), current)
+}
+
+/// Try the paper's multipole form (eq. 13) on each point source: position, monopole and a
+/// dipole moment fitted on top of the other sources. A point becomes a dipole when the NLL
+/// falls by more than the `dims` parameters the moment adds cost. Returns the model and NLL.
+pub fn upgrade_to_dipoles(
+    sites: &[Site],
+    detector: Detector,
+    mut model: Vec<Source>,
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    let mut value = nll(sites, detector, &model);
+    let per_param = penalty_per_parameter(params);
+    for i in 0..model.len() {
+        if !model[i].is_point() {
+            continue;
+        }
+        let dims = model[i].position.len();
+        let others: Vec<Source> = (0..model.len())
+            .filter(|&k| k != i)
+            .map(|k| model[k].clone())
+            .collect();
+        let base: Vec<f64> = sites
+            .iter()
+            .map(|s| s.expected(detector, &others))
+            .collect();
+        let mut theta = model[i].position.clone();
+        theta.push(model[i].strength_uci);
+        theta.extend(std::iter::repeat_n(0.0, dims));
+        let read = |t: &[f64]| Source {
+            position: t[..dims].to_vec(),
+            strength_uci: t[dims].max(1e-6),
+            extent: None,
+            dipole: Some(t[dims + 1..].to_vec()),
+        };
+        let (dipole, trial) = fit_shape(sites, &base, theta, dims, &read);
+        if value - trial > per_param * dims as f64 {
+            model[i] = dipole;
+            value = trial;
+        }
+    }
+    (model, value)
 }
 
 /// A source as points: a point as itself, a line as points at most `spacing` apart along it
 /// sharing its strength.
 pub fn as_points(s: &Source, spacing: f64) -> Vec<Source> {
     let Some((a, b)) = s.ends() else {
-        return vec![s.clone()];
+        // A dipole re-enters as its monopole.
+        return vec![Source {
+            dipole: None,
+            ..s.clone()
+        }];
     };
     let len = a
         .iter()
@@ -150,6 +216,7 @@ pub fn as_points(s: &Source, spacing: f64) -> Vec<Source> {
                 position: a.iter().zip(&b).map(|(p, q)| p + t * (q - p)).collect(),
                 strength_uci: s.strength_uci / n as f64,
                 extent: None,
+                dipole: None,
             }
         })
         .collect()
@@ -241,7 +308,7 @@ pub fn merge_into_lines(
             let (line, _) = fit_line(sites, &base, &Source::line(&a, &b, total));
             // The other sources refitted on top of the line.
             let (rest_points, rest_lines): (Vec<Source>, Vec<Source>) =
-                rest.into_iter().partition(|s| s.extent.is_none());
+                rest.into_iter().partition(|s| s.is_point());
             let mut fixed = rest_lines;
             fixed.push(line);
             let (refit_rest, trial_value) =
@@ -323,6 +390,31 @@ mod tests {
             "{}",
             model[0].strength_uci
         );
+    }
+
+    #[test]
+    fn a_dipole_takes_the_asymmetry_of_two_close_unequal_sources_and_a_lone_point_stays_one() {
+        // 60 and 15 uCi 0.8 m apart: one point explains them badly, a monopole with a dipole
+        // moment pointing to the stronger one better.
+        let pair = [
+            Source::ground(9.6, 9.0, 60.0),
+            Source::ground(10.4, 9.0, 15.0),
+        ];
+        let sites = crate::estimate::sites::grid_survey(&pair, DET, 4, Some(9));
+        let point = vec![Source::ground(9.8, 9.0, 75.0)];
+        let (model, _) = upgrade_to_dipoles(&sites, DET, point, &params());
+        assert_eq!(model[0].kind(), "dipole", "{model:?}");
+        let moment = model[0].dipole.clone().unwrap();
+        let toward = moment[0] * (9.6 - model[0].x());
+        assert!(
+            toward > 0.0 || (model[0].x() - 9.6).abs() < 0.3,
+            "{model:?}"
+        );
+        // A true point source gains nothing from a moment.
+        let single = [Source::ground(6.0, 6.0, 40.0)];
+        let sites = crate::estimate::sites::grid_survey(&single, DET, 4, Some(10));
+        let (model, _) = upgrade_to_dipoles(&sites, DET, single.to_vec(), &params());
+        assert_eq!(model[0].kind(), "point", "{model:?}");
     }
 
     #[test]
