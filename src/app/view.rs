@@ -107,6 +107,20 @@ pub struct EngineView {
     pub log_path: Option<String>,
     /// Conditions under which the result should not be trusted (`Localizer::warnings`).
     pub warnings: Vec<String>,
+    /// A 3-D run seen from the side: x across, z up.
+    pub side: Option<SideView>,
+}
+
+/// The x-z projection of a 3-D run, for the map's side view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SideView {
+    pub z_min: f64,
+    pub z_max: f64,
+    pub density: DensityGrid,
+    /// Particle positions (x, z), the same sample as the top view's.
+    pub particles: Vec<(f64, f64)>,
+    /// Readings (x, z, count rate).
+    pub path: Vec<(f64, f64, f64)>,
 }
 
 /// Particles drawn on the map at most: enough to show the shape of the cloud at 200x60
@@ -152,6 +166,32 @@ impl EngineView {
             .iter()
             .map(|r| (r.x, r.y, r.counts as f64 / r.dwell_s))
             .collect();
+        let side = (store.dims() > 3 && config.area_min.len() > 2).then(|| {
+            let zs = store.column(2);
+            let (z_min, z_max) = (config.area_min[2], config.area_max[2]);
+            SideView {
+                z_min,
+                z_max,
+                density: DensityGrid::build(
+                    xs,
+                    zs,
+                    ws,
+                    [min[0], z_min],
+                    [max[0], z_max],
+                    DENSITY_CELLS,
+                    DENSITY_CELLS,
+                ),
+                particles: (0..store.len())
+                    .step_by(step)
+                    .map(|i| (xs[i], zs[i]))
+                    .collect(),
+                path: ctx
+                    .path
+                    .iter()
+                    .map(|r| (r.x, r.z, r.counts as f64 / r.dwell_s))
+                    .collect(),
+            }
+        });
         EngineView {
             mission: ctx.mission.to_string(),
             area_min: min,
@@ -174,6 +214,7 @@ impl EngineView {
             events: ctx.events.iter().cloned().collect(),
             log_path: ctx.log_path.map(str::to_string),
             warnings: engine.warnings(),
+            side,
         }
     }
 }

@@ -125,6 +125,75 @@ mod tests {
     }
 
     #[test]
+    fn a_3d_run_is_drawn_from_the_side_on_v() {
+        use crate::app::replay::{ReplayOptions, prepare};
+        use crate::app::view::{EngineView, Feed, ViewContext};
+        use std::collections::VecDeque;
+        let prep = prepare(&ReplayOptions {
+            mission: std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("missions/office-3d.toml"),
+            ..ReplayOptions::default()
+        })
+        .unwrap();
+        let mut engine = crate::engine::Localizer::new(prep.config.clone());
+        engine.solve(&prep.passes);
+        let path: VecDeque<_> = prep.passes.iter().flatten().cloned().collect();
+        let events = VecDeque::new();
+        let view = EngineView::capture(
+            &engine,
+            &ViewContext {
+                mission: "office-3d",
+                truth: prep.truth.as_deref(),
+                path: &path,
+                feed: Feed::Replay { speed: 1.0 },
+                paused: false,
+                finished: true,
+                rejected: 0,
+                engine_rate: 0.0,
+                events: &events,
+                log_path: None,
+            },
+        );
+        let side = view
+            .side
+            .as_ref()
+            .expect("a 3-D view has a side projection");
+        assert!(
+            side.particles
+                .iter()
+                .all(|&(_, z)| z >= side.z_min - 1e-9 && z <= side.z_max + 1e-9)
+        );
+        let draw = |ui: &UiState| {
+            let mut t = Terminal::new(TestBackend::new(120, 40)).unwrap();
+            t.draw(|f| {
+                f.render_widget(
+                    &App {
+                        view: &view,
+                        ui,
+                        theme: &theme(),
+                        fps: 25.0,
+                    },
+                    f.area(),
+                )
+            })
+            .unwrap();
+            t.backend().to_string()
+        };
+        let top = draw(&UiState::default());
+        assert!(top.contains("x-y (v: side)"), "{top}");
+        let mut ui = UiState::default();
+        let v = ratatui::crossterm::event::KeyEvent::new(
+            ratatui::crossterm::event::KeyCode::Char('v'),
+            ratatui::crossterm::event::KeyModifiers::NONE,
+        );
+        assert!(ui.handle_key(v, &view).is_empty());
+        let side_screen = draw(&ui);
+        assert!(side_screen.contains("x-z (v: top)"), "{side_screen}");
+        assert_ne!(top, side_screen);
+        assert!(side_screen.contains("z"), "the table has a z column");
+    }
+
+    #[test]
     fn a_small_terminal_gets_a_note_instead_of_a_broken_layout() {
         let screen = render(60, 20, &UiState::default(), &theme())
             .backend()

@@ -22,6 +22,7 @@ pub enum Action {
     EndStep,
     ToggleTruth,
     ToggleReadings,
+    ToggleSideView,
     NextCandidate,
     PrevCandidate,
 }
@@ -172,6 +173,13 @@ pub const KEYMAP: &[Binding] = &[
         "c",
         Action::ToggleReadings,
         "colour readings by counts / plain path",
+    ),
+    bind(
+        KeyCode::Char('v'),
+        NONE,
+        "v",
+        Action::ToggleSideView,
+        "3-D runs: map from above (x-y) / from the side (x-z)",
     ),
     bind(
         KeyCode::Tab,

@@ -35,9 +35,24 @@ fn label(v: f64) -> String {
 impl Widget for MapWidget<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let v = self.view;
-        let (min, max) = (v.area_min, v.area_max);
+        // From above (x-y), or for a 3-D run from the side (x-z) when the operator asks.
+        let side = v.side.as_ref().filter(|_| self.ui.side_view);
+        let (min, max) = match side {
+            Some(s) => ([v.area_min[0], s.z_min], [v.area_max[0], s.z_max]),
+            None => (v.area_min, v.area_max),
+        };
+        let (particles, path, density) = match side {
+            Some(s) => (&s.particles, &s.path, &s.density),
+            None => (&v.particles, &v.path, &v.density),
+        };
+        let vertical = |s: &crate::model::Source| if side.is_some() { s.z() } else { s.y() };
         let title = format!(
-            " map {}x{} m ",
+            " map {}{}x{} m ",
+            match (v.side.is_some(), side.is_some()) {
+                (false, _) => "",
+                (true, false) => "x-y (v: side) ",
+                (true, true) => "x-z (v: top) ",
+            },
             label(max[0] - min[0]),
             label(max[1] - min[1])
         );
@@ -79,23 +94,21 @@ impl Widget for MapWidget<'_> {
             .selected_candidate
             .and_then(|i| shown.get(i))
             .map(|c| c.id);
-        let max_cps = v.path.iter().map(|p| p.2).fold(1.0, f64::max);
+        let max_cps = path.iter().map(|p| p.2).fold(1.0, f64::max);
         let canvas = Canvas::default()
             .marker(self.theme.marker)
             .x_bounds([min[0], max[0]])
             .y_bounds([min[1], max[1]])
             .paint(|ctx| {
-                let pts: Vec<(f64, f64)> = v.particles.clone();
                 ctx.draw(&Points {
-                    coords: &pts,
+                    coords: particles,
                     color: self.theme.particles,
                 });
                 ctx.layer();
                 if self.ui.color_readings && self.theme.color {
                     for bucket in 0..self.theme.counts.len() {
                         let color = self.theme.counts[bucket];
-                        let pts: Vec<(f64, f64)> = v
-                            .path
+                        let pts: Vec<(f64, f64)> = path
                             .iter()
                             .filter(|p| self.theme.count_color(p.2, max_cps) == color)
                             .map(|p| (p.0, p.1))
@@ -106,7 +119,7 @@ impl Widget for MapWidget<'_> {
                         });
                     }
                 } else {
-                    let pts: Vec<(f64, f64)> = v.path.iter().map(|p| (p.0, p.1)).collect();
+                    let pts: Vec<(f64, f64)> = path.iter().map(|p| (p.0, p.1)).collect();
                     ctx.draw(&Points {
                         coords: &pts,
                         color: self.theme.path,
@@ -117,7 +130,7 @@ impl Widget for MapWidget<'_> {
                     && let Some(truth) = &v.truth
                 {
                     for s in truth {
-                        ctx.print(s.x(), s.y(), Line::styled("x", self.theme.truth));
+                        ctx.print(s.x(), vertical(s), Line::styled("x", self.theme.truth));
                     }
                 }
                 for (n, c) in shown.iter().enumerate() {
@@ -134,9 +147,9 @@ impl Widget for MapWidget<'_> {
                     } else {
                         format!("{}", n + 1)
                     };
-                    ctx.print(c.source.x(), c.source.y(), Line::styled(text, style));
+                    ctx.print(c.source.x(), vertical(&c.source), Line::styled(text, style));
                 }
-                if let Some(&(x, y, _)) = v.path.last() {
+                if let Some(&(x, y, _)) = path.last() {
                     ctx.print(x, y, Line::styled("@", self.theme.robot));
                 }
             });
@@ -146,7 +159,7 @@ impl Widget for MapWidget<'_> {
             for col in 0..plot.width {
                 let u = (col as f64 + 0.5) / plot.width as f64;
                 let vv = 1.0 - (row as f64 + 0.5) / plot.height as f64;
-                if let Some(color) = self.theme.density_color(v.density.at(u, vv))
+                if let Some(color) = self.theme.density_color(density.at(u, vv))
                     && let Some(cell) = buf.cell_mut((plot.x + col, plot.y + row))
                     && cell.bg == ratatui::style::Color::Reset
                 {

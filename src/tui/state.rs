@@ -119,6 +119,8 @@ pub struct UiState {
     pub help: bool,
     pub show_truth: bool,
     pub color_readings: bool,
+    /// Draw the map from the side (x-z) instead of from above; 3-D runs only.
+    pub side_view: bool,
     pub selected_param: usize,
     /// Text typed for the selected parameter, while editing.
     pub editing: Option<String>,
@@ -135,6 +137,7 @@ impl Default for UiState {
             help: false,
             show_truth: true,
             color_readings: true,
+            side_view: false,
             selected_param: 0,
             editing: None,
             selected_candidate: None,
@@ -202,6 +205,7 @@ impl UiState {
             Action::EndStep => return vec![Command::EndTimeStep],
             Action::ToggleTruth => self.show_truth = !self.show_truth,
             Action::ToggleReadings => self.color_readings = !self.color_readings,
+            Action::ToggleSideView => self.side_view = !self.side_view,
             Action::NextCandidate | Action::PrevCandidate => {
                 let n = shown_candidates(view);
                 self.selected_candidate = match (n, self.selected_candidate) {
