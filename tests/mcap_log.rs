@@ -212,6 +212,16 @@ fn a_log_killed_with_sigkill_still_reads_and_replays() {
     let contents = read_log(&log, &|_| false).unwrap();
     assert!(!contents.complete);
     assert!(contents.channels["/rad/reading"].count >= 20);
+    // The file ends with the stand-in trailer of its last flush (DataEnd, a footer without
+    // a summary, the magic), which is what lets readers that start from the footer read it.
+    let bytes = std::fs::read(&log).unwrap();
+    assert_eq!(&bytes[bytes.len() - 8..], b"\x89MCAP0\r\n");
+    let stopped = contents.stopped.clone().unwrap_or_default();
+    assert!(stopped.contains("last flush"), "{stopped}");
+    // Left for .ci/run's check with Python mcap's default reader.
+    let keep = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-logs");
+    std::fs::create_dir_all(&keep).unwrap();
+    std::fs::copy(&log, keep.join("killed.mcap")).unwrap();
     let out = radloc(&["inspect", log.to_str().unwrap()]);
     assert!(out.status.success());
     assert!(stdout(&out).contains("INCOMPLETE"), "{}", stdout(&out));

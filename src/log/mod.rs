@@ -4,4 +4,5 @@ pub mod messages;
 pub mod reader;
 pub mod recorder;
 pub mod schemas;
+pub mod sink;
 pub mod writer;

@@ -152,6 +152,15 @@ pub fn read_log(path: &Path, keep: &dyn Fn(&str) -> bool) -> anyhow::Result<LogC
                     Record::Attachment { header, data, .. } => {
                         out.attachments.push((header.name, data.into_owned()))
                     }
+                    // A footer without a summary is the stand-in a flush leaves: the writer
+                    // stopped after it (a crash) and never wrote the real one.
+                    Record::Footer(f) if super::sink::is_stand_in_footer(f.summary_start) => {
+                        out.stopped = Some(format!(
+                            "after {} bytes: the writer stopped after its last flush and never finished the log",
+                            out.bytes
+                        ));
+                        break;
+                    }
                     Record::Footer(_) => out.complete = true,
                     _ => {}
                 }

@@ -1,9 +1,9 @@
 //! Writing a run's MCAP log: chunked (zstd), flushed at least every second and right after
 //! every operator command, finished properly on exit and on SIGINT/SIGTERM/SIGHUP.
 
+use super::sink::FlushSink;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -28,8 +28,12 @@ pub struct LogMeta<'a> {
     pub mission_text: Option<&'a str>,
 }
 
+/// The file under the MCAP writer: chunks held until a flush, then written with a
+/// stand-in footer after them (see `sink`).
+type Sink = mcap::write::NoSeek<FlushSink>;
+
 pub struct Logger {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<Sink>,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
     last_flush: Instant,
@@ -47,13 +51,20 @@ impl Logger {
         let file = File::create(path).map_err(|e| {
             crate::error::bad_input(format!("{}: cannot create log: {e}", path.display()))
         })?;
+        // Chunks are built in memory and written whole when they close (at CHUNK_BYTES or a
+        // flush), never started in the file and patched later, and every flush ends the file
+        // with a stand-in footer (`sink`): after `kill -9` every reader, Python mcap's default
+        // `make_reader` included, reads up to the last flush. (Written in place, the open
+        // chunk's length is 0xFFFF_FFFF_FFFF_FFFF until it closes, and that reader then
+        // recovered nothing.)
         let options = mcap::WriteOptions::new()
+            .disable_seeking(true)
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(CHUNK_BYTES))
             .profile("")
             .library(format!("radloc {}", env!("CARGO_PKG_VERSION")));
         let mut writer = options
-            .create(BufWriter::new(file))
+            .create(mcap::write::NoSeek::new(FlushSink::new(file)))
             .context("starting the MCAP log")?;
         let mut schema_ids = HashMap::new();
         for (name, text) in SCHEMAS {
@@ -150,6 +161,11 @@ impl Logger {
     /// Write the summary and footer.
     pub fn finish(mut self) -> anyhow::Result<()> {
         self.writer.finish().context("finishing the log")?;
+        self.writer
+            .into_inner()
+            .get_mut()
+            .finish()
+            .context("finishing the log")?;
         Ok(())
     }
 }
