@@ -228,6 +228,8 @@ fn a_log_killed_with_sigkill_still_reads_and_replays() {
     let out = radloc(&["replay", log.to_str().unwrap(), "--no-tui", "--no-log"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("resolved"), "{}", stdout(&out));
+    // Replaying it says it is truncated.
+    assert!(stdout(&out).contains("is truncated"), "{}", stdout(&out));
 }
 
 #[test]

@@ -179,6 +179,8 @@ pub struct Prepared {
     pub truth: Option<Vec<crate::model::Source>>,
     /// The first rejected input lines, for the console's event log.
     pub first_rejections: Vec<crate::readings::file::Rejection>,
+    /// What the report must say about the input besides rejected lines (a truncated log).
+    pub input_warnings: Vec<String>,
 }
 
 /// Load the mission and readings, derive the parameters, warn about rejected lines.
@@ -221,6 +223,19 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         Some((path, log)) => log_readings(path, log)?,
         None => mission_readings(&mission, opts.readings.as_deref(), seed)?,
     };
+    let mut input_warnings = Vec::new();
+    if let Some((path, log)) = &readings_log
+        && !log.complete
+    {
+        let w = format!(
+            "{} is truncated ({}): this replays the {} readings it holds, not the whole run",
+            path.display(),
+            log.stopped.as_deref().unwrap_or("no footer"),
+            loaded.readings.len()
+        );
+        eprintln!("radloc: warning: {w}");
+        input_warnings.push(w);
+    }
     let schedule = match (&readings_log, opts.with_commands) {
         (Some((_, log)), true) => recorded_commands(log),
         (None, true) => {
@@ -275,6 +290,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         input,
         truth,
         first_rejections,
+        input_warnings,
     })
 }
 
@@ -296,7 +312,12 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
         input: prep.input.clone(),
         score,
         truth: prep.truth.clone(),
-        warnings: engine.warnings(),
+        warnings: prep
+            .input_warnings
+            .iter()
+            .cloned()
+            .chain(engine.warnings())
+            .collect(),
     })
 }
 
