@@ -154,6 +154,10 @@ enum Command {
         /// Also estimate every this many readings, so candidates appear mid-pass (0: off).
         #[arg(long, default_value_t = 100)]
         estimate_every: usize,
+        /// Allow --listen on an address other than loopback (the listener has no access
+        /// control: anyone who reaches it can inject readings).
+        #[arg(long)]
+        allow_remote: bool,
     },
     /// Play a readings file (NDJSON or bGeigie) into a stream at its recorded pace.
     Feed {
@@ -297,6 +301,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             log,
             until_idle,
             estimate_every,
+            allow_remote,
         } => {
             if let Some(s) = until_idle
                 && !(s.is_finite() && s > 0.0)
@@ -315,6 +320,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 log_points: log.log_points,
                 until_idle,
                 estimate_every,
+                allow_remote,
             };
             // Stdin carries the readings, so the console needs it as a terminal too: a piped
             // stream runs headless.

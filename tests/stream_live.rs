@@ -186,6 +186,16 @@ fn feed_plays_a_file_into_a_udp_stream() {
     let dropped = r["input"]["dropped"].as_u64().unwrap_or(0);
     // Loopback UDP at this pace loses nothing, and anything lost would be counted.
     assert_eq!(got + dropped, 300, "{}", r["input"]);
+    // What radloc cannot count is said, not hidden.
+    assert!(
+        r["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("kernel dropped")),
+        "{}",
+        r["warnings"]
+    );
 }
 
 #[test]
@@ -199,6 +209,30 @@ fn a_bad_listen_address_is_exit_2() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("--listen"));
+}
+
+#[test]
+fn listening_beyond_loopback_needs_allow_remote() {
+    for listen in [
+        "tcp://0.0.0.0:7878",
+        "udp://0.0.0.0:7878",
+        "tcp://[::]:7878",
+    ] {
+        let out = radloc(&[
+            "stream",
+            mission("live-two-sources.toml").to_str().unwrap(),
+            "--listen",
+            listen,
+            "--no-tui",
+            "--no-log",
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{listen}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(
+            err.contains("not a loopback address") && err.contains("--allow-remote"),
+            "{err}"
+        );
+    }
 }
 
 #[test]

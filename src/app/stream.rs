@@ -32,6 +32,40 @@ pub struct StreamOptions {
     /// End after this long without input (TCP/UDP); stdin ends at end of input.
     pub until_idle: Option<f64>,
     pub estimate_every: usize,
+    /// Listen on a non-loopback address (`--allow-remote`).
+    pub allow_remote: bool,
+}
+
+/// UDP loss radloc cannot see: `input.dropped` counts the datagrams radloc received but could
+/// not keep up with; those the kernel dropped before radloc read them are counted nowhere.
+pub fn udp_note() -> String {
+    "UDP input: datagrams the kernel dropped before radloc read them (a full socket buffer) are not counted in input.dropped; for a lossless count use TCP".into()
+}
+
+/// Refuse to listen beyond this machine unless asked: the listener has no access control,
+/// so anyone who can reach the address can inject readings and end time steps.
+pub fn check_listen_scope(
+    listen: &super::inputs::Listen,
+    allow_remote: bool,
+) -> anyhow::Result<()> {
+    use std::net::ToSocketAddrs as _;
+    let addr = match listen {
+        super::inputs::Listen::Tcp(a) | super::inputs::Listen::Udp(a) => a,
+        super::inputs::Listen::Stdin => return Ok(()),
+    };
+    if allow_remote {
+        return Ok(());
+    }
+    let resolved: Vec<std::net::SocketAddr> = addr
+        .to_socket_addrs()
+        .map_err(|e| bad_input(format!("--listen {addr}: cannot resolve: {e}")))?
+        .collect();
+    if resolved.is_empty() || resolved.iter().any(|a| !a.ip().is_loopback()) {
+        return Err(bad_input(format!(
+            "--listen {addr} is not a loopback address: anyone who can reach it could inject readings and end time steps. Listen on 127.0.0.1 and forward a port over SSH, or add --allow-remote on a network you trust"
+        )));
+    }
+    Ok(())
 }
 
 pub struct StreamRun {
@@ -81,6 +115,7 @@ pub struct StreamSetup {
 /// Load the mission, build the engine and the log, and start listening.
 pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let listen = parse_listen(&opts.listen)?;
+    check_listen_scope(&listen, opts.allow_remote)?;
     let text = crate::mission::read_mission_text(&opts.mission)?;
     let mission = Mission::from_text(&opts.mission, &text, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
@@ -220,6 +255,9 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         started.elapsed().as_secs_f64(),
     );
     report.warnings.extend(log_warning);
+    if inputs.bound.starts_with("udp://") {
+        report.warnings.push(udp_note());
+    }
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
     }
