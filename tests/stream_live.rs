@@ -262,3 +262,61 @@ fn replay_takes_a_bgeigie_log_and_a_mission_without_an_area() {
     assert_eq!(r["input"]["readings"], 1046);
     assert!(r["readings"].as_u64().unwrap() > 0);
 }
+
+#[test]
+fn an_end_pass_after_every_reading_is_merged_into_longer_time_steps_and_said() {
+    let readings = std::fs::read_to_string(mission("recorded-survey.ndjson")).unwrap();
+    let mut input = String::new();
+    for line in readings.lines() {
+        input.push_str(line);
+        input.push_str("\n{\"event\": \"end_pass\"}\n");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args([
+            "stream",
+            mission("recorded-survey.toml").to_str().unwrap(),
+            "--listen",
+            "-",
+            "--no-tui",
+            "--no-log",
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = read_json(&report);
+    let n = readings.lines().count() as u64;
+    assert_eq!(r["input"]["readings"].as_u64(), Some(n));
+    // 160 one-reading passes become time steps of at least 10 readings.
+    assert!(
+        r["time_steps"].as_u64().unwrap() <= n / 10 + 1,
+        "{}",
+        r["time_steps"]
+    );
+    assert!(
+        r["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("were merged")),
+        "{}",
+        r["warnings"]
+    );
+}

@@ -8,6 +8,16 @@ use crate::readings::decode::{Decoded, LineDecoder};
 use crate::readings::file::LoadedReadings;
 use crate::readings::record::Record;
 
+/// A time step ends with at least this many readings; shorter ones are merged into the next.
+pub const MIN_READINGS_PER_STEP: usize = 10;
+
+/// Why time steps were merged, for the report.
+pub fn merged_steps_warning(merged: u64) -> String {
+    format!(
+        "{merged} time steps of fewer than {MIN_READINGS_PER_STEP} readings were merged into the next (each end_pass or pass change can re-filter all history): send end_pass once per pass"
+    )
+}
+
 pub struct Live {
     pub engine: Localizer,
     pub decoder: LineDecoder,
@@ -23,6 +33,8 @@ pub struct Live {
     /// An intermediate estimate is due; it runs when the input is idle (`idle`), so it
     /// never holds readings back.
     estimate_pending: bool,
+    /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
+    pub merged_steps: u64,
 }
 
 impl Live {
@@ -43,6 +55,7 @@ impl Live {
             in_pass: 0,
             since_estimate: 0,
             estimate_pending: false,
+            merged_steps: 0,
         }
     }
 
@@ -118,6 +131,13 @@ impl Live {
         if self.in_pass == 0 {
             return;
         }
+        // Every time step may re-filter all history (a new iteration): a pass of a handful
+        // of readings is merged into the next rather than paid for (measured: 4,000 readings
+        // each followed by end_pass took 45-52 s against 0.04 s).
+        if self.in_pass < MIN_READINGS_PER_STEP {
+            self.merged_steps += 1;
+            return;
+        }
         self.engine.end_time_step(true);
         self.in_pass = 0;
         if let Some(rec) = self.recorder.as_mut() {
@@ -134,8 +154,11 @@ impl Live {
         }
     }
 
-    /// The input ended: close the open time step and estimate on everything.
+    /// The input ended: close the open time step (however short) and estimate on everything.
     pub fn finish(&mut self) {
+        if self.in_pass > 0 && self.in_pass < MIN_READINGS_PER_STEP {
+            self.in_pass = MIN_READINGS_PER_STEP;
+        }
         self.end_time_step();
         if self.readings > 0 {
             self.estimate();

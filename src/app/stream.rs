@@ -258,6 +258,11 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     if inputs.bound.starts_with("udp://") {
         report.warnings.push(udp_note());
     }
+    if live.merged_steps > 0 {
+        report
+            .warnings
+            .push(super::live::merged_steps_warning(live.merged_steps));
+    }
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
     }

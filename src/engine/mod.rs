@@ -96,6 +96,8 @@ pub struct Stats {
     pub background_sd_cps: Option<f64>,
     /// Readings screened out as outliers at the last estimate.
     pub outliers: usize,
+    /// Supported clusters the last refit left out (beyond its candidate limit).
+    pub candidates_left_out: usize,
 }
 
 /// The result of `solve`.
@@ -515,6 +517,7 @@ impl Localizer {
         let (candidates, resolved) = (labeling.candidates, labeling.model);
         self.stats.background_cps = labeling.background_cps;
         self.stats.background_sd_cps = labeling.background_sd_cps;
+        self.stats.candidates_left_out = labeling.left_out;
         // A source resolved in an earlier round (paper mode) keeps the record it had then.
         self.resolved_records = resolved
             .iter()

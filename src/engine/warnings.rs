@@ -41,6 +41,13 @@ impl Localizer {
                 if more > 0 { format!(" and {more} more") } else { String::new() }
             ));
         }
+        if stats.candidates_left_out > 0 {
+            out.push(format!(
+                "{} more particle clusters than the refit considers ({}): only the best-supported were fitted; noisy input or too few passes, check the readings",
+                stats.candidates_left_out,
+                crate::estimate::labeling::MAX_REFIT_CANDIDATES
+            ));
+        }
         let mission_bg = self.config().detector.background_cps;
         let fitted = stats.background_cps;
         let difference = (fitted - mission_bg).abs();

@@ -100,7 +100,14 @@ pub struct Labeling {
     /// with its standard error.
     pub background_cps: f64,
     pub background_sd_cps: Option<f64>,
+    /// Supported clusters beyond `MAX_REFIT_CANDIDATES`, left out of the refit.
+    pub left_out: usize,
 }
+
+/// Most clusters the refit's forward selection considers (the best-supported): each costs
+/// a fit over every site, and noisy input can make hundreds (measured: 40,000
+/// uniform-random readings left a final estimate running 100-410 s).
+pub const MAX_REFIT_CANDIDATES: usize = 48;
 
 /// Thresholds and settings of the labeling stage.
 #[derive(Debug, Clone, PartialEq)]
@@ -147,7 +154,7 @@ pub fn label(
     detector: Detector,
     params: &LabelParams,
 ) -> Labeling {
-    let (candidates, model, (background_cps, background_sd_cps)) = match params.method {
+    let (candidates, model, (background_cps, background_sd_cps), left_out) = match params.method {
         Method::Naive => label_naive(clusters, sites, detector, params),
         Method::Paper => label_paper(clusters, resolved, sites, detector, params),
         Method::Refit => label_refit(clusters, resolved, sites, detector, params),
@@ -157,10 +164,13 @@ pub fn label(
         model,
         background_cps,
         background_sd_cps,
+        left_out,
     }
 }
 
-type Labels = (Vec<Candidate>, Vec<Source>, (f64, Option<f64>));
+/// Candidates, the model, the background (and its standard error), and how many supported
+/// clusters were left out of the refit.
+type Labels = (Vec<Candidate>, Vec<Source>, (f64, Option<f64>), usize);
 
 fn supported(c: &Cluster, params: &LabelParams) -> bool {
     c.support >= params.min_support
@@ -217,7 +227,7 @@ fn label_naive(
         };
         out.push(c.candidate(id, conf, status));
     }
-    (out, resolved, (detector.background_cps, None))
+    (out, resolved, (detector.background_cps, None), 0)
 }
 
 fn label_paper(
@@ -264,7 +274,7 @@ fn label_paper(
         }
         out.push(candidate);
     }
-    (out, resolved, (detector.background_cps, None))
+    (out, resolved, (detector.background_cps, None), 0)
 }
 
 fn label_refit(
@@ -290,6 +300,8 @@ fn label_refit(
             .cmp(&clusters[a].support)
             .then(a.cmp(&b))
     });
+    let left_out = pooled.len().saturating_sub(MAX_REFIT_CANDIDATES);
+    pooled.truncate(MAX_REFIT_CANDIDATES);
     pool.extend(pooled.iter().map(|&k| clusters[k].source.clone()));
     let mut selection = fit_and_select(sites, detector, &pool, &params.refit);
     // c_k and detectability are taken against the fitted background.
@@ -361,6 +373,7 @@ fn label_refit(
         out,
         now_resolved,
         (detector.background_cps, selection.background_sd_cps),
+        left_out,
     )
 }
 
@@ -488,6 +501,24 @@ mod tests {
         let l = label(&clusters, &[], &s, DET, &params(Method::Naive));
         assert_eq!(l.model, vec![clusters[0].source.clone()]);
         assert!(l.candidates[0].confidence < 0.01);
+    }
+
+    #[test]
+    fn the_refit_considers_at_most_its_candidate_limit_and_says_how_many_it_left_out() {
+        let truth = [Source::ground(5.0, 5.0, 40.0)];
+        let s = sites(&truth);
+        let mut clusters = vec![cluster(5.0, 5.0, 40.0, 500)];
+        for i in 0..99 {
+            let (x, y) = (1.0 + (i % 10) as f64 * 2.0, 1.0 + (i / 10) as f64 * 2.0);
+            clusters.push(cluster(x + 0.3, y + 0.3, 0.5, 20 + i));
+        }
+        let l = label(&clusters, &[], &s, DET, &params(Method::Refit));
+        assert_eq!(l.left_out, 100 - MAX_REFIT_CANDIDATES);
+        assert!(
+            l.model.iter().any(|m| m.distance(&truth[0]) < 0.2),
+            "{:?}",
+            l.model
+        );
     }
 
     #[test]
