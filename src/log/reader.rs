@@ -16,6 +16,9 @@ use crate::error::bad_input;
 /// The first 8 bytes of every MCAP file.
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
+/// Bytes read from the file per request.
+const READ_CHUNK: usize = 1 << 20;
+
 /// Largest record accepted (a chunk is 256 KiB when radloc writes it; other writers vary).
 const RECORD_LIMIT: usize = 256 * 1024 * 1024;
 
@@ -95,7 +98,10 @@ pub fn read_log(path: &Path, keep: &dyn Fn(&str) -> bool) -> anyhow::Result<LogC
         };
         match event {
             LinearReadEvent::ReadRequest(n) => {
-                let buf = reader.insert(n.max(4096));
+                // At most a MiB at a time: a record that declares gigabytes (a corrupt or
+                // hostile file) costs only the bytes the file really has (found by fuzzing:
+                // a declared length made this allocate 4 GB at once).
+                let buf = reader.insert(n.clamp(4096, READ_CHUNK));
                 let read = match file.read(buf) {
                     Ok(r) => r,
                     Err(e) => return Err(bad_input(format!("{name}: cannot read: {e}"))),
@@ -104,6 +110,13 @@ pub fn read_log(path: &Path, keep: &dyn Fn(&str) -> bool) -> anyhow::Result<LogC
                 out.bytes += read as u64;
             }
             LinearReadEvent::Record { data, opcode } => {
+                if !super::guard::lengths_fit(opcode, data) {
+                    out.stopped = Some(format!(
+                        "after {} bytes: bad record: a length field runs past the record (opcode {opcode:#04x})",
+                        out.bytes
+                    ));
+                    break;
+                }
                 let record = match mcap::parse_record(opcode, data) {
                     Ok(r) => r,
                     Err(e) => {
