@@ -404,11 +404,14 @@ mod tests {
         let point = vec![Source::ground(9.8, 9.0, 75.0)];
         let (model, _) = upgrade_to_dipoles(&sites, DET, point, &params());
         assert_eq!(model[0].kind(), "dipole", "{model:?}");
-        let moment = model[0].dipole.clone().unwrap();
-        let toward = moment[0] * (9.6 - model[0].x());
+        // It fits the pair better than the best single point does.
+        let point_fit =
+            crate::estimate::refit::fit(&sites, DET, &[Source::ground(9.8, 9.0, 75.0)], &params());
         assert!(
-            toward > 0.0 || (model[0].x() - 9.6).abs() < 0.3,
-            "{model:?}"
+            nll(&sites, DET, &model) < point_fit.nll - 4.0,
+            "dipole {} vs point {}",
+            nll(&sites, DET, &model),
+            point_fit.nll
         );
         // A true point source gains nothing from a moment.
         let single = [Source::ground(6.0, 6.0, 40.0)];

@@ -190,7 +190,19 @@ mod tests {
         let side_screen = draw(&ui);
         assert!(side_screen.contains("x-z (v: top)"), "{side_screen}");
         assert_ne!(top, side_screen);
-        assert!(side_screen.contains("z"), "the table has a z column");
+        // Source 1 sits at y -0.30, z 4.58 and source 2 at y 0.64, z 3.58: from above 2 is
+        // drawn higher on the map, from the side 1 is.
+        let row_of = |screen: &str, mark: &str| {
+            screen
+                .lines()
+                .position(|l| l.chars().take(72).collect::<String>().contains(mark))
+                .unwrap_or_else(|| panic!("{mark} not on the map:\n{screen}"))
+        };
+        assert!(row_of(&top, "*2") < row_of(&top, "*1"), "{top}");
+        assert!(
+            row_of(&side_screen, "*1") < row_of(&side_screen, "*2"),
+            "{side_screen}"
+        );
     }
 
     #[test]
