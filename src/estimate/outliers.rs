@@ -203,43 +203,19 @@ pub fn screen(
 mod tests {
     use super::*;
     use crate::model::Source;
-    use crate::model::physics::expected_rate;
 
     const DET: Detector = Detector {
         efficiency: 1e-3,
         background_cps: 2.0,
     };
 
-    /// A 10 x 10 lawnmower grid (2 m, 1 m high) read `passes` times with Poisson counts.
+    /// A 10 x 10 grid (2 m, 1 m high) read `passes` times with Poisson counts.
     fn survey(truth: &[Source], passes: usize, seed: u64) -> Vec<Reading> {
         survey_at(truth, passes, seed, 1.0)
     }
 
     fn survey_at(truth: &[Source], passes: usize, seed: u64, height: f64) -> Vec<Reading> {
-        use rand::SeedableRng;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut out = Vec::new();
-        for _ in 0..passes {
-            for gx in 0..10 {
-                for gy in 0..10 {
-                    let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, height];
-                    let mean = expected_rate(DET, truth, p);
-                    out.push(Reading {
-                        t: 0.0,
-                        x: p[0],
-                        y: p[1],
-                        z: height,
-                        counts: crate::sim::poisson_count(mean, &mut rng),
-                        dwell_s: 1.0,
-                        pass: None,
-                        sensor: None,
-                        efficiency: None,
-                        line: 0,
-                    });
-                }
-            }
-        }
-        out
+        crate::estimate::sites::grid_readings(truth, DET, passes, Some(seed), height)
     }
 
     fn flagged(readings: &[Reading]) -> Vec<usize> {

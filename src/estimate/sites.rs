@@ -79,15 +79,16 @@ pub fn nearest(sites: &[Site], source: &Source, k: usize) -> Vec<usize> {
     order.into_iter().map(|(_, i)| i).collect()
 }
 
-/// Test fixture: sites of a 10 x 10 reading grid (2 m spacing, 1 m height, 1 s dwell) over
+/// Test fixture: readings of a 10 x 10 grid (2 m spacing, 1 s dwell) at `height_m` over
 /// `truth`, `passes` times; counts exact (rounded) when `seed` is `None`, else Poisson.
 #[cfg(test)]
-pub fn grid_survey(
+pub fn grid_readings(
     truth: &[Source],
     detector: Detector,
     passes: usize,
     seed: Option<u64>,
-) -> Vec<Site> {
+    height_m: f64,
+) -> Vec<Reading> {
     use crate::model::physics::expected_rate;
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
@@ -95,7 +96,7 @@ pub fn grid_survey(
     for _ in 0..passes {
         for gx in 0..10 {
             for gy in 0..10 {
-                let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, 1.0];
+                let p = [1.0 + 2.0 * gx as f64, 1.0 + 2.0 * gy as f64, height_m];
                 let mean = expected_rate(detector, truth, p);
                 let counts = if seed.is_some() {
                     crate::sim::poisson_count(mean, &mut rng)
@@ -106,7 +107,7 @@ pub fn grid_survey(
                     t: 0.0,
                     x: p[0],
                     y: p[1],
-                    z: 1.0,
+                    z: height_m,
                     counts,
                     dwell_s: 1.0,
                     pass: None,
@@ -117,6 +118,18 @@ pub fn grid_survey(
             }
         }
     }
+    rs
+}
+
+/// Test fixture: `grid_readings` at 1 m, pooled into sites.
+#[cfg(test)]
+pub fn grid_survey(
+    truth: &[Source],
+    detector: Detector,
+    passes: usize,
+    seed: Option<u64>,
+) -> Vec<Site> {
+    let rs = grid_readings(truth, detector, passes, seed, 1.0);
     pool(&rs.iter().collect::<Vec<_>>(), detector)
 }
 
