@@ -15,7 +15,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::refit::{RefitParams, fit_on_baseline, nll};
+use super::refit::{RefitParams, damped_step, fit_on_baseline, nll};
 use super::sites::Site;
 use crate::model::poisson::MIN_EXPECTED;
 use crate::model::{Detector, Source};
@@ -121,28 +121,14 @@ pub(crate) fn fit_shape(
                 }
             }
         }
-        let mut improved = false;
-        while lambda < 1e12 {
-            let mut m = fisher.clone();
-            for a in 0..p {
-                m[(a, a)] += lambda * fisher[(a, a)].max(1e-12) + 1e-12;
-            }
-            let Some(step) = m.cholesky().map(|c| c.solve(&(-&grad))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
+        let step = damped_step(&theta, &fisher, &grad, current, &mut lambda, &mut |trial| {
             trial[strength_at] = trial[strength_at].max(1e-6);
-            let value = nll_of(sites, &expected(sites, base, &source(&trial)));
-            if value < current {
-                improved = current - value > 1e-9 * current.abs().max(1.0);
-                theta = trial;
-                current = value;
-                lambda = (lambda * 0.3).max(1e-9);
-                break;
-            }
-            lambda *= 5.0;
-        }
+            nll_of(sites, &expected(sites, base, &source(trial)))
+        });
+        let Some((trial, value)) = step else { break };
+        let improved = current - value > 1e-9 * current.abs().max(1.0);
+        theta = trial;
+        current = value;
         if !improved {
             break;
         }

@@ -178,6 +178,39 @@ pub fn fit(sites: &[Site], detector: Detector, init: &[Source], params: &RefitPa
     fit_with(sites, detector, None, init, params)
 }
 
+/// Levenberg-Marquardt's damped step: solve `(F + lambda diag F) step = -grad` and raise
+/// `lambda` until `evaluate` (which may project the trial into bounds) gives a value under
+/// `current`. Returns the accepted parameters and their value, with `lambda` lowered for
+/// the next step; `None` when no damping improves on `current`.
+pub(crate) fn damped_step(
+    theta: &[f64],
+    fisher: &DMatrix<f64>,
+    grad: &DVector<f64>,
+    current: f64,
+    lambda: &mut f64,
+    evaluate: &mut dyn FnMut(&mut Vec<f64>) -> f64,
+) -> Option<(Vec<f64>, f64)> {
+    let p = theta.len();
+    while *lambda < 1e12 {
+        let mut m = fisher.clone();
+        for a in 0..p {
+            m[(a, a)] += *lambda * fisher[(a, a)].max(1e-12) + 1e-12;
+        }
+        let Some(step) = m.cholesky().map(|c| c.solve(&(-grad))) else {
+            *lambda *= 10.0;
+            continue;
+        };
+        let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
+        let value = evaluate(&mut trial);
+        if value < current {
+            *lambda = (*lambda * 0.3).max(1e-9);
+            return Some((trial, value));
+        }
+        *lambda *= 5.0;
+    }
+    None
+}
+
 /// Fit point sources `init` on top of `fixed` sources of any shape (held as they are).
 /// Returns the fitted points and the NLL of the whole model.
 pub fn fit_on_baseline(
@@ -290,30 +323,15 @@ fn fit_with(
             fisher[(n_source, n_source)] += 1.0 / (sd * sd);
         }
         last_fisher = Some(fisher.clone());
-        let mut improved = false;
-        while lambda < 1e12 {
-            let mut m = fisher.clone();
-            for a in 0..p {
-                m[(a, a)] += lambda * fisher[(a, a)].max(1e-12) + 1e-12;
-            }
-            let Some(step) = m.cholesky().map(|c| c.solve(&(-&grad))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let mut trial: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
-            project(&mut trial, n_source, params);
-            let value = value_at(&trial);
-            if value < current {
-                let gain = current - value;
-                theta = trial;
-                current = value;
-                lambda = (lambda * 0.3).max(1e-9);
-                improved = gain > 1e-9 * current.abs().max(1.0);
-                break;
-            }
-            lambda *= 5.0;
-        }
-        if !improved {
+        let step = damped_step(&theta, &fisher, &grad, current, &mut lambda, &mut |trial| {
+            project(trial, n_source, params);
+            value_at(trial)
+        });
+        let Some((trial, value)) = step else { break };
+        let gain = current - value;
+        theta = trial;
+        current = value;
+        if gain <= 1e-9 * current.abs().max(1.0) {
             break;
         }
     }
