@@ -100,8 +100,19 @@ impl Localizer {
             p.particles as f64 * std::f64::consts::PI * p.fusion_range_m.powi(2) / area.max(1e-9);
         if per_range < MIN_PARTICLES_PER_FUSION_RANGE {
             let needed = (p.particles as f64 * MIN_PARTICLES_PER_FUSION_RANGE / per_range).ceil();
+            // Advice that cannot be followed is no advice: past the particle limit, say so.
+            let fix = if needed <= crate::engine::params::MAX_PARTICLES as f64 {
+                format!(
+                    "raise filter.particles to {needed:.0} or more, widen filter.fusion_range_m, or"
+                )
+            } else {
+                format!(
+                    "it would take {needed:.0} particles, more than radloc holds ({}): widen filter.fusion_range_m or",
+                    crate::engine::params::MAX_PARTICLES
+                )
+            };
             out.push(format!(
-                "only {per_range:.1} particles per fusion range over this area (a cluster needs {MIN_PARTICLES_PER_FUSION_RANGE:.0}): raise filter.particles to {needed:.0} or more, widen filter.fusion_range_m, or survey a smaller area"
+                "only {per_range:.1} particles per fusion range over this area (a cluster needs {MIN_PARTICLES_PER_FUSION_RANGE:.0}): {fix} survey a smaller area"
             ));
         }
         out
