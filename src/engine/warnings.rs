@@ -118,3 +118,50 @@ impl Localizer {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::engine::{EngineConfig, Localizer, Params, SurveyShape};
+    use crate::model::{Detector, Geometry};
+
+    fn engine(side_m: f64, particles: usize) -> Localizer {
+        let mut params = Params::derive(SurveyShape {
+            area_m2: side_m * side_m,
+            spacing_m: 2.0,
+            height_m: 1.0,
+            peak_excess_cps: Some(1000.0),
+            efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
+            passes: 1,
+        });
+        params.particles = particles;
+        Localizer::new(EngineConfig {
+            geometry: Geometry::Ground,
+            area_min: vec![0.0, 0.0],
+            area_max: vec![side_m, side_m],
+            detector: Detector {
+                efficiency: 1e-3,
+                background_cps: 2.0,
+            },
+            params,
+            seed: 1,
+            prior: None,
+        })
+    }
+
+    #[test]
+    fn too_few_particles_per_fusion_range_is_said_with_advice_that_can_be_followed() {
+        let sparse = |e: &Localizer| {
+            e.warnings()
+                .into_iter()
+                .find(|w| w.contains("particles per fusion range"))
+        };
+        assert_eq!(sparse(&engine(20.0, 1000)), None);
+        let w = sparse(&engine(200.0, 1000)).expect("a 200 m square with 1000 particles");
+        assert!(w.contains("raise filter.particles to"), "{w}");
+        let w = sparse(&engine(20_000.0, 1000)).expect("a 20 km square");
+        assert!(w.contains("more than radloc holds"), "{w}");
+        assert!(!w.contains("raise filter.particles"), "{w}");
+    }
+}
