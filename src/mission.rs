@@ -818,20 +818,6 @@ mod tests {
 
     const MINIMAL: &str = "[area]\nmin = [0.0, 0.0]\nmax = [10.0, 10.0]\n[detector]\nefficiency = 1e-3\n[readings]\nfile = \"r.ndjson\"\n";
 
-    /// A 10 m x 10 m survey on a 1 m grid, with no readings known.
-    fn unit_shape() -> SurveyShape {
-        SurveyShape {
-            area_m2: 100.0,
-            spacing_m: 1.0,
-            height_m: 1.0,
-            peak_excess_cps: None,
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
-        }
-    }
-
     fn err(text: &str) -> String {
         let (_d, p) = write(text);
         Mission::load(&p, &[]).unwrap_err().to_string()
@@ -847,14 +833,8 @@ mod tests {
             Some(ReadingsSource::File(p.parent().unwrap().join("r.ndjson")))
         );
         let shape = SurveyShape {
-            area_m2: 100.0,
-            spacing_m: 1.0,
-            height_m: 1.0,
             peak_excess_cps: Some(500.0),
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
+            ..SurveyShape::unit_room()
         };
         let params = m.params(shape).unwrap();
         assert_eq!(params.fusion_range_m, 1.5);
@@ -890,7 +870,7 @@ mod tests {
         ] {
             let (_d, p) = write(&format!("{MINIMAL}[estimate]\nclustering = \"{name}\"\n"));
             let m = Mission::load(&p, &[]).unwrap();
-            let shape = unit_shape();
+            let shape = SurveyShape::unit_room();
             assert_eq!(m.params(shape).unwrap().clustering, want);
         }
         let e = err(&format!("{MINIMAL}[estimate]\nclustering = \"kmeans\"\n"));
@@ -901,7 +881,7 @@ mod tests {
     fn zero_particles_is_refused_by_params() {
         let (_d, p) = write(&format!("{MINIMAL}[filter]\nparticles = 0\n"));
         let m = Mission::load(&p, &[]).unwrap();
-        let shape = unit_shape();
+        let shape = SurveyShape::unit_room();
         assert!(m.params(shape).unwrap_err().contains("particles"));
     }
 
@@ -917,7 +897,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(m.seed, 9);
-        let shape = unit_shape();
+        let shape = SurveyShape::unit_room();
         assert_eq!(m.params(shape).unwrap().fusion_range_m, 4.0);
         let e = Mission::load(&p, &[("filter.fusion".into(), "4".into())])
             .unwrap_err()

@@ -301,6 +301,23 @@ impl Params {
     }
 }
 
+impl SurveyShape {
+    /// An example shape for tests and benchmarks: a 10 m x 10 m room on a 1 m grid, detector at 1 m, E = 1e-3, 2 cps
+    /// background, 1 s dwell, one pass, no readings known yet.
+    pub fn unit_room() -> SurveyShape {
+        SurveyShape {
+            area_m2: 100.0,
+            spacing_m: 1.0,
+            height_m: 1.0,
+            peak_excess_cps: None,
+            efficiency: 1e-3,
+            background_cps: 2.0,
+            dwell_s: 1.0,
+            passes: 1,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -128,12 +128,8 @@ mod tests {
         let mut params = Params::derive(SurveyShape {
             area_m2: side_m * side_m,
             spacing_m: 2.0,
-            height_m: 1.0,
             peak_excess_cps: Some(1000.0),
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
+            ..SurveyShape::unit_room()
         });
         params.particles = particles;
         Localizer::new(EngineConfig {

@@ -205,16 +205,7 @@ mod tests {
     use serde_json::json;
 
     fn write_log(path: &Path, messages: usize) {
-        let params = Params::derive(SurveyShape {
-            area_m2: 100.0,
-            spacing_m: 1.0,
-            height_m: 1.0,
-            peak_excess_cps: None,
-            efficiency: 1e-3,
-            background_cps: 2.0,
-            dwell_s: 1.0,
-            passes: 1,
-        });
+        let params = Params::derive(SurveyShape::unit_room());
         let meta = LogMeta {
             mission_name: "t",
             seed: 1,

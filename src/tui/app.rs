@@ -127,8 +127,6 @@ mod tests {
     #[test]
     fn a_3d_run_is_drawn_from_the_side_on_v() {
         use crate::app::replay::{ReplayOptions, prepare};
-        use crate::app::view::{EngineView, Feed, ViewContext};
-        use std::collections::VecDeque;
         let prep = prepare(&ReplayOptions {
             mission: std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("missions/office-3d.toml"),
@@ -137,22 +135,13 @@ mod tests {
         .unwrap();
         let mut engine = crate::engine::Localizer::new(prep.config.clone());
         engine.solve(&prep.passes);
-        let path: VecDeque<_> = prep.passes.iter().flatten().cloned().collect();
-        let events = VecDeque::new();
-        let view = EngineView::capture(
+        let readings = prep.passes.iter().flatten().cloned().collect();
+        let view = crate::tui::testing::finished_view(
             &engine,
-            &ViewContext {
-                mission: "office-3d",
-                truth: prep.truth.as_deref(),
-                path: &path,
-                feed: Feed::Replay { speed: 1.0 },
-                paused: false,
-                finished: true,
-                rejected: 0,
-                engine_rate: 0.0,
-                events: &events,
-                log_path: None,
-            },
+            "office-3d",
+            prep.truth.as_deref(),
+            readings,
+            Vec::new(),
         );
         let side = view
             .side

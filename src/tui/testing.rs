@@ -38,14 +38,9 @@ fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
     };
     let readings = simulate(&survey, &fig5_truth(), &mut ChaCha8Rng::seed_from_u64(7));
     let mut params = Params::derive(SurveyShape {
-        area_m2: 100.0,
-        spacing_m: 1.0,
-        height_m: 1.0,
         peak_excess_cps: Some(3000.0),
-        efficiency: 1e-3,
-        background_cps: 2.0,
-        dwell_s: 1.0,
         passes: 3,
+        ..SurveyShape::unit_room()
     });
     params.particles = particles;
     let config = EngineConfig {
@@ -76,21 +71,19 @@ pub fn replay_setup(speed: f64) -> ReplaySetup {
     }
 }
 
-/// The view after the Fig. 5 survey ran to the end, with `particles` particles.
-pub fn view_with(particles: usize) -> EngineView {
-    let (mut engine, readings) = fig5(particles);
-    let passes = group_into_passes(readings.clone());
-    engine.solve(&passes);
+/// The view of an engine whose replay of `readings` has finished.
+pub fn finished_view(
+    engine: &Localizer,
+    mission: &str,
+    truth: Option<&[Source]>,
+    readings: Vec<Reading>,
+    events: Vec<Event>,
+) -> EngineView {
     let path = readings.into_iter().collect();
-    let events = [Event {
-        t: 100.0,
-        text: "estimate: 5 candidates, 3 resolved".into(),
-    }]
-    .into_iter()
-    .collect();
+    let events = events.into_iter().collect();
     let ctx = ViewContext {
-        mission: "fig5-three-sources",
-        truth: Some(&fig5_truth()),
+        mission,
+        truth,
         path: &path,
         feed: Feed::Replay { speed: 20.0 },
         paused: false,
@@ -100,7 +93,25 @@ pub fn view_with(particles: usize) -> EngineView {
         events: &events,
         log_path: None,
     };
-    EngineView::capture(&engine, &ctx)
+    EngineView::capture(engine, &ctx)
+}
+
+/// The view after the Fig. 5 survey ran to the end, with `particles` particles.
+pub fn view_with(particles: usize) -> EngineView {
+    let (mut engine, readings) = fig5(particles);
+    let passes = group_into_passes(readings.clone());
+    engine.solve(&passes);
+    let events = vec![Event {
+        t: 100.0,
+        text: "estimate: 5 candidates, 3 resolved".into(),
+    }];
+    finished_view(
+        &engine,
+        "fig5-three-sources",
+        Some(&fig5_truth()),
+        readings,
+        events,
+    )
 }
 
 /// `view_with(2000)`.
