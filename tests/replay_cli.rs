@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{mission, radloc, read_json, stderr, stdout};
+use common::{mission, radloc, read_json, stderr, stdout, warned};
 
 #[test]
 fn replay_of_fig5_resolves_its_three_sources_and_writes_the_contract_report() {
@@ -251,13 +251,7 @@ fn implausible_readings_before_the_fig5_survey_are_rejected_by_line_and_reason()
     let r = read_json(&report);
     assert_eq!(r["input"]["rejected"].as_u64(), Some(3));
     assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
-    let warnings = r["warnings"].as_array().unwrap();
-    assert!(
-        warnings
-            .iter()
-            .any(|w| w.as_str().unwrap().contains("3 input lines rejected")),
-        "{warnings:?}"
-    );
+    assert!(warned(&r, "3 input lines rejected"), "{}", r["warnings"]);
     assert!(stdout(&out).contains("warning: 3 input lines rejected"));
 }
 
@@ -513,12 +507,5 @@ fn a_log_that_cannot_be_written_costs_the_log_not_the_result() {
     );
     let r = read_json(&report);
     assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
-    assert!(
-        r["warnings"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|w| w.as_str().unwrap().contains("log could not be written")),
-        "{r}"
-    );
+    assert!(warned(&r, "log could not be written"), "{r}");
 }

@@ -8,7 +8,7 @@ use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::{mission, radloc, read_json, stderr, stdout};
+use common::{mission, radloc, read_json, stderr, stdout, warned};
 
 /// Start a headless stream; returns the child and the address it bound.
 fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Child, String) {
@@ -187,15 +187,7 @@ fn feed_plays_a_file_into_a_udp_stream() {
     // Loopback UDP at this pace loses nothing, and anything lost would be counted.
     assert_eq!(got + dropped, 300, "{}", r["input"]);
     // What radloc cannot count is said, not hidden.
-    assert!(
-        r["warnings"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|w| w.as_str().unwrap().contains("kernel dropped")),
-        "{}",
-        r["warnings"]
-    );
+    assert!(warned(&r, "kernel dropped"), "{}", r["warnings"]);
 }
 
 #[test]
@@ -310,13 +302,5 @@ fn an_end_pass_after_every_reading_is_merged_into_longer_time_steps_and_said() {
         "{}",
         r["time_steps"]
     );
-    assert!(
-        r["warnings"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|w| w.as_str().unwrap().contains("were merged")),
-        "{}",
-        r["warnings"]
-    );
+    assert!(warned(&r, "were merged"), "{}", r["warnings"]);
 }

@@ -30,3 +30,11 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("report written"))
         .expect("report is JSON")
 }
+
+/// Whether a report's `warnings` has one containing `needle`.
+pub fn warned(report: &serde_json::Value, needle: &str) -> bool {
+    report["warnings"].as_array().is_some_and(|ws| {
+        ws.iter()
+            .any(|w| w.as_str().is_some_and(|w| w.contains(needle)))
+    })
+}
