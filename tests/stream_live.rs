@@ -111,17 +111,11 @@ fn tcp_stream_with_a_dropped_connection_and_bad_lines_counts_exactly() {
     assert!(r["score"]["position_rmse_m"].as_f64().unwrap() < 0.2);
 }
 
-#[test]
-fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
-    let log = std::fs::read(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/safecast/fixtures/bgeigie_nyc.log"),
-    )
-    .unwrap();
+/// `radloc stream MISSION --listen -` headless with `input` on stdin; its report, after
+/// checking it succeeded.
+fn stream_stdin(mission_file: &std::path::Path, input: &[u8]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");
-    let mission_file = dir.path().join("nyc.toml");
-    std::fs::write(&mission_file, "[area]\nmin = [-500.0, -500.0]\nmax = [500.0, 500.0]\n[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 2000\n").unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
         .args([
             "stream",
@@ -138,14 +132,27 @@ fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    child.stdin.take().unwrap().write_all(&log).unwrap();
+    child.stdin.take().unwrap().write_all(input).unwrap();
     let out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let r = read_json(&report);
+    read_json(&report)
+}
+
+#[test]
+fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
+    let log = std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/safecast/fixtures/bgeigie_nyc.log"),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mission_file = dir.path().join("nyc.toml");
+    std::fs::write(&mission_file, "[area]\nmin = [-500.0, -500.0]\nmax = [500.0, 500.0]\n[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 2000\n").unwrap();
+    let r = stream_stdin(&mission_file, &log);
     assert_eq!(r["input"]["readings"], 21);
     assert_eq!(r["input"]["rejected"], 8);
     assert!(
@@ -263,37 +270,7 @@ fn an_end_pass_after_every_reading_is_merged_into_longer_time_steps_and_said() {
         input.push_str(line);
         input.push_str("\n{\"event\": \"end_pass\"}\n");
     }
-    let dir = tempfile::tempdir().unwrap();
-    let report = dir.path().join("r.json");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
-        .args([
-            "stream",
-            mission("recorded-survey.toml").to_str().unwrap(),
-            "--listen",
-            "-",
-            "--no-tui",
-            "--no-log",
-            "--report",
-            report.to_str().unwrap(),
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(input.as_bytes())
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r = read_json(&report);
+    let r = stream_stdin(&mission("recorded-survey.toml"), input.as_bytes());
     let n = readings.lines().count() as u64;
     assert_eq!(r["input"]["readings"].as_u64(), Some(n));
     // 160 one-reading passes become time steps of at least 10 readings.
