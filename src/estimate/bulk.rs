@@ -326,8 +326,6 @@ pub fn merge_into_lines(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::ParamBounds;
-    use crate::model::Geometry;
 
     const DET: Detector = Detector {
         efficiency: 1e-3,
@@ -335,21 +333,11 @@ mod tests {
     };
 
     fn params() -> RefitParams {
-        RefitParams {
-            geometry: Geometry::Ground,
-            bounds: ParamBounds {
-                min: vec![0.0, 0.0],
-                max: vec![20.0, 20.0],
-                strength_min: 1.0,
-                strength_max: 500.0,
-            },
-            max_iter: 60,
-            min_gain: 12.0,
-            merge_radius_m: 1.0,
-            interaction_radius_m: 6.0,
-            fit_background: false,
-            background_prior: None,
-        }
+        let mut p = crate::estimate::refit::test_params();
+        p.bounds.strength_max = 500.0;
+        p.max_iter = 60;
+        p.merge_radius_m = 1.0;
+        p
     }
 
     #[test]

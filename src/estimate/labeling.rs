@@ -380,8 +380,6 @@ fn label_refit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::ParamBounds;
-    use crate::model::Geometry;
 
     const DET: Detector = Detector {
         efficiency: 1e-3,
@@ -403,21 +401,7 @@ mod tests {
                 weights: vec![],
                 model_error: 0.05,
             },
-            refit: RefitParams {
-                geometry: Geometry::Ground,
-                bounds: ParamBounds {
-                    min: vec![0.0, 0.0],
-                    max: vec![20.0, 20.0],
-                    strength_min: 1.0,
-                    strength_max: 200.0,
-                },
-                max_iter: 100,
-                min_gain: 12.0,
-                merge_radius_m: 0.5,
-                interaction_radius_m: 6.0,
-                fit_background: false,
-                background_prior: None,
-            },
+            refit: crate::estimate::refit::test_params(),
             area_min: vec![0.0, 0.0],
             area_max: vec![20.0, 20.0],
             edge_m: 0.25,

@@ -47,6 +47,27 @@ pub struct RefitParams {
 /// diverging step.
 const MAX_BACKGROUND_CPS: f64 = 1e9;
 
+/// Test fixture: a 2-D refit over the 20 m square of `sites::grid_survey`, strengths up to
+/// 200 uCi, sources merged within 0.5 m, the background known.
+#[cfg(test)]
+pub fn test_params() -> RefitParams {
+    RefitParams {
+        geometry: Geometry::Ground,
+        bounds: ParamBounds {
+            min: vec![0.0, 0.0],
+            max: vec![20.0, 20.0],
+            strength_min: 1.0,
+            strength_max: 200.0,
+        },
+        max_iter: 100,
+        min_gain: 12.0,
+        merge_radius_m: 0.5,
+        interaction_radius_m: 6.0,
+        fit_background: false,
+        background_prior: None,
+    }
+}
+
 /// Negative Poisson log-likelihood (without the `ln m!` constant): `sum I - m ln I`.
 pub fn nll(sites: &[Site], detector: Detector, sources: &[Source]) -> f64 {
     nll_with(sites, detector, None, sources)
@@ -575,21 +596,7 @@ mod tests {
     }
 
     fn params() -> RefitParams {
-        RefitParams {
-            geometry: Geometry::Ground,
-            bounds: ParamBounds {
-                min: vec![0.0, 0.0],
-                max: vec![20.0, 20.0],
-                strength_min: 1.0,
-                strength_max: 200.0,
-            },
-            max_iter: 100,
-            min_gain: 12.0,
-            merge_radius_m: 0.5,
-            interaction_radius_m: 6.0,
-            fit_background: false,
-            background_prior: None,
-        }
+        test_params()
     }
 
     #[test]
