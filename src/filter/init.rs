@@ -88,7 +88,7 @@ pub struct PositionPrior {
 /// weight, the position gets Gaussian spread, the strength is uniform in the window.
 /// Returns `None` when the prior has no point with positive weight.
 /// Draws particles from a `PositionPrior` by weight.
-struct PriorSampler<'a> {
+pub struct PriorSampler<'a> {
     prior: &'a PositionPrior,
     cumulative: Vec<f64>,
     total: f64,
@@ -97,7 +97,7 @@ struct PriorSampler<'a> {
 
 impl<'a> PriorSampler<'a> {
     /// `None` when no weight is positive, the lengths differ, or the spread is not finite.
-    fn new(prior: &'a PositionPrior) -> Option<Self> {
+    pub fn new(prior: &'a PositionPrior) -> Option<Self> {
         let mut cumulative = Vec::with_capacity(prior.weights.len());
         let mut total = 0.0;
         for &w in &prior.weights {
@@ -118,7 +118,7 @@ impl<'a> PriorSampler<'a> {
 
     /// One particle's parameters into `p`: a prior point by weight, spread, clamped to the
     /// bounds, and a strength from the window.
-    fn draw<R: Rng + ?Sized>(
+    pub fn draw<R: Rng + ?Sized>(
         &self,
         geometry: Geometry,
         bounds: &ParamBounds,
@@ -136,26 +136,6 @@ impl<'a> PriorSampler<'a> {
             *v = bounds.clamp_position(d, base + self.spread.sample(rng));
         }
         p[geometry.strength_index()] = bounds.sample_strength(rng);
-    }
-}
-
-impl PositionPrior {
-    /// Draw one particle's parameters into `out` (re-injection); false when the prior is
-    /// unusable (no positive weight).
-    pub fn sample_into<R: Rng + ?Sized>(
-        &self,
-        geometry: Geometry,
-        bounds: &ParamBounds,
-        rng: &mut R,
-        out: &mut [f64],
-    ) -> bool {
-        match PriorSampler::new(self) {
-            Some(sampler) => {
-                sampler.draw(geometry, bounds, rng, out);
-                true
-            }
-            None => false,
-        }
     }
 }
 

@@ -7,6 +7,7 @@ use rayon::prelude::*;
 
 use super::index::GridIndex;
 use super::init::ParamBounds;
+use super::init::PriorSampler;
 use super::store::ParticleStore;
 use crate::model::Geometry;
 use crate::model::physics::{distance_sq, source_rate};
@@ -344,17 +345,16 @@ impl ParticleFilter {
         if count == 0 {
             return 0;
         }
+        // Built once per call: drawing from the prior needs its cumulative weights.
+        let sampler = self.prior.as_deref().and_then(PriorSampler::new);
         let mean_weight = self.store.total_weight() / n as f64;
         let mut p = vec![0.0; self.store.dims()];
         for _ in 0..count {
             let i = rng.random_range(0..n);
             self.store.params_into(i, &mut p);
-            let from_prior = self
-                .prior
-                .as_ref()
-                .is_some_and(|prior| prior.sample_into(self.geometry, &self.bounds, rng, &mut p));
-            if !from_prior {
-                self.bounds.sample_uniform(self.geometry, rng, &mut p);
+            match &sampler {
+                Some(s) => s.draw(self.geometry, &self.bounds, rng, &mut p),
+                None => self.bounds.sample_uniform(self.geometry, rng, &mut p),
             }
             for (d, &v) in p.iter().enumerate() {
                 self.store.set(d, i, v);
