@@ -117,6 +117,9 @@ pub struct Localizer {
     evidence: Vec<Reading>,
     /// One flag per evidence reading: screened out as an outlier (see `estimate::outliers`).
     outlier: Vec<bool>,
+    /// The flagged readings' indices in `evidence`, in order (warnings name them without
+    /// scanning all the evidence every frame).
+    outlier_index: Vec<usize>,
     /// Time steps that read new evidence (the checksum is per such pass).
     passes: usize,
     /// The sources that explain counts (eq. 11): resolved ones and accepted edge sources.
@@ -139,6 +142,7 @@ impl Localizer {
             filter,
             evidence: Vec::new(),
             outlier: Vec::new(),
+            outlier_index: Vec::new(),
             passes: 0,
             resolved: Vec::new(),
             resolved_records: Vec::new(),
@@ -244,11 +248,7 @@ impl Localizer {
 
     /// Readings screened out as outliers at the last estimate.
     pub fn outlier_readings(&self) -> impl Iterator<Item = &Reading> {
-        self.evidence
-            .iter()
-            .zip(&self.outlier)
-            .filter(|(_, o)| **o)
-            .map(|(r, _)| r)
+        self.outlier_index.iter().map(|&i| &self.evidence[i])
     }
 
     fn observation(&self, r: &Reading) -> Observation {
@@ -338,7 +338,10 @@ impl Localizer {
         } else {
             vec![false; self.evidence.len()]
         };
-        self.stats.outliers = self.outlier.iter().filter(|o| **o).count();
+        self.outlier_index = (0..self.outlier.len())
+            .filter(|&i| self.outlier[i])
+            .collect();
+        self.stats.outliers = self.outlier_index.len();
     }
 
     /// The checksum: counts per time step that background and resolved sources do not
