@@ -120,7 +120,7 @@ struct Runner {
     last_publish: Instant,
     busy: Duration,
     busy_readings: usize,
-    /// Warnings already written to the event log.
+    /// Kinds of warning already written to the event log (see `log_new_warnings`).
     warned: std::collections::BTreeSet<String>,
 }
 
@@ -211,10 +211,12 @@ impl Runner {
         self.last_publish = Instant::now();
     }
 
-    /// Write the engine's warnings that were not written yet to the event log and the log.
+    /// Write the engine's warnings of a kind not written yet to the event log and the log.
+    /// A kind is the text without its numbers: an estimate every 100 readings would otherwise
+    /// repeat "counts left unexplained" with each new checksum.
     fn log_new_warnings(&mut self) {
         for w in self.engine().warnings() {
-            if self.warned.insert(w.clone()) {
+            if self.warned.insert(warning_kind(&w)) {
                 self.log(format!("warning: {w}"));
             }
         }
@@ -511,6 +513,11 @@ impl Runner {
 }
 
 /// `x20`, `max`.
+/// A warning's kind: its text without the numbers in it.
+pub fn warning_kind(warning: &str) -> String {
+    warning.chars().filter(|c| !c.is_ascii_digit()).collect()
+}
+
 pub fn speed_label(speed: f64) -> String {
     if speed.is_infinite() {
         "max".into()
@@ -676,6 +683,17 @@ impl Session {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_warning_is_one_kind_whatever_its_numbers() {
+        let a = "counts left unexplained: checksum 925.5 against bg_thresh 166.8; more passes";
+        let b = "counts left unexplained: checksum 133.7 against bg_thresh 166.8; more passes";
+        assert_eq!(warning_kind(a), warning_kind(b));
+        assert_ne!(
+            warning_kind(a),
+            warning_kind("3 readings treated as outliers")
+        );
+    }
     use crate::bench::scene::{Protocol, scene, trial_params};
     use crate::engine::EngineConfig;
     use crate::estimate::labeling::Method;
