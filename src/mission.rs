@@ -718,9 +718,16 @@ impl Mission {
             .map(|s| s.spacing_m)
             .unwrap_or_else(|| typical_spacing(readings));
         let bg = self.detector.background_cps;
+        // The peak sets the strength prior and the strength bandwidth: a glitch must not.
+        // Readings the outlier screen would flag (at the default fusion range) are left out.
+        let radius = self.filter.fusion_range_m.unwrap_or(1.5 * spacing);
+        let outlier =
+            crate::estimate::outliers::screen(readings, self.detector(), self.geometry, radius);
         let peak = readings
             .iter()
-            .map(|r| r.counts as f64 / r.dwell_s - bg)
+            .zip(&outlier)
+            .filter(|(_, o)| !**o)
+            .map(|(r, _)| r.counts as f64 / r.dwell_s - bg)
             .fold(f64::NEG_INFINITY, f64::max);
         SurveyShape {
             area_m2,

@@ -75,6 +75,13 @@ fn a_weak_source_beside_a_strong_one_is_kept_at_25_and_50_to_1() {
 fn a_glitch_is_one_outlier_named_by_its_line_and_does_not_move_the_result() {
     let r = run("glitch");
     assert_eq!(r.input.outliers, 1, "{:?}", r.warnings);
+    // Nor do the derived defaults: the strength prior follows the real peak (436 uCi here;
+    // taken from the glitch it was 4,864).
+    assert!(
+        r.params.strength_max_uci < 1000.0,
+        "{}",
+        r.params.strength_max_uci
+    );
     assert!(warned(&r, "line 100"), "{:?}", r.warnings);
     // The result is the same as without the glitch: both sources within 5 % in strength.
     for t in r.truth.as_ref().expect("truth") {
