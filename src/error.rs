@@ -26,3 +26,10 @@ pub fn exit_status(err: &anyhow::Error) -> i32 {
         1
     }
 }
+
+/// Write `radloc: <text>` to stderr. Never panics (`eprintln!` does when stderr is a terminal
+/// that hung up): a warning must not cost the run its log.
+pub fn warn(text: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr().lock(), "radloc: {text}");
+}

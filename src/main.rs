@@ -243,8 +243,20 @@ fn parse_sets(sets: &[String]) -> anyhow::Result<Vec<(String, String)>> {
         .collect()
 }
 
-/// Exit status of a run a signal stopped (128 + SIGINT, as shells report it).
-const INTERRUPTED: u8 = 130;
+/// Exit status of a run stopped before its end (128 + SIGINT, as shells report it).
+const INTERRUPTED: u8 = radloc::app::signals::CUT_SHORT;
+
+/// A console run's outputs, and whether it was cut short (`LoopEnd::cut_short`).
+struct ConsoleRun {
+    report: Report,
+    log_path: Option<String>,
+    cut_short: bool,
+}
+
+/// Say in the report that the run was cut short, if it was.
+fn note_cut_short(report: &mut Report, why: Option<&str>) -> bool {
+    why.map(|w| report.note_cut_short(w)).is_some()
+}
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -275,8 +287,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 (run.report, run.log_path, run.interrupted)
             } else {
                 let console = console.options();
-                let (report, log_path) = console_replay(&opts, speed, &console)?;
-                (report, log_path, false)
+                let run = console_replay(&opts, speed, &console)?;
+                (run.report, run.log_path, run.cut_short)
             };
             out!("{}", result.summary());
             if let Some(path) = report {
@@ -286,7 +298,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 outln!("log: {path}");
             }
             if interrupted {
-                errln!("radloc: stopped by a signal; the log and report hold what was done");
+                errln!("radloc: the run was cut short; the log and report hold what was done");
                 return Ok(ExitCode::from(INTERRUPTED));
             }
         }
@@ -325,13 +337,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             // Stdin carries the readings, so the console needs it as a terminal too: a piped
             // stream runs headless.
             if !no_tui && radloc::tui::available() && opts.listen != "-" {
-                let (report, log_path) = console_stream(&opts, &console.options())?;
-                out!("{}", report.summary());
+                let run = console_stream(&opts, &console.options())?;
+                out!("{}", run.report.summary());
                 if let Some(path) = &opts.report {
                     outln!("report: {}", path.display());
                 }
-                if let Some(path) = log_path {
+                if let Some(path) = run.log_path {
                     outln!("log: {path}");
+                }
+                if run.cut_short {
+                    errln!("radloc: the run was cut short; the log and report hold what was done");
+                    return Ok(ExitCode::from(INTERRUPTED));
                 }
                 return Ok(ExitCode::SUCCESS);
             }
@@ -402,7 +418,7 @@ fn console_replay(
     opts: &ReplayOptions,
     speed: f64,
     console: &radloc::tui::TuiOptions,
-) -> anyhow::Result<(Report, Option<String>)> {
+) -> anyhow::Result<ConsoleRun> {
     use radloc::app::session::{ReplaySetup, Session};
     use radloc::app::view::Event;
     if !(speed.is_finite() && speed >= 0.0) {
@@ -458,22 +474,27 @@ fn console_replay(
         recorder,
     });
     let shown = radloc::tui::run(&session, console);
-    let engine = session
-        .finish()
+    let finished = session
+        .finish_all()
         .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    shown?;
-    let report = report_for(&prep, &engine, started.elapsed().as_secs_f64());
+    let end = shown?.end;
+    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, false));
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }
-    Ok((report, log_path))
+    Ok(ConsoleRun {
+        report,
+        log_path,
+        cut_short,
+    })
 }
 
 /// `radloc stream` in the console: the same screen as a replay, status LIVE.
 fn console_stream(
     opts: &radloc::app::stream::StreamOptions,
     console: &radloc::tui::TuiOptions,
-) -> anyhow::Result<(Report, Option<String>)> {
+) -> anyhow::Result<ConsoleRun> {
     use radloc::app::session::{LiveSetup, Session};
     use radloc::app::view::Event;
     let setup = radloc::app::stream::prepare_stream(opts)?;
@@ -508,19 +529,24 @@ fn console_stream(
     let finished = session
         .finish_all()
         .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    shown?;
+    let end = shown?.end;
     let input = finished.input.unwrap_or_default();
-    let report = radloc::app::stream::stream_report(
+    let mut report = radloc::app::stream::stream_report(
         &mission,
         seed,
         &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
     );
+    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, true));
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }
-    Ok((report, log_path))
+    Ok(ConsoleRun {
+        report,
+        log_path,
+        cut_short,
+    })
 }
 
 /// `radloc inspect LOG.mcap`.

@@ -202,6 +202,16 @@ impl Report {
     }
 
     /// The table printed after a headless run.
+    /// Say that the run was stopped before its end (`why`), after how many readings, and
+    /// what to do: the result covers only what was read.
+    pub fn note_cut_short(&mut self, why: &str) {
+        self.warnings.push(format!(
+            "run cut short ({why}) after {} readings: the result covers only those; run it \
+             again to the end for the whole survey",
+            self.readings
+        ));
+    }
+
     pub fn summary(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(

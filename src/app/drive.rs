@@ -103,6 +103,20 @@ impl Drive {
         }
     }
 
+    /// A replay stopped before its end: estimate on the readings taken, so the log and the
+    /// report hold the latest result rather than the last scheduled one (or none).
+    pub fn estimate_cut_short(&mut self) {
+        if self.replay.is_finished() || self.engine.stats().readings == 0 {
+            return;
+        }
+        self.engine.estimate();
+        let line = estimate_summary(&self.engine, "cut short, estimate on the readings taken");
+        self.log_line(2, &line);
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.on_estimate(&self.engine);
+        }
+    }
+
     /// Finish the log; the error text if it could not be written.
     pub fn finish_log(&mut self) -> Option<String> {
         self.recorder.take().and_then(|r| r.finish().err())

@@ -233,7 +233,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
             log.stopped.as_deref().unwrap_or("no footer"),
             loaded.readings.len()
         );
-        eprintln!("radloc: warning: {w}");
+        crate::error::warn(&format!("warning: {w}"));
         input_warnings.push(w);
     }
     let schedule = match (&readings_log, opts.with_commands) {
@@ -350,7 +350,7 @@ pub fn without_log_on_error<T>(opened: anyhow::Result<Option<T>>) -> (Option<T>,
             let w = format!(
                 "the log could not be written ({e:#}): the run went on without one; check --log or the logs/ folder"
             );
-            eprintln!("radloc: warning: {w}");
+            crate::error::warn(&format!("warning: {w}"));
             (None, Some(w))
         }
     }
@@ -397,11 +397,17 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
         recorder,
     );
     let interrupted = drive.run(prep.schedule.clone(), &|| stop.load(Ordering::Relaxed));
+    if interrupted {
+        drive.estimate_cut_short();
+    }
     if let Some(e) = drive.finish_log() {
-        eprintln!("radloc: warning: the log is incomplete: {e}");
+        crate::error::warn(&format!("warning: the log is incomplete: {e}"));
     }
     let mut report = report_for(&prep, &drive.engine, started.elapsed().as_secs_f64());
     report.warnings.extend(log_warning);
+    if interrupted {
+        report.note_cut_short("stopped by a signal");
+    }
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }

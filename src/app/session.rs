@@ -6,7 +6,7 @@
 //! (replayed at a speed) or a live stream; both go through the same commands and log.
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError, channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -43,6 +43,31 @@ pub enum Command {
 struct Slot {
     view: Mutex<Arc<EngineView>>,
     version: AtomicU64,
+    /// Set once the engine thread has finished its log (see `Closer`).
+    closed: AtomicBool,
+}
+
+/// Ends a session from another thread, for when the console's own thread cannot (stuck
+/// writing to a terminal that went away): the engine finishes its log either way.
+#[derive(Clone)]
+pub struct Closer {
+    commands: Sender<Command>,
+    slot: Arc<Slot>,
+}
+
+impl Closer {
+    /// Ask the engine to quit and wait up to `wait` for its log to be finished; true if it was.
+    pub fn close(&self, wait: Duration) -> bool {
+        let _ = self.commands.send(Command::Quit);
+        let deadline = Instant::now() + wait;
+        while Instant::now() < deadline {
+            if self.slot.closed.load(Ordering::Acquire) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.slot.closed.load(Ordering::Acquire)
+    }
 }
 
 /// Handle to a running engine thread.
@@ -57,6 +82,8 @@ pub struct Finished {
     pub engine: Localizer,
     /// A live session's input tally (lines, rejections by reason, dropped datagrams).
     pub input: Option<crate::report::InputCounts>,
+    /// The survey ran to its end (a replay's last reading, a live input's end).
+    pub completed: bool,
 }
 
 /// How a replay session starts.
@@ -489,8 +516,10 @@ impl Runner {
                 self.publish();
             }
         }
+        let completed = self.finished();
         let (engine, error, input) = match self.feeder {
             Feeder::Replay(mut d) => {
+                d.estimate_cut_short();
                 let e = d.finish_log();
                 (d.engine, e, None)
             }
@@ -506,9 +535,14 @@ impl Runner {
             }
         };
         if let Some(e) = error {
-            eprintln!("radloc: warning: the log is incomplete: {e}");
+            crate::error::warn(&format!("warning: the log is incomplete: {e}"));
         }
-        Finished { engine, input }
+        self.slot.closed.store(true, Ordering::Release);
+        Finished {
+            engine,
+            input,
+            completed,
+        }
     }
 }
 
@@ -585,6 +619,7 @@ impl Session {
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),
             version: AtomicU64::new(0),
+            closed: AtomicBool::new(false),
         });
         let (tx, rx) = channel();
         let runner = Runner {
@@ -649,6 +684,14 @@ impl Session {
             setup.events,
             setup.publish_every,
         )
+    }
+
+    /// A handle that can end this session from another thread.
+    pub fn closer(&self) -> Closer {
+        Closer {
+            commands: self.commands.clone(),
+            slot: self.slot.clone(),
+        }
     }
 
     /// Send a command; false if the engine thread is gone.

@@ -183,7 +183,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         log_warning,
     } = prepare_stream(opts)?;
     let stop = super::signals::stop_flag()?;
-    eprintln!("radloc: listening on {}", inputs.bound);
+    crate::error::warn(&format!("listening on {}", inputs.bound));
     let started = Instant::now();
     let mut last_input = Instant::now();
     let (mut first_reading, mut last_reading) = (None, None);
@@ -237,7 +237,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     }
     live.finish();
     if let Some(e) = live.finish_log() {
-        eprintln!("radloc: warning: the log is incomplete: {e}");
+        crate::error::warn(&format!("warning: the log is incomplete: {e}"));
     }
     let sustained_rate = match (first_reading, last_reading) {
         (Some(a), Some(b)) if b > a => {
@@ -262,6 +262,9 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         report
             .warnings
             .push(super::live::merged_steps_warning(live.merged_steps));
+    }
+    if interrupted {
+        report.note_cut_short("stopped by a signal");
     }
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;

@@ -6,6 +6,7 @@
 //! the UI state changed, so an idle console sends nothing over a slow SSH link.
 
 pub mod app;
+pub mod events;
 pub mod keymap;
 pub mod map;
 pub mod panels;
@@ -20,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use ratatui::Terminal;
 use ratatui::backend::{Backend, CrosstermBackend};
-use ratatui::crossterm::event::{self, Event, KeyEventKind};
+use ratatui::crossterm::event::{Event, KeyEventKind};
 use ratatui::crossterm::{cursor, execute, terminal};
 
 use crate::app::session::{Command, Session};
@@ -42,24 +43,41 @@ pub trait EventSource {
     fn next(&mut self, timeout: Duration) -> std::io::Result<Option<Event>>;
 }
 
-struct TerminalEvents;
+/// Why the console ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LoopEnd {
+    /// The operator quit.
+    #[default]
+    Quit,
+    /// SIGINT, SIGTERM or SIGHUP.
+    Signal,
+    /// The terminal went away (end of file, an error reading or writing it): a dropped SSH
+    /// session, a killed tmux.
+    HangUp,
+}
 
-impl EventSource for TerminalEvents {
-    fn next(&mut self, timeout: Duration) -> std::io::Result<Option<Event>> {
-        if event::poll(timeout)? {
-            event::read().map(Some)
-        } else {
-            Ok(None)
+impl LoopEnd {
+    /// Why a console run counts as cut short, if it does: a signal or a hang-up before the
+    /// survey's end; the operator's quit before a replay's end (a live survey over the
+    /// network ends by quitting). A survey that was done loses nothing to a hang-up.
+    pub fn cut_short(self, completed: bool, live: bool) -> Option<&'static str> {
+        match self {
+            _ if completed => None,
+            LoopEnd::Signal => Some("stopped by a signal"),
+            LoopEnd::HangUp => Some("the terminal hung up"),
+            LoopEnd::Quit if live => None,
+            LoopEnd::Quit => Some("quit before the survey's end"),
         }
     }
 }
 
-/// What the loop measured.
+/// What the loop measured, and how it ended.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LoopStats {
     pub frames: u64,
     /// Mean time to build and flush a frame (milliseconds).
     pub mean_frame_ms: f64,
+    pub end: LoopEnd,
 }
 
 /// Run the console until the operator quits or `stop` is raised (a signal).
@@ -78,28 +96,30 @@ pub fn run_loop<B: Backend, E: EventSource>(
     let mut last_draw: Option<Instant> = None;
     let (mut frames, mut frame_time) = (0u64, Duration::ZERO);
     let (mut window_start, mut window_frames, mut fps) = (Instant::now(), 0u32, 0.0);
-    loop {
+    let end = loop {
         if stop.load(Ordering::Relaxed) {
-            break;
+            break LoopEnd::Signal;
         }
         let (version, view) = session.latest();
         dirty |= version != last_version;
         let due = last_draw.is_none_or(|t| t.elapsed() >= frame);
         if dirty && due {
             let started = Instant::now();
-            terminal
-                .draw(|f| {
-                    f.render_widget(
-                        &App {
-                            view: &view,
-                            ui,
-                            theme,
-                            fps,
-                        },
-                        f.area(),
-                    )
-                })
-                .map_err(|e| anyhow::anyhow!("drawing: {e}"))?;
+            // A terminal that cannot be written to is gone: finish, do not fail.
+            let drawn = terminal.draw(|f| {
+                f.render_widget(
+                    &App {
+                        view: &view,
+                        ui,
+                        theme,
+                        fps,
+                    },
+                    f.area(),
+                )
+            });
+            if drawn.is_err() {
+                break LoopEnd::HangUp;
+            }
             frame_time += started.elapsed();
             frames += 1;
             window_frames += 1;
@@ -118,7 +138,10 @@ pub fn run_loop<B: Backend, E: EventSource>(
         } else {
             Duration::from_millis(100)
         };
-        match events.next(timeout).context("reading the terminal")? {
+        let Ok(event) = events.next(timeout) else {
+            break LoopEnd::HangUp;
+        };
+        match event {
             Some(Event::Key(key)) if key.kind != KeyEventKind::Release => {
                 for cmd in ui.handle_key(key, &view) {
                     session.send(cmd);
@@ -129,9 +152,9 @@ pub fn run_loop<B: Backend, E: EventSource>(
             _ => {}
         }
         if ui.quit {
-            break;
+            break LoopEnd::Quit;
         }
-    }
+    };
     session.send(Command::Quit);
     let mean_frame_ms = if frames > 0 {
         frame_time.as_secs_f64() * 1e3 / frames as f64
@@ -141,6 +164,7 @@ pub fn run_loop<B: Backend, E: EventSource>(
     Ok(LoopStats {
         frames,
         mean_frame_ms,
+        end,
     })
 }
 
@@ -189,6 +213,7 @@ pub fn run(session: &Session, opts: &TuiOptions) -> anyhow::Result<LoopStats> {
     let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
     let theme = Theme::new(opts.theme, opts.marker, no_color);
     let stop = crate::app::signals::stop_flag()?;
+    let _watchdog = crate::app::signals::Watchdog::arm(stop.clone(), session.closer());
     let previous = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
         restore_terminal();
@@ -198,15 +223,19 @@ pub fn run(session: &Session, opts: &TuiOptions) -> anyhow::Result<LoopStats> {
     let mut terminal =
         Terminal::new(CrosstermBackend::new(std::io::stdout())).context("opening the terminal")?;
     let mut ui = UiState::default();
-    run_loop(
+    let stats = run_loop(
         &mut terminal,
         session,
         &mut ui,
         &theme,
         opts.fps,
-        &mut TerminalEvents,
+        &mut events::TerminalEvents,
         &stop,
-    )
+    );
+    // ratatui's Terminal shows the cursor when dropped and `eprintln!`s when it cannot,
+    // which panics on a terminal that hung up. The guard restores the cursor instead.
+    std::mem::forget(terminal);
+    stats
 }
 
 #[cfg(test)]
@@ -272,6 +301,44 @@ mod tests {
     }
 
     #[test]
+    fn signals_hang_ups_and_an_early_replay_quit_cut_a_run_short() {
+        assert!(LoopEnd::Signal.cut_short(false, true).is_some());
+        assert!(LoopEnd::HangUp.cut_short(false, false).is_some());
+        assert!(LoopEnd::Quit.cut_short(false, false).is_some());
+        assert_eq!(LoopEnd::HangUp.cut_short(true, false), None);
+        assert_eq!(LoopEnd::Quit.cut_short(true, false), None);
+        assert_eq!(LoopEnd::Quit.cut_short(false, true), None);
+    }
+
+    /// A terminal whose reads fail is gone: the loop ends as a hang-up, not as an error.
+    struct DeadTerminal;
+
+    impl EventSource for DeadTerminal {
+        fn next(&mut self, _: Duration) -> std::io::Result<Option<Event>> {
+            Err(events::hangup())
+        }
+    }
+
+    #[test]
+    fn a_terminal_that_hangs_up_ends_the_loop_as_a_hang_up() {
+        let session = Session::start_replay(testing::replay_setup(1.0));
+        let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, true);
+        let stats = run_loop(
+            &mut terminal,
+            &session,
+            &mut UiState::default(),
+            &theme,
+            30.0,
+            &mut DeadTerminal,
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        assert_eq!(stats.end, LoopEnd::HangUp);
+        assert!(session.finish().is_some());
+    }
+
+    #[test]
     fn a_raised_stop_flag_ends_the_loop() {
         let session = Session::start_replay(testing::replay_setup(1.0));
         let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
@@ -288,6 +355,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(stats.frames, 0);
+        assert_eq!(stats.end, LoopEnd::Signal);
         assert!(session.finish().is_some());
     }
 }
