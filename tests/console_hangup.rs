@@ -130,10 +130,20 @@ impl Console {
         self.child.process_id().unwrap() as i32
     }
 
+    /// Sources in the log's last `/estimator/resolved`; the log must be finished.
     fn resolved_in_log(&self) -> usize {
+        self.resolved_on_disk(true)
+    }
+
+    /// The same, read from the file as it stands (`finished`: and it must be finished).
+    fn resolved_on_disk(&self, finished: bool) -> usize {
         let log = radloc::log::reader::read_log(&self.log, &|t| t == "/estimator/resolved")
             .expect("the log reads");
-        assert!(log.complete, "the log was finished: {:?}", log.stopped);
+        assert!(
+            log.complete || !finished,
+            "the log was finished: {:?}",
+            log.stopped
+        );
         let last = log
             .messages
             .iter()
@@ -149,6 +159,11 @@ impl Console {
 fn closing_the_terminal_after_the_survey_finishes_the_log_and_exits_at_once() {
     let mut console = Console::start("0");
     console.wait_for("DONE");
+    assert_eq!(
+        console.resolved_on_disk(false),
+        3,
+        "the result is in the log as soon as it is made, not at quit"
+    );
     console.hang_up();
     let (code, took) = console.wait_exit(Duration::from_secs(10));
     assert!(took < Duration::from_secs(2), "exit took {took:?}");

@@ -150,6 +150,10 @@ impl Recorder {
         );
         self.on_stats(engine);
         self.snapshot(engine);
+        // A result is on disk the moment it exists: after the survey's last estimate nothing
+        // else may be written to trigger the timed flush, and a dropped session must not
+        // take the result with it.
+        self.flush();
     }
 
     /// An operator command (`name` as in rad.Command), applied at engine step `at`.
