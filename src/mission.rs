@@ -783,7 +783,8 @@ impl Mission {
         if p.method == Method::Naive {
             p.max_iterations = 1;
         }
-        p.validate()?;
+        // The diagonal of a square of the survey's area: bounds are generous factors of it.
+        p.validate_for_span((2.0 * shape.area_m2).sqrt())?;
         Ok(p)
     }
 }

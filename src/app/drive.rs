@@ -156,6 +156,29 @@ pub fn apply_engine_command(
                         rec.on_command("set_params", at, &lines.join("; "), Some(engine.params()));
                         rec.on_params(&old, engine.params(), at);
                     }
+                    let changed = crate::engine::params::changed_keys(&old, engine.params());
+                    let (filter, estimate): (Vec<_>, Vec<_>) = changed
+                        .iter()
+                        .partition(|k| crate::engine::params::FILTER_KEYS.contains(&k.as_str()));
+                    // Thresholds, bandwidths and the rest act on the particles as they are:
+                    // estimating again is cheap, so the table never shows a stale labeling.
+                    if !estimate.is_empty() && engine.stats().readings > 0 {
+                        engine.estimate();
+                        lines.push(estimate_summary(engine, "relabel"));
+                        if let Some(rec) = recorder.as_deref_mut() {
+                            rec.on_estimate(engine);
+                        }
+                    }
+                    if !filter.is_empty() && engine.stats().readings > 0 {
+                        lines.push(format!(
+                            "{} applies to new readings; press R to re-filter the survey with it",
+                            filter
+                                .iter()
+                                .map(|k| k.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ));
+                    }
                 }
                 Err(why) => lines.push(format!("refused: {why}")),
             }
@@ -193,4 +216,46 @@ pub fn apply_engine_command(
         Command::SetPaused(_) | Command::SetSpeed(_) | Command::Quit => {}
     }
     (lines, end_step)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::session::Command;
+    use crate::estimate::labeling::Status;
+    use crate::tui::testing::solved_fig5;
+
+    fn resolved(engine: &Localizer) -> usize {
+        engine
+            .candidates()
+            .iter()
+            .filter(|c| c.status == Status::Resolved)
+            .count()
+    }
+
+    #[test]
+    fn a_threshold_change_relabels_at_once() {
+        let mut engine = solved_fig5();
+        assert!(resolved(&engine) > 0);
+        let mut p = engine.params().clone();
+        p.confidence_thresh = 0.999_999;
+        let (lines, _) =
+            apply_engine_command(&mut engine, None, 0, &Command::SetParams(Box::new(p)));
+        assert_eq!(resolved(&engine), 0, "{lines:?}");
+        assert!(lines.iter().any(|l| l.starts_with("relabel")), "{lines:?}");
+    }
+
+    #[test]
+    fn a_filter_change_says_it_needs_a_refilter_until_one_runs() {
+        let mut engine = solved_fig5();
+        let mut p = engine.params().clone();
+        p.fusion_range_m *= 2.0;
+        let (lines, _) =
+            apply_engine_command(&mut engine, None, 0, &Command::SetParams(Box::new(p)));
+        assert!(lines.iter().any(|l| l.contains("press R")), "{lines:?}");
+        let stale = |e: &Localizer| e.warnings().iter().any(|w| w.contains("re-filter"));
+        assert!(stale(&engine));
+        apply_engine_command(&mut engine, None, 0, &Command::Refilter);
+        assert!(!stale(&engine));
+    }
 }

@@ -336,7 +336,10 @@ impl Runner {
                 for line in lines {
                     self.event(line);
                 }
-                if matches!(other, Command::Relabel | Command::Refilter) {
+                if matches!(
+                    other,
+                    Command::Relabel | Command::Refilter | Command::SetParams(_)
+                ) {
                     self.describe_resolved(&before);
                 }
             }

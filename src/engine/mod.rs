@@ -128,6 +128,10 @@ pub struct Localizer {
     resolved_records: Vec<Candidate>,
     candidates: Vec<Candidate>,
     stats: Stats,
+    /// Filter parameters changed since the particles were built from the readings
+    /// (`params::FILTER_KEYS`): the readings already taken were fused with the old values
+    /// until `refilter_history`.
+    stale_filter: std::collections::BTreeSet<String>,
 }
 
 impl Localizer {
@@ -147,6 +151,7 @@ impl Localizer {
             resolved: Vec::new(),
             resolved_records: Vec::new(),
             candidates: Vec::new(),
+            stale_filter: Default::default(),
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -232,10 +237,26 @@ impl Localizer {
     /// Change parameters. Returns the reason when they are invalid (nothing changes then).
     /// A new particle count or strength window takes effect at the next restart.
     pub fn set_params(&mut self, params: Params) -> Result<(), String> {
-        params.validate()?;
+        params.validate_for_span(params::span_of(
+            &self.config.area_min,
+            &self.config.area_max,
+        ))?;
         self.filter.fit_index_to(params.fusion_range_m);
+        if !self.evidence.is_empty() {
+            self.stale_filter.extend(
+                params::changed_keys(&self.params, &params)
+                    .into_iter()
+                    .filter(|k| params::FILTER_KEYS.contains(&k.as_str())),
+            );
+        }
         self.params = params;
         Ok(())
+    }
+
+    /// Filter parameters changed since the particles were built from the readings taken:
+    /// they apply to the whole survey only after `refilter_history`.
+    pub fn stale_filter_keys(&self) -> impl Iterator<Item = &str> {
+        self.stale_filter.iter().map(String::as_str)
     }
 
     /// The detector with the background in force.
@@ -563,6 +584,7 @@ impl Localizer {
     /// Rebuild the particle set from every reading so far with the current parameters
     /// (the console's `R`): fresh particles, then each pass of the evidence once.
     pub fn refilter_history(&mut self) {
+        self.stale_filter.clear();
         self.filter = Self::fresh_filter(&self.config, &self.params, &mut self.rng);
         let evidence = std::mem::take(&mut self.evidence);
         let mut pass = evidence.first().and_then(|r| r.pass);

@@ -194,6 +194,62 @@ impl Params {
     }
 
     /// A value is allowed when it keeps the engine well defined. Returns the reason if not.
+    /// `validate`, and the scale parameters within sane bounds for an area whose horizontal
+    /// diagonal is `span_m`: a fusion range over twice the diagonal fuses every reading with
+    /// every particle, a position bandwidth over the diagonal merges the whole area into one
+    /// candidate, and strength scales above the prior's top cannot be told apart.
+    pub fn validate_for_span(&self, span_m: f64) -> Result<(), String> {
+        self.validate()?;
+        let span = if span_m.is_finite() && span_m > 0.0 {
+            span_m
+        } else {
+            return Ok(());
+        };
+        let bounded = [
+            (
+                "filter.fusion_range_m",
+                self.fusion_range_m,
+                2.0 * span,
+                "twice the area's diagonal",
+            ),
+            (
+                "estimate.bandwidth_m",
+                self.bandwidth_m,
+                span,
+                "the area's diagonal",
+            ),
+            (
+                "estimate.bandwidth_uci",
+                self.bandwidth_uci,
+                self.strength_max_uci,
+                "`filter.strength_max_uci`",
+            ),
+            (
+                "estimate.source_thresh_uci",
+                self.source_thresh_uci,
+                self.strength_max_uci,
+                "`filter.strength_max_uci`",
+            ),
+        ];
+        for (key, v, max, what) in bounded {
+            if v > max {
+                return Err(format!(
+                    "`{key}` = {} is more than {what} ({})",
+                    round_for_message(v),
+                    round_for_message(max)
+                ));
+            }
+        }
+        if let Some(bg) = self.bg_thresh
+            && !(bg.is_finite() && bg >= 0.0)
+        {
+            return Err(format!(
+                "`estimate.bg_thresh` must be a non-negative number (got {bg})"
+            ));
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.source_models.is_empty() || !self.source_models.contains(&SourceModel::Point) {
             return Err(
@@ -318,9 +374,107 @@ impl SurveyShape {
     }
 }
 
+/// A value as a message shows it: four significant digits, no float noise.
+pub fn round_for_message(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e6 || v.abs() < 1e-3) {
+        format!("{v:.3e}")
+    } else {
+        let s = format!("{v:.4}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// The horizontal diagonal of an area given by its corners.
+pub fn span_of(area_min: &[f64], area_max: &[f64]) -> f64 {
+    let d = |i: usize| {
+        area_max
+            .get(i)
+            .zip(area_min.get(i))
+            .map_or(0.0, |(a, b)| a - b)
+    };
+    d(0).hypot(d(1))
+}
+
+/// The particle filter's parameters. A change to one reaches the readings already taken
+/// only through a re-filter; every other parameter is used afresh by the next estimate.
+pub const FILTER_KEYS: &[&str] = &[
+    "particles",
+    "fusion_range_m",
+    "jitter_m",
+    "jitter_strength_rel",
+    "resample_below_ess",
+    "filter_model_error",
+    "reinject_fraction",
+    "strength_min_uci",
+    "strength_max_uci",
+];
+
+/// The keys (as in the mission's `[filter]`/`[estimate]` tables and the log) whose values
+/// differ between `old` and `new`.
+pub fn changed_keys(old: &Params, new: &Params) -> Vec<String> {
+    let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) =
+        (serde_json::to_value(old), serde_json::to_value(new))
+    else {
+        return Vec::new();
+    };
+    a.iter()
+        .filter(|(k, v)| b.get(*k) != Some(v))
+        .map(|(k, _)| k.clone())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scale_parameters_beyond_the_area_are_refused_with_their_key() {
+        let p = Params::derive(SurveyShape::unit_room());
+        assert!(p.validate_for_span(14.1).is_ok());
+        let mut wide = p.clone();
+        wide.bandwidth_m = 1e9;
+        let why = wide.validate_for_span(14.1).unwrap_err();
+        assert!(
+            why.contains("estimate.bandwidth_m") && why.contains("1.000e9"),
+            "{why}"
+        );
+        let mut far = p.clone();
+        far.fusion_range_m = 30.0;
+        assert!(
+            far.validate_for_span(14.1)
+                .unwrap_err()
+                .contains("fusion_range_m")
+        );
+        let mut nan = p;
+        nan.bg_thresh = Some(f64::NAN);
+        assert!(
+            nan.validate_for_span(14.1)
+                .unwrap_err()
+                .contains("bg_thresh")
+        );
+    }
+
+    #[test]
+    fn messages_show_values_without_float_noise() {
+        assert_eq!(round_for_message(1.6500000000000001), "1.65");
+        assert_eq!(round_for_message(3.0), "3");
+        assert_eq!(round_for_message(1e9), "1.000e9");
+    }
+
+    #[test]
+    fn changed_keys_names_what_differs_and_filter_keys_are_params() {
+        let old = Params::derive(SurveyShape::unit_room());
+        let mut new = old.clone();
+        new.fusion_range_m *= 2.0;
+        new.confidence_thresh = 0.9;
+        let mut keys = changed_keys(&old, &new);
+        keys.sort();
+        assert_eq!(keys, ["confidence_thresh", "fusion_range_m"]);
+        let all = serde_json::to_value(&old).unwrap();
+        for k in FILTER_KEYS {
+            assert!(all.get(k).is_some(), "{k} is a parameter");
+        }
+    }
 
     fn table1() -> SurveyShape {
         SurveyShape {

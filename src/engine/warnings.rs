@@ -18,6 +18,13 @@ impl Localizer {
     /// Every condition under which the current result should not be trusted as it stands.
     pub fn warnings(&self) -> Vec<String> {
         let mut out = Vec::new();
+        let stale: Vec<&str> = self.stale_filter_keys().collect();
+        if !stale.is_empty() {
+            out.push(format!(
+                "filter parameters changed during the survey ({}): the readings taken before were fused with the old values; re-filter (console key R) to apply them to the whole survey",
+                stale.join(", ")
+            ));
+        }
         let stats = self.stats();
         let p = self.params();
         if stats.outliers > 0 {

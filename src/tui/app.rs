@@ -7,7 +7,7 @@ use ratatui::widgets::{Paragraph, Widget, Wrap};
 
 use super::map::MapWidget;
 use super::panels;
-use super::state::UiState;
+use super::state::{PARAMS, UiState};
 use super::theme::Theme;
 use crate::app::view::EngineView;
 
@@ -45,8 +45,18 @@ impl Widget for &App<'_> {
         let side_width = if area.width >= 120 { 48 } else { 44 };
         let [map, side] =
             Layout::horizontal([Constraint::Min(30), Constraint::Length(side_width)]).areas(main);
-        let [cands, params] =
-            Layout::vertical([Constraint::Min(4), Constraint::Length(10)]).areas(side);
+        // The parameter panel grows by the operator's message (a refused value) so that it
+        // is never cut off: at 80x24 the eight parameters fill the panel exactly.
+        let message_rows = self
+            .ui
+            .message
+            .as_ref()
+            .map_or(0, |m| (m.len() as u16).div_ceil(side_width - 2).min(3));
+        let [cands, params] = Layout::vertical([
+            Constraint::Min(4),
+            Constraint::Length(PARAMS.len() as u16 + 2 + message_rows),
+        ])
+        .areas(side);
         MapWidget {
             view: self.view,
             ui: self.ui,
@@ -110,6 +120,38 @@ mod tests {
         };
         let t = render(120, 40, &ui, &theme());
         insta::assert_snapshot!(t.backend().to_string());
+    }
+
+    #[test]
+    fn a_refused_value_is_shown_in_full_at_80x24() {
+        use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+        let view = sample_view();
+        let mut ui = UiState {
+            selected_param: 1,
+            ..UiState::default()
+        };
+        let key = |c| KeyEvent::new(c, KeyModifiers::NONE);
+        for typed in ["1e9", "abc", "nan", "-5", "0"] {
+            ui.handle_key(key(KeyCode::Enter), &view);
+            for c in typed.chars() {
+                ui.handle_key(key(KeyCode::Char(c)), &view);
+            }
+            assert!(
+                ui.handle_key(key(KeyCode::Enter), &view).is_empty(),
+                "{typed}"
+            );
+            let screen = render(80, 24, &ui, &theme()).backend().to_string();
+            let flat: String = screen.split_whitespace().collect::<Vec<_>>().join(" ");
+            let msg = ui.message.clone().unwrap_or_default();
+            // The message's last word is on screen: it was not cut off.
+            let last = msg
+                .split_whitespace()
+                .last()
+                .unwrap_or("?")
+                .trim_matches('│');
+            assert!(flat.contains("refused"), "{typed}: {screen}");
+            assert!(screen.contains(last), "{typed}: `{msg}` cut off:\n{screen}");
+        }
     }
 
     #[test]

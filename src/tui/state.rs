@@ -128,8 +128,14 @@ pub struct UiState {
     pub selected_candidate: Option<usize>,
     /// Feedback for the operator (refused values), shown in the parameter panel.
     pub message: Option<String>,
+    /// The parameters last sent, until the engine's view shows them: key presses faster
+    /// than the engine publishes build on these, so three quick Rights are three steps.
+    pub sent: Option<(Params, std::time::Instant)>,
     pub quit: bool,
 }
+
+/// A sent change the view has not shown after this long was lost (refused): stop building on it.
+const SENT_PATIENCE: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl Default for UiState {
     fn default() -> Self {
@@ -142,6 +148,7 @@ impl Default for UiState {
             editing: None,
             selected_candidate: None,
             message: None,
+            sent: None,
             quit: false,
         }
     }
@@ -223,9 +230,26 @@ impl UiState {
         Vec::new()
     }
 
+    /// The parameters to change: the ones last sent while the view has not caught up.
+    fn base_params(&mut self, view: &EngineView) -> Params {
+        match &self.sent {
+            Some((p, at)) if *p != view.params && at.elapsed() < SENT_PATIENCE => p.clone(),
+            _ => {
+                self.sent = None;
+                view.params.clone()
+            }
+        }
+    }
+
+    fn send_params(&mut self, params: Params) -> Vec<Command> {
+        self.sent = Some((params.clone(), std::time::Instant::now()));
+        vec![Command::SetParams(Box::new(params))]
+    }
+
     fn nudge(&mut self, view: &EngineView, up: bool, coarse: bool) -> Vec<Command> {
         let spec = &PARAMS[self.selected_param];
-        let current = spec.value(&view.params, view.stats.bg_thresh);
+        let base = self.base_params(view);
+        let current = spec.value(&base, view.stats.bg_thresh);
         let next = match spec.step {
             Step::Times(f, c) => {
                 let k = if coarse { c } else { f };
@@ -241,10 +265,11 @@ impl UiState {
 
     /// Check a new value against the engine's rules; refused values are never sent.
     fn propose(&mut self, view: &EngineView, spec: &ParamSpec, value: f64) -> Vec<Command> {
-        let mut params = view.params.clone();
+        let mut params = self.base_params(view);
         (spec.set)(&mut params, value);
-        match params.validate() {
-            Ok(()) => vec![Command::SetParams(Box::new(params))],
+        let span = crate::engine::params::span_of(&view.area_min, &view.area_max);
+        match params.validate_for_span(span) {
+            Ok(()) => self.send_params(params),
             Err(why) => {
                 self.message = Some(format!("refused: {why}"));
                 Vec::new()
@@ -271,9 +296,9 @@ impl UiState {
                 self.editing = None;
                 let spec = &PARAMS[self.selected_param];
                 if spec.name == "bg_thresh" && text.eq_ignore_ascii_case("auto") {
-                    let mut params = view.params.clone();
+                    let mut params = self.base_params(view);
                     params.bg_thresh = None;
-                    return vec![Command::SetParams(Box::new(params))];
+                    return self.send_params(params);
                 }
                 return match text.parse::<f64>() {
                     Ok(v) if v.is_finite() => self.propose(view, spec, v),
@@ -321,14 +346,43 @@ mod tests {
     #[test]
     fn right_raises_the_selected_parameter_and_shift_raises_it_more() {
         let view = sample_view();
-        let mut ui = UiState::default();
-        let fine = ui.handle_key(key(KeyCode::Right), &view);
-        let coarse = ui.handle_key(KeyEvent::new(KeyCode::Right, KeyModifiers::SHIFT), &view);
+        let fine = UiState::default().handle_key(key(KeyCode::Right), &view);
+        let coarse = UiState::default()
+            .handle_key(KeyEvent::new(KeyCode::Right, KeyModifiers::SHIFT), &view);
         let (Command::SetParams(a), Command::SetParams(b)) = (&fine[0], &coarse[0]) else {
             panic!("{fine:?} {coarse:?}")
         };
         assert!((a.fusion_range_m - view.params.fusion_range_m * 1.1).abs() < 1e-9);
         assert!((b.fusion_range_m - view.params.fusion_range_m * 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn quick_presses_before_the_view_catches_up_each_count() {
+        let view = sample_view();
+        let mut ui = UiState::default();
+        let mut last = None;
+        for _ in 0..3 {
+            last = ui.handle_key(key(KeyCode::Right), &view).pop();
+        }
+        let Some(Command::SetParams(p)) = last else {
+            panic!("{last:?}")
+        };
+        let want = view.params.fusion_range_m * 1.1f64.powi(3);
+        assert!(
+            (p.fusion_range_m - want).abs() < 1e-9,
+            "{}",
+            p.fusion_range_m
+        );
+        // Once the view shows the change, it is the base again.
+        let caught_up = EngineView {
+            params: (*p).clone(),
+            ..view.clone()
+        };
+        ui.handle_key(key(KeyCode::Left), &caught_up);
+        assert_eq!(
+            ui.sent.as_ref().map(|s| s.0.fusion_range_m),
+            Some(want / 1.1)
+        );
     }
 
     #[test]

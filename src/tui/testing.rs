@@ -96,6 +96,13 @@ pub fn finished_view(
     EngineView::capture(engine, &ctx)
 }
 
+/// An engine that ran the Fig. 5 survey to the end (2,000 particles).
+pub fn solved_fig5() -> Localizer {
+    let (mut engine, readings) = fig5(2000);
+    engine.solve(&group_into_passes(readings));
+    engine
+}
+
 /// The view after the Fig. 5 survey ran to the end, with `particles` particles.
 pub fn view_with(particles: usize) -> EngineView {
     let (mut engine, readings) = fig5(particles);
