@@ -11,6 +11,8 @@ use crate::score::Score;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SourceEntry {
+    /// The source's number, the same on the console, in the summary and in the log.
+    pub id: usize,
     pub position: Vec<f64>,
     pub strength_uci: f64,
     pub confidence: f64,
@@ -25,6 +27,8 @@ pub struct SourceEntry {
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CandidateEntry {
+    /// As `SourceEntry::id`: stable from one estimate to the next.
+    pub id: usize,
     pub position: Vec<f64>,
     pub strength_uci: f64,
     pub confidence: f64,
@@ -96,6 +100,7 @@ fn round(v: f64, digits: i32) -> f64 {
 
 fn entry(c: &Candidate) -> CandidateEntry {
     CandidateEntry {
+        id: c.id,
         position: c.source.position.iter().map(|&v| round(v, 4)).collect(),
         strength_uci: round(c.source.strength_uci, 4),
         confidence: round(c.confidence, 4),
@@ -174,6 +179,7 @@ impl Report {
                 .map(|c| {
                     let e = entry(c);
                     SourceEntry {
+                        id: e.id,
                         position: e.position,
                         strength_uci: e.strength_uci,
                         confidence: e.confidence,
@@ -247,12 +253,7 @@ impl Report {
             "{:>3} {:>8} {:>8}{z_head} {:>14} {:>6} {:>8}  status",
             "#", "x (m)", "y (m)", "strength (uCi)", "c_k", "support"
         );
-        for (i, c) in self
-            .candidates
-            .iter()
-            .filter(|c| c.status != "rejected")
-            .enumerate()
-        {
+        for c in self.candidates.iter().filter(|c| c.status != "rejected") {
             let at = |d: usize| c.position.get(d).copied().unwrap_or(f64::NAN);
             let z = if volume {
                 format!(" {:>8.2}", at(2))
@@ -262,7 +263,7 @@ impl Report {
             let _ = writeln!(
                 s,
                 "{:>3} {:>8.2} {:>8.2}{z} {:>14.1} {:>6.2} {:>8}  {}",
-                i + 1,
+                c.id,
                 at(0),
                 at(1),
                 c.strength_uci,

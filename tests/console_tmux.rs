@@ -122,9 +122,10 @@ impl Drop for Tmux {
     }
 }
 
-fn assert_restored(t: &Tmux) {
+/// radloc exited with `code` and left the terminal as it found it.
+fn assert_restored(t: &Tmux, code: &str) {
     let status = t.file("status").expect("radloc exited");
-    assert_eq!(status.trim(), "0", "exit status");
+    assert_eq!(status.trim(), code, "exit status");
     let stty = t.file("stty").expect("stty ran");
     assert!(
         stty.contains(" icanon") && stty.contains(" echo"),
@@ -148,7 +149,7 @@ fn operator_watches_sources_resolve_relabels_and_quits_cleanly() {
     t.keys(&["?"]);
     assert!(t.wait_screen("keys (Esc closes)").contains("relabel now"));
     t.keys(&["Escape", "q"]);
-    assert_restored(&t);
+    assert_restored(&t, "0");
 }
 
 #[test]
@@ -160,7 +161,8 @@ fn sigterm_ends_the_console_and_restores_the_terminal() {
         .args(["-TERM", &pid.to_string()])
         .status()
         .unwrap();
-    assert_restored(&t);
+    // Cut short: the replay had not reached its end.
+    assert_restored(&t, "130");
 }
 
 #[test]
@@ -190,6 +192,9 @@ fn a_live_stream_shows_in_the_console_as_live() {
     let screen = t.wait_screen("rd 100 rej 1");
     assert!(screen.contains("rd 100 rej 1"), "{screen}");
     assert!(screen.contains("LIVE"), "{screen}");
+    // A live mission asks before it stops.
     t.keys(&["q"]);
-    assert_restored(&t);
+    assert!(t.wait_screen("stop the live").contains("stop the live"));
+    t.keys(&["y"]);
+    assert_restored(&t, "0");
 }

@@ -262,7 +262,8 @@ impl Runner {
             })
             .map(|c| {
                 format!(
-                    "({:.2}, {:.2}) {:.1} uCi c_k {:.2}",
+                    "#{} ({:.2}, {:.2}) {:.1} uCi c_k {:.2}",
+                    c.id,
                     c.source.x(),
                     c.source.y(),
                     c.source.strength_uci,
@@ -563,7 +564,7 @@ pub fn speed_label(speed: f64) -> String {
     }
 }
 
-/// One line per parameter that differs: `name old -> new`.
+/// One line per parameter that differs: `name old -> new`, numbers without float noise.
 pub fn param_changes(old: &Params, new: &Params) -> Vec<String> {
     let (Ok(a), Ok(b)) = (serde_json::to_value(old), serde_json::to_value(new)) else {
         return Vec::new();
@@ -571,9 +572,16 @@ pub fn param_changes(old: &Params, new: &Params) -> Vec<String> {
     let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
         return Vec::new();
     };
+    let show = |v: &serde_json::Value| match v.as_f64() {
+        Some(x) if v.is_f64() => crate::engine::params::round_for_message(x),
+        _ => v.to_string(),
+    };
     a.iter()
         .filter(|(k, v)| b.get(*k) != Some(v))
-        .map(|(k, v)| format!("{k} {v} -> {}", b.get(k).cloned().unwrap_or_default()))
+        .map(|(k, v)| {
+            let n = b.get(k).cloned().unwrap_or_default();
+            format!("{k} {} -> {}", show(v), show(&n))
+        })
         .collect()
 }
 
@@ -812,7 +820,7 @@ mod tests {
         assert!(
             v.events
                 .iter()
-                .any(|e| e.text.contains("bandwidth_m 1.0 -> 0.7")),
+                .any(|e| e.text.contains("bandwidth_m 1 -> 0.7")),
             "{:?}",
             v.events
         );
@@ -837,5 +845,11 @@ mod tests {
         let mut q = p.clone();
         q.k = 5;
         assert_eq!(param_changes(&p, &q), vec!["k 3 -> 5".to_string()]);
+        let mut r = p.clone();
+        r.fusion_range_m = 1.5 * 1.1;
+        assert_eq!(
+            param_changes(&p, &r),
+            vec![format!("fusion_range_m {} -> 1.65", p.fusion_range_m)]
+        );
     }
 }

@@ -132,6 +132,8 @@ pub struct Localizer {
     /// (`params::FILTER_KEYS`): the readings already taken were fused with the old values
     /// until `refilter_history`.
     stale_filter: std::collections::BTreeSet<String>,
+    /// The next unused source number (`estimate::identity`).
+    next_id: usize,
 }
 
 impl Localizer {
@@ -152,6 +154,7 @@ impl Localizer {
             resolved_records: Vec::new(),
             candidates: Vec::new(),
             stale_filter: Default::default(),
+            next_id: 1,
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -538,7 +541,33 @@ impl Localizer {
             self.detector(),
             &self.label_params(),
         );
-        let (candidates, resolved) = (labeling.candidates, labeling.model);
+        let (mut candidates, resolved) = (labeling.candidates, labeling.model);
+        // Numbers carry over between estimates. A source is the same one if it moved less
+        // than one position bandwidth: the kernel cannot place it closer than that anyway.
+        // A source resolved earlier and kept as known (paper mode) keeps its number to itself.
+        let kept: Vec<usize> = self
+            .resolved_records
+            .iter()
+            .filter(|r| resolved.contains(&r.source))
+            .filter(|r| {
+                !candidates
+                    .iter()
+                    .any(|c| c.status == Status::Resolved && c.source == r.source)
+            })
+            .map(|r| r.id)
+            .collect();
+        let previous: Vec<Candidate> = self
+            .candidates
+            .iter()
+            .filter(|c| !kept.contains(&c.id))
+            .cloned()
+            .collect();
+        crate::estimate::identity::carry_ids(
+            &mut candidates,
+            &previous,
+            self.params.bandwidth_m,
+            &mut self.next_id,
+        );
         self.stats.background_cps = labeling.background_cps;
         self.stats.background_sd_cps = labeling.background_sd_cps;
         self.stats.candidates_left_out = labeling.left_out;
@@ -641,6 +670,51 @@ mod tests {
             prior: None,
         };
         (Localizer::new(config), group_into_passes(readings), truth)
+    }
+
+    #[test]
+    fn source_numbers_start_at_one_stay_unique_and_carry_over_between_estimates() {
+        for method in [Method::Refit, Method::Paper] {
+            let (mut engine, passes, _) = engine(3, 4, method, 11);
+            let mut replay = replay::Replay::new(passes);
+            let mut earlier: Vec<Candidate> = Vec::new();
+            let mut estimates = 0;
+            loop {
+                match replay.advance(&mut engine) {
+                    replay::Progress::Finished => break,
+                    // Between scheduled estimates the operator relabels (`r`).
+                    step @ (replay::Progress::Estimated { .. } | replay::Progress::StepEnded) => {
+                        if step == replay::Progress::StepEnded {
+                            engine.estimate();
+                        }
+                        estimates += 1;
+                        let now = engine.candidates().to_vec();
+                        let mut ids: Vec<usize> = now.iter().map(|c| c.id).collect();
+                        ids.sort_unstable();
+                        ids.dedup();
+                        assert_eq!(ids.len(), now.len(), "numbers are unique");
+                        assert!(ids.first().is_none_or(|&i| i >= 1));
+                        // A number seen before belongs to a source near where it was.
+                        for c in &now {
+                            if let Some(e) = earlier.iter().find(|e| e.id == c.id) {
+                                assert!(
+                                    c.source.distance(&e.source) <= engine.params().bandwidth_m,
+                                    "#{} jumped from {:?} to {:?}",
+                                    c.id,
+                                    e.source.position,
+                                    c.source.position
+                                );
+                            }
+                        }
+                        earlier = now;
+                    }
+                    _ => {}
+                }
+            }
+            assert!(estimates >= 2, "{method:?}: {estimates} estimates");
+            let resolved = engine.resolved_records();
+            assert!(resolved.iter().all(|r| r.id >= 1));
+        }
     }
 
     #[test]

@@ -4,6 +4,7 @@ pub mod bulk;
 pub mod clustering;
 pub mod confidence;
 pub mod detectability;
+pub mod identity;
 pub mod labeling;
 pub mod mean_shift;
 pub mod outliers;

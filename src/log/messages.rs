@@ -147,7 +147,7 @@ pub fn candidates_raw(stats: &Stats, candidates: &[Candidate]) -> Value {
 
 pub fn resolved(records: &[Candidate]) -> Value {
     let list: Vec<Value> =
-        records.iter().map(|c| json!({"position": c.source.position, "strength_uci": c.source.strength_uci, "confidence": c.confidence})).collect();
+        records.iter().map(|c| json!({"id": c.id, "position": c.source.position, "strength_uci": c.source.strength_uci, "confidence": c.confidence})).collect();
     json!({"sources": list})
 }
 

@@ -221,17 +221,27 @@ mod tests {
         let side_screen = draw(&ui);
         assert!(side_screen.contains("x-z (v: top)"), "{side_screen}");
         assert_ne!(top, side_screen);
-        // Source 1 sits at y -0.30, z 4.58 and source 2 at y 0.64, z 3.58: from above 2 is
-        // drawn higher on the map, from the side 1 is.
+        // Of the two resolved sources, the one higher up (z) sits lower in y: from above
+        // it is drawn lower on the map, from the side higher.
+        let mut resolved: Vec<_> = view
+            .candidates
+            .iter()
+            .filter(|c| c.status == crate::estimate::labeling::Status::Resolved)
+            .collect();
+        assert_eq!(resolved.len(), 2);
+        resolved.sort_by(|a, b| b.source.z().total_cmp(&a.source.z()));
+        let (high, low) = (resolved[0], resolved[1]);
+        assert!(high.source.y() < low.source.y());
+        let (high, low) = (format!("*{}", high.id), format!("*{}", low.id));
         let row_of = |screen: &str, mark: &str| {
             screen
                 .lines()
                 .position(|l| l.chars().take(72).collect::<String>().contains(mark))
                 .unwrap_or_else(|| panic!("{mark} not on the map:\n{screen}"))
         };
-        assert!(row_of(&top, "*2") < row_of(&top, "*1"), "{top}");
+        assert!(row_of(&top, &low) < row_of(&top, &high), "{top}");
         assert!(
-            row_of(&side_screen, "*1") < row_of(&side_screen, "*2"),
+            row_of(&side_screen, &high) < row_of(&side_screen, &low),
             "{side_screen}"
         );
     }

@@ -133,7 +133,7 @@ impl Widget for MapWidget<'_> {
                         ctx.print(s.x(), vertical(s), Line::styled("x", self.theme.truth));
                     }
                 }
-                for (n, c) in shown.iter().enumerate() {
+                for c in &shown {
                     let mut style = if c.status == Status::Resolved {
                         self.theme.resolved
                     } else {
@@ -143,9 +143,9 @@ impl Widget for MapWidget<'_> {
                         style = style.patch(self.theme.selected);
                     }
                     let text = if c.status == Status::Resolved {
-                        format!("*{}", n + 1)
+                        format!("*{}", c.id)
                     } else {
-                        format!("{}", n + 1)
+                        format!("{}", c.id)
                     };
                     ctx.print(c.source.x(), vertical(&c.source), Line::styled(text, style));
                 }

@@ -47,7 +47,7 @@ pub fn candidates(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, bu
             ""
         };
         let mut cells = vec![
-            Cell::from(format!("{mark}{}", n + 1)),
+            Cell::from(format!("{mark}{}", c.id)),
             Cell::from(format!("{:.2}", c.source.x())),
             Cell::from(format!("{:.2}", c.source.y())),
         ];

@@ -1,7 +1,7 @@
 //! The console's own state and what keys do to it. Pure: a key and the current view in,
 //! commands for the engine out.
 
-use ratatui::crossterm::event::{KeyCode, KeyEvent};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 use super::keymap::{Action, lookup};
 use crate::app::session::Command;
@@ -131,6 +131,8 @@ pub struct UiState {
     /// The parameters last sent, until the engine's view shows them: key presses faster
     /// than the engine publishes build on these, so three quick Rights are three steps.
     pub sent: Option<(Params, std::time::Instant)>,
+    /// `q` was pressed on a live mission: the next key confirms (q or y) or cancels.
+    pub confirm_quit: bool,
     pub quit: bool,
 }
 
@@ -149,6 +151,7 @@ impl Default for UiState {
             selected_candidate: None,
             message: None,
             sent: None,
+            confirm_quit: false,
             quit: false,
         }
     }
@@ -167,6 +170,14 @@ impl UiState {
         if self.editing.is_some() {
             return self.edit_key(key, view);
         }
+        if std::mem::take(&mut self.confirm_quit) {
+            if matches!(key.code, KeyCode::Char('q' | 'y' | 'Y')) {
+                self.quit = true;
+                return vec![Command::Quit];
+            }
+            self.message = Some("the live mission goes on".into());
+            return Vec::new();
+        }
         if key.code == KeyCode::Esc {
             self.help = false;
             self.message = None;
@@ -179,6 +190,16 @@ impl UiState {
         match action {
             Action::Help => self.help = !self.help,
             Action::Quit => {
+                // A live survey cannot be run again: one stray `q` must not end it. Ctrl-C
+                // is an explicit interrupt and quits at once.
+                let ctrl_c = key.modifiers.contains(KeyModifiers::CONTROL);
+                if matches!(view.feed, Feed::Live { .. }) && !view.finished && !ctrl_c {
+                    self.confirm_quit = true;
+                    self.message = Some(
+                        "stop the live mission? q or y stops it, any other key goes on".into(),
+                    );
+                    return Vec::new();
+                }
                 self.quit = true;
                 return vec![Command::Quit];
             }
@@ -337,7 +358,6 @@ fn shown_candidates(view: &EngineView) -> usize {
 mod tests {
     use super::*;
     use crate::tui::testing::sample_view;
-    use ratatui::crossterm::event::KeyModifiers;
 
     fn key(c: KeyCode) -> KeyEvent {
         KeyEvent::new(c, KeyModifiers::NONE)
@@ -467,6 +487,33 @@ mod tests {
             vec![Command::Quit]
         );
         assert!(ui.quit);
+    }
+
+    #[test]
+    fn quitting_a_live_mission_asks_first() {
+        let view = EngineView {
+            feed: Feed::Live { waiting: false },
+            finished: false,
+            ..sample_view()
+        };
+        let mut ui = UiState::default();
+        assert!(ui.handle_key(key(KeyCode::Char('q')), &view).is_empty());
+        assert!(
+            ui.message
+                .as_deref()
+                .unwrap_or("")
+                .contains("stop the live")
+        );
+        assert!(ui.handle_key(key(KeyCode::Char('n')), &view).is_empty());
+        assert!(!ui.quit);
+        ui.handle_key(key(KeyCode::Char('q')), &view);
+        assert_eq!(
+            ui.handle_key(key(KeyCode::Char('y')), &view),
+            vec![Command::Quit]
+        );
+        let mut ui = UiState::default();
+        let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
+        assert_eq!(ui.handle_key(ctrl_c, &view), vec![Command::Quit]);
     }
 
     #[test]
