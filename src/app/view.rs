@@ -8,6 +8,11 @@ use crate::estimate::labeling::Candidate;
 use crate::model::Source;
 use crate::readings::Reading;
 
+/// Uniform-prior particles a drawn map cell's density is averaged over at least
+/// (`DensityGrid::times_uniform`): at 16 the prior's noise reaches 2x uniform at 4 standard
+/// deviations.
+pub const MIN_PARTICLES_PER_WINDOW: f64 = 16.0;
+
 /// Weighted particle density on a regular grid over the area (row 0 at `min` y).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct DensityGrid {
@@ -15,6 +20,8 @@ pub struct DensityGrid {
     pub ny: usize,
     /// Normalised so the densest cell is 1.
     pub values: Vec<f32>,
+    /// The densest cell's share of the whole posterior mass (to turn `values` into shares).
+    pub peak_share: f32,
 }
 
 impl DensityGrid {
@@ -40,10 +47,60 @@ impl DensityGrid {
             values[cy * nx + cx] += w as f32;
         }
         let peak = values.iter().copied().fold(0f32, f32::max);
+        let total: f32 = values.iter().sum();
         if peak > 0.0 {
             values.iter_mut().for_each(|v| *v /= peak);
         }
-        DensityGrid { nx, ny, values }
+        DensityGrid {
+            nx,
+            ny,
+            values,
+            peak_share: if total > 0.0 { peak / total } else { 0.0 },
+        }
+    }
+
+    /// Posterior mass pooled into `cols x rows` cells (row 0 at the top, as drawn), each
+    /// as a multiple of what it would hold if the mass were spread evenly: about 1 for the
+    /// uniform prior, high where the filter has gathered the mass. Pooling (not sampling
+    /// one fine cell per drawn cell) keeps a lone crowded fine cell from painting a hot
+    /// spot; with few `particles` per drawn cell the pooled values are averaged over a
+    /// window holding at least `MIN_PARTICLES_PER_WINDOW` of the uniform prior, so the
+    /// prior's own counting noise (2,000 particles over 1,100 cells: 2x in one cell in 10)
+    /// does not read as mass either.
+    pub fn times_uniform(&self, cols: usize, rows: usize, particles: usize) -> Vec<f32> {
+        let (cols, rows) = (cols.max(1), rows.max(1));
+        let mut pooled = vec![0f32; cols * rows];
+        for cy in 0..self.ny {
+            let row = rows - 1 - ((cy * rows) / self.ny).min(rows - 1);
+            for cx in 0..self.nx {
+                let col = ((cx * cols) / self.nx).min(cols - 1);
+                pooled[row * cols + col] += self.values[cy * self.nx + cx];
+            }
+        }
+        let scale = self.peak_share * (cols * rows) as f32;
+        pooled.iter_mut().for_each(|v| *v *= scale);
+        let per_cell = particles as f64 / (cols * rows) as f64;
+        let side = (MIN_PARTICLES_PER_WINDOW / per_cell.max(1e-9))
+            .sqrt()
+            .ceil() as usize;
+        let r = side.clamp(1, 9) / 2;
+        if r == 0 {
+            return pooled;
+        }
+        let mut out = vec![0f32; cols * rows];
+        for row in 0..rows {
+            for col in 0..cols {
+                let (mut sum, mut n) = (0f32, 0f32);
+                for y in row.saturating_sub(r)..(row + r + 1).min(rows) {
+                    for x in col.saturating_sub(r)..(col + r + 1).min(cols) {
+                        sum += pooled[y * cols + x];
+                        n += 1.0;
+                    }
+                }
+                out[row * cols + col] = sum / n;
+            }
+        }
+        out
     }
 
     /// Density at fractional position `(u, v)` in `0..1` of the area.
@@ -237,5 +294,28 @@ mod tests {
         assert_eq!(g.at(0.15, 0.15), 1.0);
         assert_eq!(g.at(0.95, 0.95), 0.5);
         assert_eq!(g.at(0.5, 0.5), 0.0);
+    }
+
+    #[test]
+    fn pooled_density_is_mass_against_the_uniform_prior() {
+        // Evenly spread particles read 1x uniform in every pooled cell, however fine the grid.
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        for i in 0..100 {
+            xs.push(0.05 + 0.1 * (i % 10) as f64);
+            ys.push(0.05 + 0.1 * (i / 10) as f64);
+        }
+        let ws = vec![0.01; 100];
+        let g = DensityGrid::build(&xs, &ys, &ws, [0.0, 0.0], [1.0, 1.0], 10, 10);
+        let even = g.times_uniform(5, 5, 1_000_000);
+        assert!(even.iter().all(|v| (v - 1.0).abs() < 1e-5), "{even:?}");
+        // All the mass in one corner: that pooled cell holds 4x uniform (2x2 cells), top row
+        // first as drawn: the corner at low y is the bottom-left cell.
+        let g = DensityGrid::build(&[0.1], &[0.1], &[1.0], [0.0, 0.0], [1.0, 1.0], 10, 10);
+        let corner = g.times_uniform(2, 2, 1_000_000);
+        assert_eq!(corner, vec![0.0, 0.0, 4.0, 0.0]);
+        // Few particles a cell: averaged over a window (here 3x3 of 5x5 cells).
+        let g = DensityGrid::build(&[0.5], &[0.5], &[1.0], [0.0, 0.0], [1.0, 1.0], 5, 5);
+        let smoothed = g.times_uniform(5, 5, 50);
+        assert!((smoothed[12] - 25.0 / 9.0).abs() < 1e-4, "{smoothed:?}");
     }
 }

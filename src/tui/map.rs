@@ -9,7 +9,7 @@ use ratatui::widgets::canvas::{Canvas, Points};
 use ratatui::widgets::{Block, Widget};
 
 use super::state::{UiState, shown};
-use super::theme::Theme;
+use super::theme::{DENSITY_STEPS, Theme};
 use crate::app::view::EngineView;
 use crate::estimate::labeling::Status;
 
@@ -56,7 +56,14 @@ impl Widget for MapWidget<'_> {
             label(max[0] - min[0]),
             label(max[1] - min[1])
         );
-        let block = Block::bordered().title(Span::styled(title, self.theme.title));
+        let plot_cols = area.width.saturating_sub(2 + 5);
+        let mut block = Block::bordered().title(Span::styled(title, self.theme.title));
+        if let Some(scale) = scale_bar(max[0] - min[0], plot_cols) {
+            block = block.title_bottom(Line::styled(scale, self.theme.dim).right_aligned());
+        }
+        if self.theme.color {
+            block = block.title(self.legend(area.width < 60).right_aligned());
+        }
         let inner = block.inner(area);
         block.render(area, buf);
         if inner.width < 8 || inner.height < 3 {
@@ -100,10 +107,21 @@ impl Widget for MapWidget<'_> {
             .x_bounds([min[0], max[0]])
             .y_bounds([min[1], max[1]])
             .paint(|ctx| {
-                ctx.draw(&Points {
-                    coords: particles,
-                    color: self.theme.particles,
-                });
+                // Braille shows 8 dots a cell; a block or dot marker fills the whole cell per
+                // particle and would hide the map under a wall of marks, so with colour those
+                // draw the density alone, and without colour a thinned sample.
+                let braille = self.theme.marker == ratatui::symbols::Marker::Braille;
+                if braille || !self.theme.color {
+                    let cells = (plot.width as usize * plot.height as usize).max(1);
+                    let keep = if braille { particles.len() } else { cells / 6 };
+                    let step = particles.len().div_ceil(keep.max(1)).max(1);
+                    let thinned: Vec<(f64, f64)> =
+                        particles.iter().step_by(step).copied().collect();
+                    ctx.draw(&Points {
+                        coords: &thinned,
+                        color: self.theme.particles,
+                    });
+                }
                 ctx.layer();
                 if self.ui.color_readings && self.theme.color {
                     for bucket in 0..self.theme.counts.len() {
@@ -154,18 +172,123 @@ impl Widget for MapWidget<'_> {
                 }
             });
         canvas.render(plot, buf);
-        // Density under everything, at cell resolution (the canvas reset the background).
-        for row in 0..plot.height {
-            for col in 0..plot.width {
-                let u = (col as f64 + 0.5) / plot.width as f64;
-                let vv = 1.0 - (row as f64 + 0.5) / plot.height as f64;
-                if let Some(color) = self.theme.density_color(density.at(u, vv))
-                    && let Some(cell) = buf.cell_mut((plot.x + col, plot.y + row))
+        // Density under everything, pooled per drawn cell (the canvas reset the background).
+        let (cols, rows) = (plot.width as usize, plot.height as usize);
+        let pooled = density.times_uniform(cols, rows, v.particle_count);
+        for row in 0..rows {
+            for col in 0..cols {
+                if let Some(color) = self.theme.density_color(pooled[row * cols + col])
+                    && let Some(cell) = buf.cell_mut((plot.x + col as u16, plot.y + row as u16))
                     && cell.bg == ratatui::style::Color::Reset
                 {
                     cell.set_style(Style::default().bg(color));
                 }
             }
         }
+    }
+}
+
+impl MapWidget<'_> {
+    /// ` mass x uniform 2 4 8 16 32+ ` (` x unif ...` when `narrow`), each number on its
+    /// colour: the posterior mass a cell holds against the uniform prior's.
+    fn legend(&self, narrow: bool) -> Line<'static> {
+        let name = if narrow { " x unif" } else { " mass x uniform" };
+        let mut spans = vec![Span::styled(name, self.theme.dim)];
+        for (i, step) in DENSITY_STEPS.iter().enumerate() {
+            let Some(color) = self.theme.density_color(*step) else {
+                continue;
+            };
+            let last = i + 1 == DENSITY_STEPS.len();
+            spans.push(Span::raw(" "));
+            spans.push(Span::styled(
+                format!("{step:.0}{}", if last { "+" } else { "" }),
+                Style::default().bg(color).fg(ratatui::style::Color::Black),
+            ));
+        }
+        spans.push(Span::raw(" "));
+        Line::from(spans)
+    }
+}
+
+/// `|--| 2 m`: a bar of a round length (1, 2 or 5 times a power of ten) near a quarter of
+/// the plot's `cols` columns spanning `width_m`; `None` when the plot is too narrow.
+pub fn scale_bar(width_m: f64, cols: u16) -> Option<String> {
+    if !(width_m.is_finite() && width_m > 0.0) || cols < 16 {
+        return None;
+    }
+    let per_col = width_m / f64::from(cols);
+    let target = width_m / 4.0;
+    let base = 10f64.powf(target.log10().floor());
+    let length = [5.0, 2.0, 1.0]
+        .iter()
+        .map(|k| k * base)
+        .find(|&l| l <= target)
+        .unwrap_or(base);
+    let n = ((length / per_col).round() as usize).max(2);
+    Some(format!(" |{}| {} m ", "-".repeat(n - 2), label(length)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tui::testing::{initial_view, sample_view};
+    use crate::tui::theme::{MarkerKind, ThemeKind};
+
+    fn coloured_cells(view: &EngineView, marker: MarkerKind) -> (usize, Buffer) {
+        let theme = Theme::new(ThemeKind::Default, marker, false);
+        let area = Rect::new(0, 0, 60, 24);
+        let mut buf = Buffer::empty(area);
+        MapWidget {
+            view,
+            ui: &UiState::default(),
+            theme: &theme,
+        }
+        .render(area, &mut buf);
+        // Inside the border and the label strip, above the label row.
+        let mut n = 0;
+        for y in 1..22 {
+            for x in 6..59 {
+                if buf[(x, y)].bg != ratatui::style::Color::Reset {
+                    n += 1;
+                }
+            }
+        }
+        (n, buf)
+    }
+
+    #[test]
+    fn the_uniform_prior_paints_no_hot_spots_and_a_converged_run_does() {
+        let (before, _) = coloured_cells(&initial_view(), MarkerKind::Braille);
+        assert_eq!(before, 0, "an unconverged filter shows no density");
+        let (after, buf) = coloured_cells(&sample_view(), MarkerKind::Braille);
+        assert!(after > 5, "{after}");
+        // The colour scale is in the top border, a scale bar in the bottom one.
+        let row = |y| {
+            (0..60)
+                .map(|x| buf[(x, y)].symbol().to_string())
+                .collect::<String>()
+        };
+        assert!(row(0).contains("mass x uniform 2 4 8 16 32+"), "{}", row(0));
+        assert!(row(23).contains("| 2 m "), "{}", row(23));
+    }
+
+    #[test]
+    fn with_a_block_marker_the_map_is_not_a_wall_and_candidates_stay_findable() {
+        let view = sample_view();
+        let (_, buf) = coloured_cells(&view, MarkerKind::Block);
+        // The robot's path (300 readings) is drawn; 2,000 particles would fill most cells.
+        let blocks = buf.content().iter().filter(|c| c.symbol() == "█").count();
+        assert!(blocks < 53 * 21 / 8, "{blocks} block cells");
+        let screen: String = buf.content().iter().map(|c| c.symbol()).collect();
+        for c in crate::tui::state::shown(&view) {
+            assert!(screen.contains(&format!("{}", c.id)), "#{} not drawn", c.id);
+        }
+    }
+
+    #[test]
+    fn the_scale_bar_is_a_round_length_near_a_quarter_of_the_plot() {
+        assert_eq!(scale_bar(10.0, 40).as_deref(), Some(" |------| 2 m "));
+        assert_eq!(scale_bar(100.0, 50).as_deref(), Some(" |--------| 20 m "));
+        assert_eq!(scale_bar(10.0, 8), None);
     }
 }

@@ -121,6 +121,12 @@ pub fn view_with(particles: usize) -> EngineView {
     )
 }
 
+/// The view before any reading: the particles are the uniform prior.
+pub fn initial_view() -> EngineView {
+    let (engine, _) = fig5(2000);
+    finished_view(&engine, "fig5-three-sources", None, Vec::new(), Vec::new())
+}
+
 /// `view_with(2000)`.
 pub fn sample_view() -> EngineView {
     view_with(2000)

@@ -22,6 +22,11 @@ pub enum MarkerKind {
     Dot,
 }
 
+/// Where the map's colour steps start, in multiples of the uniform share of the posterior
+/// mass per cell. Below 2x a cell holds no more than the prior gave it: it stays dark, so
+/// an early or freshly re-filtered run shows no false hot spots.
+pub const DENSITY_STEPS: [f32; 5] = [2.0, 4.0, 8.0, 16.0, 32.0];
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Theme {
     pub color: bool,
@@ -114,13 +119,15 @@ impl Theme {
         }
     }
 
-    /// Background for a density in `0..=1`; `None` for empty cells (and without colour).
-    pub fn density_color(&self, d: f32) -> Option<Color> {
-        if !self.color || self.ramp.is_empty() || d <= 0.02 {
+    /// Background for a cell holding `x` times the uniform share of the posterior mass
+    /// (`DensityGrid::times_uniform`); `None` below the scale's first step (and without
+    /// colour). The steps double: `DENSITY_STEPS`.
+    pub fn density_color(&self, x: f32) -> Option<Color> {
+        if !self.color || self.ramp.is_empty() {
             return None;
         }
-        let i = ((d.sqrt() * self.ramp.len() as f32) as usize).min(self.ramp.len() - 1);
-        Some(self.ramp[i])
+        let i = DENSITY_STEPS.iter().rposition(|&s| x >= s)?;
+        Some(self.ramp[i.min(self.ramp.len() - 1)])
     }
 
     /// Colour of a reading with rate `cps` when the highest is `max_cps` (log scale).
