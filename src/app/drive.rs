@@ -153,7 +153,7 @@ pub fn apply_engine_command(
                 Ok(()) => {
                     lines = param_changes(&old, engine.params());
                     if let Some(rec) = recorder.as_deref_mut() {
-                        rec.on_command("set_params", at, &lines.join("; "), Some(engine.params()));
+                        rec.on_command(cmd.name(), at, &lines.join("; "), Some(engine.params()));
                         rec.on_params(&old, engine.params(), at);
                     }
                     let changed = crate::engine::params::changed_keys(&old, engine.params());
@@ -187,7 +187,7 @@ pub fn apply_engine_command(
             engine.estimate();
             lines.push(estimate_summary(engine, "relabel"));
             if let Some(rec) = recorder.as_deref_mut() {
-                rec.on_command("relabel", at, "", None);
+                rec.on_command(cmd.name(), at, "", None);
                 rec.on_estimate(engine);
             }
         }
@@ -202,7 +202,7 @@ pub fn apply_engine_command(
             ));
             lines.push(estimate_summary(engine, "relabel"));
             if let Some(rec) = recorder.as_deref_mut() {
-                rec.on_command("refilter", at, "", None);
+                rec.on_command(cmd.name(), at, "", None);
                 rec.on_estimate(engine);
             }
         }
@@ -210,10 +210,10 @@ pub fn apply_engine_command(
             end_step = true;
             lines.push("time step ended by operator".into());
             if let Some(rec) = recorder {
-                rec.on_command("end_time_step", at, "", None);
+                rec.on_command(cmd.name(), at, "", None);
             }
         }
-        Command::SetPaused(_) | Command::SetSpeed(_) | Command::Quit => {}
+        Command::SetPaused(_) | Command::SetSpeed(_) | Command::Snapshot | Command::Quit => {}
     }
     (lines, end_step)
 }

@@ -5,5 +5,6 @@ pub mod live;
 pub mod replay;
 pub mod session;
 pub mod signals;
+pub mod snapshot;
 pub mod stream;
 pub mod view;

@@ -96,17 +96,12 @@ pub fn recorded_commands(
             continue;
         };
         let at = v["at"].as_u64().unwrap_or(0);
-        let cmd = match v["command"].as_str() {
-            Some("set_params") => {
-                match serde_json::from_value::<crate::engine::Params>(v["params"].clone()) {
-                    Ok(p) => Command::SetParams(Box::new(p)),
-                    Err(_) => continue,
-                }
-            }
-            Some("relabel") => Command::Relabel,
-            Some("refilter") => Command::Refilter,
-            Some("end_time_step") => Command::EndTimeStep,
-            _ => continue,
+        let params = serde_json::from_value::<crate::engine::Params>(v["params"].clone()).ok();
+        let Some(cmd) = v["command"]
+            .as_str()
+            .and_then(|name| Command::replayable(name, params))
+        else {
+            continue;
         };
         out.push_back((at, cmd));
     }

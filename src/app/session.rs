@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use super::drive::{Drive, apply_engine_command, estimate_summary};
 use super::inputs::{Input, Inputs};
 use super::live::Live;
-use super::view::{EngineView, Event, Feed, MAX_PATH, ViewContext};
+use super::view::{Arrival, EngineView, Event, Feed, MAX_PATH, ViewContext};
 use crate::engine::replay::Progress;
 use crate::engine::{Localizer, Params};
 use crate::estimate::labeling::Status;
@@ -36,7 +36,42 @@ pub enum Command {
     Refilter,
     /// End the current time step now.
     EndTimeStep,
+    /// Save the state as it stands (report JSON and map SVG) next to the log.
+    Snapshot,
     Quit,
+}
+
+impl Command {
+    /// The command's name in the log's `/console/commands` (`rad.Command.command`): the
+    /// one place it is spelled, for writing and for reading back.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::SetPaused(true) => "pause",
+            Command::SetPaused(false) => "resume",
+            Command::SetSpeed(_) => "speed",
+            Command::SetParams(_) => "set_params",
+            Command::Relabel => "relabel",
+            Command::Refilter => "refilter",
+            Command::EndTimeStep => "end_time_step",
+            Command::Snapshot => "snapshot",
+            Command::Quit => "quit",
+        }
+    }
+
+    /// A recorded command that changes the engine, as `--with-commands` re-applies it
+    /// (`params`: the recorded parameters of a `set_params`). Console-only ones (pause,
+    /// speed, snapshot, quit) give `None`: they change nothing a replay reproduces.
+    pub fn replayable(name: &str, params: Option<Params>) -> Option<Command> {
+        if let Some(p) = params {
+            let set = Command::SetParams(Box::new(p));
+            if set.name() == name {
+                return Some(set);
+            }
+        }
+        [Command::Relabel, Command::Refilter, Command::EndTimeStep]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
 }
 
 /// The latest view, and a counter that changes with it.
@@ -149,7 +184,15 @@ struct Runner {
     busy_readings: usize,
     /// Kinds of warning already written to the event log (see `log_new_warnings`).
     warned: std::collections::BTreeSet<String>,
+    /// The latest survey time seen.
+    time_s: f64,
+    /// When live readings arrived, over the last `ARRIVAL_WINDOW`.
+    arrivals: VecDeque<Instant>,
+    started: Instant,
 }
+
+/// The window a live feed's arrival rate is measured over.
+const ARRIVAL_WINDOW: Duration = Duration::from_secs(10);
 
 /// Events kept for the log panel.
 const MAX_EVENTS: usize = 200;
@@ -193,9 +236,44 @@ impl Runner {
     }
 
     fn push_path(&mut self, r: Reading) {
+        self.time_s = self.time_s.max(r.t);
         self.path.push_back(r);
         while self.path.len() > MAX_PATH {
             self.path.pop_front();
+        }
+    }
+
+    /// A live feed's arrival rate and the age of its last reading (`None` for a replay).
+    fn arrival(&self) -> Option<Arrival> {
+        if !matches!(self.feeder, Feeder::Live(_)) {
+            return None;
+        }
+        let now = Instant::now();
+        let recent = self
+            .arrivals
+            .iter()
+            .filter(|t| now.duration_since(**t) <= ARRIVAL_WINDOW)
+            .count();
+        let window = now.duration_since(self.started).min(ARRIVAL_WINDOW);
+        Some(Arrival {
+            rate_per_s: recent as f64 / window.as_secs_f64().max(1.0),
+            last_age_s: self
+                .arrivals
+                .back()
+                .map(|t| now.duration_since(*t).as_secs_f64()),
+        })
+    }
+
+    fn note_arrival(&mut self) {
+        let now = Instant::now();
+        self.arrivals.push_back(now);
+        while self
+            .arrivals
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > ARRIVAL_WINDOW)
+            && self.arrivals.len() > 1
+        {
+            self.arrivals.pop_front();
         }
     }
 
@@ -225,6 +303,8 @@ impl Runner {
             engine_rate: rate,
             events: &self.events,
             log_path: self.log_path.as_deref(),
+            time_s: self.time_s,
+            arrival: self.arrival(),
         };
         EngineView::capture(self.engine(), &ctx)
     }
@@ -288,16 +368,35 @@ impl Runner {
         }
     }
 
+    /// Save a snapshot next to the log, and say where (or why not) in the event log.
+    fn snapshot(&mut self) {
+        let path: Vec<Reading> = self.path.iter().cloned().collect();
+        let ctx = super::snapshot::SnapshotContext {
+            mission: &self.mission,
+            truth: self.truth.as_deref(),
+            path: &path,
+        };
+        let log = self.log_path.as_deref().map(std::path::Path::new);
+        let text = match super::snapshot::save(self.engine(), &ctx, log) {
+            Ok((json, svg)) => {
+                self.record(Command::Snapshot.name(), &json.display().to_string());
+                format!("snapshot: {} and {}", json.display(), svg.display())
+            }
+            Err(e) => format!("snapshot failed: {e:#}"),
+        };
+        self.log(text);
+    }
+
     /// Apply a command; returns false on Quit.
     fn apply(&mut self, cmd: Command) -> bool {
         match cmd {
             Command::Quit => {
-                self.record("quit", "");
+                self.record(Command::Quit.name(), "");
                 return false;
             }
             Command::SetPaused(p) => {
                 self.paused = p;
-                self.record(if p { "pause" } else { "resume" }, "");
+                self.record(Command::SetPaused(p).name(), "");
                 let live = matches!(self.feeder, Feeder::Live(_));
                 self.log(match (p, live) {
                     (true, true) => "view frozen (readings are still taken)".into(),
@@ -307,9 +406,10 @@ impl Runner {
             }
             Command::SetSpeed(s) => {
                 self.speed = s;
-                self.record("speed", &speed_label(s));
+                self.record(Command::SetSpeed(s).name(), &speed_label(s));
                 self.log(format!("replay speed {}", speed_label(s)));
             }
+            Command::Snapshot => self.snapshot(),
             other => {
                 let before = self.engine().resolved().to_vec();
                 let lines = match &mut self.feeder {
@@ -467,6 +567,7 @@ impl Runner {
         self.busy_readings += readings.len();
         let resolved_now = self.engine().resolved().len();
         for r in readings {
+            self.note_arrival();
             self.push_path(r);
         }
         for e in events {
@@ -603,6 +704,8 @@ fn empty_view(
         engine_rate: 0.0,
         events: &events,
         log_path: None,
+        time_s: 0.0,
+        arrival: None,
     };
     EngineView::capture(engine, &ctx)
 }
@@ -649,6 +752,9 @@ impl Session {
             busy: Duration::ZERO,
             busy_readings: 0,
             warned: Default::default(),
+            time_s: 0.0,
+            arrivals: VecDeque::new(),
+            started: Instant::now(),
         };
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())

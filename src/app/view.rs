@@ -144,6 +144,8 @@ pub struct EngineView {
     /// Up to `MAX_DRAWN_PARTICLES` particle positions, heaviest first.
     pub particles: Vec<(f64, f64)>,
     pub candidates: Vec<Candidate>,
+    /// The evidence around each candidate at the last estimate (the detail view).
+    pub fits: Vec<crate::engine::CandidateFit>,
     pub resolved: Vec<Source>,
     pub truth: Option<Vec<Source>>,
     /// Readings so far: position and count rate (cps), oldest first, at most `MAX_PATH`.
@@ -155,6 +157,7 @@ pub struct EngineView {
     pub finished: bool,
     /// Survey time of the last reading (seconds).
     pub time_s: f64,
+    pub arrival: Option<Arrival>,
     pub rejected: u64,
     /// Readings assimilated per second of engine time, recently.
     pub engine_rate: f64,
@@ -200,6 +203,19 @@ pub struct ViewContext<'a> {
     pub engine_rate: f64,
     pub events: &'a VecDeque<Event>,
     pub log_path: Option<&'a str>,
+    /// The latest survey time seen (seconds): never back, whatever a new feed sends.
+    pub time_s: f64,
+    /// A live feed's arrivals.
+    pub arrival: Option<Arrival>,
+}
+
+/// How a live feed is arriving.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arrival {
+    /// Readings a second over the last `ARRIVAL_WINDOW` of wall-clock time.
+    pub rate_per_s: f64,
+    /// Wall-clock seconds since the last reading, if one came.
+    pub last_age_s: Option<f64>,
 }
 
 impl EngineView {
@@ -256,6 +272,7 @@ impl EngineView {
             density,
             particles,
             candidates: engine.candidates().to_vec(),
+            fits: engine.fits().to_vec(),
             resolved: engine.resolved().to_vec(),
             truth: ctx.truth.map(<[Source]>::to_vec),
             path,
@@ -264,7 +281,8 @@ impl EngineView {
             feed: ctx.feed,
             paused: ctx.paused,
             finished: ctx.finished,
-            time_s: ctx.path.back().map_or(0.0, |r| r.t),
+            time_s: ctx.time_s,
+            arrival: ctx.arrival,
             rejected: ctx.rejected,
             engine_rate: ctx.engine_rate,
             particle_count: store.len(),

@@ -5,9 +5,12 @@
 //! Drive it reading by reading (`observe`, `end_time_step`, `estimate`) for live input, or
 //! with `solve` for a recorded survey.
 
+mod fits;
 pub mod params;
 pub mod replay;
 mod warnings;
+
+pub use fits::CandidateFit;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -134,6 +137,8 @@ pub struct Localizer {
     stale_filter: std::collections::BTreeSet<String>,
     /// The next unused source number (`estimate::identity`).
     next_id: usize,
+    /// The evidence around each candidate at the last estimate (`fits`).
+    fits: Vec<CandidateFit>,
 }
 
 impl Localizer {
@@ -155,6 +160,7 @@ impl Localizer {
             candidates: Vec::new(),
             stale_filter: Default::default(),
             next_id: 1,
+            fits: Vec::new(),
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -254,6 +260,11 @@ impl Localizer {
         }
         self.params = params;
         Ok(())
+    }
+
+    /// The evidence around each candidate at the last estimate.
+    pub fn fits(&self) -> &[CandidateFit] {
+        &self.fits
     }
 
     /// Filter parameters changed since the particles were built from the readings taken:
@@ -591,6 +602,7 @@ impl Localizer {
         self.resolved = resolved;
         self.stats.estimates += 1;
         self.update_checksum();
+        self.fits = self.candidate_fits();
         &self.candidates
     }
 

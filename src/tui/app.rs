@@ -13,7 +13,55 @@ use crate::app::view::EngineView;
 
 /// Smallest screen the layout fits.
 pub const MIN_WIDTH: u16 = 80;
-pub const MIN_HEIGHT: u16 = 24;
+/// 23: an 80x24 terminal inside tmux, whose status bar takes a row.
+pub const MIN_HEIGHT: u16 = 23;
+
+/// Where each panel goes on a screen of `area`: one function for drawing and for mouse hits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Areas {
+    pub map: Rect,
+    pub candidates: Rect,
+    pub params: Rect,
+    pub events: Rect,
+    pub status: Rect,
+}
+
+impl Areas {
+    pub fn of(area: Rect, ui: &UiState) -> Areas {
+        let events_rows = match area.height {
+            36.. => 8,
+            24.. => 5,
+            _ => 4,
+        };
+        let [main, events, status] = Layout::vertical([
+            Constraint::Min(10),
+            Constraint::Length(events_rows),
+            Constraint::Length(1),
+        ])
+        .areas(area);
+        let side_width = if area.width >= 120 { 48 } else { 44 };
+        let [map, side] =
+            Layout::horizontal([Constraint::Min(30), Constraint::Length(side_width)]).areas(main);
+        // The parameter panel grows by the operator's message (a refused value) so that it
+        // is never cut off: at 80x24 the eight parameters fill the panel exactly.
+        let message_rows = ui
+            .message
+            .as_ref()
+            .map_or(0, |m| (m.len() as u16).div_ceil(side_width - 2).min(3));
+        let [candidates, params] = Layout::vertical([
+            Constraint::Min(4),
+            Constraint::Length(PARAMS.len() as u16 + 2 + message_rows),
+        ])
+        .areas(side);
+        Areas {
+            map,
+            candidates,
+            params,
+            events,
+            status,
+        }
+    }
+}
 
 pub struct App<'a> {
     pub view: &'a EngineView,
@@ -35,28 +83,14 @@ impl Widget for &App<'_> {
                 .render(area, buf);
             return;
         }
-        let events_rows = if area.height >= 36 { 8 } else { 5 };
-        let [main, events, status] = Layout::vertical([
-            Constraint::Min(10),
-            Constraint::Length(events_rows),
-            Constraint::Length(1),
-        ])
-        .areas(area);
-        let side_width = if area.width >= 120 { 48 } else { 44 };
-        let [map, side] =
-            Layout::horizontal([Constraint::Min(30), Constraint::Length(side_width)]).areas(main);
-        // The parameter panel grows by the operator's message (a refused value) so that it
-        // is never cut off: at 80x24 the eight parameters fill the panel exactly.
-        let message_rows = self
-            .ui
-            .message
-            .as_ref()
-            .map_or(0, |m| (m.len() as u16).div_ceil(side_width - 2).min(3));
-        let [cands, params] = Layout::vertical([
-            Constraint::Min(4),
-            Constraint::Length(PARAMS.len() as u16 + 2 + message_rows),
-        ])
-        .areas(side);
+        let areas = Areas::of(area, self.ui);
+        let Areas {
+            map,
+            candidates: cands,
+            params,
+            events,
+            status,
+        } = areas;
         MapWidget {
             view: self.view,
             ui: self.ui,
@@ -67,6 +101,14 @@ impl Widget for &App<'_> {
         panels::params(self.view, self.ui, self.theme, params, buf);
         panels::events(self.view, self.theme, events, buf);
         panels::status(self.view, self.theme, self.fps, status, buf);
+        if self.ui.event_log.is_some() {
+            let [log, _] =
+                Layout::vertical([Constraint::Min(3), Constraint::Length(1)]).areas(area);
+            panels::event_log(self.view, self.ui, self.theme, log, buf);
+        }
+        if self.ui.detail {
+            panels::detail(self.view, self.ui, self.theme, area, buf);
+        }
         if self.ui.help {
             panels::help(self.theme, area, buf);
         }
@@ -152,6 +194,100 @@ mod tests {
             assert!(flat.contains("refused"), "{typed}: {screen}");
             assert!(screen.contains(last), "{typed}: `{msg}` cut off:\n{screen}");
         }
+    }
+
+    fn press(ui: &mut UiState, c: ratatui::crossterm::event::KeyCode) {
+        let view = sample_view();
+        let k = ratatui::crossterm::event::KeyEvent::new(
+            c,
+            ratatui::crossterm::event::KeyModifiers::NONE,
+        );
+        ui.handle_key(k, &view);
+    }
+
+    #[test]
+    fn renders_80x23_as_inside_tmux() {
+        let t = render(80, 23, &UiState::default(), &theme());
+        insta::assert_snapshot!(t.backend().to_string());
+    }
+
+    #[test]
+    fn the_event_log_opens_scrolls_and_filters() {
+        use ratatui::crossterm::event::KeyCode;
+        let mut ui = UiState::default();
+        press(&mut ui, KeyCode::Char('e'));
+        let screen = render(80, 24, &ui, &theme()).backend().to_string();
+        assert!(screen.contains("events 1-1 of 1"), "{screen}");
+        press(&mut ui, KeyCode::Char('/'));
+        for c in "nothing".chars() {
+            press(&mut ui, KeyCode::Char(c));
+        }
+        press(&mut ui, KeyCode::Enter);
+        let screen = render(80, 24, &ui, &theme()).backend().to_string();
+        assert!(screen.contains("of 0 filter: nothing"), "{screen}");
+        press(&mut ui, KeyCode::Esc);
+        assert!(ui.event_log.is_none());
+        press(&mut ui, KeyCode::Char('e'));
+        insta::assert_snapshot!(render(80, 24, &ui, &theme()).backend().to_string());
+    }
+
+    #[test]
+    fn the_detail_view_shows_the_selected_candidates_evidence() {
+        use ratatui::crossterm::event::KeyCode;
+        let mut ui = UiState::default();
+        press(&mut ui, KeyCode::Char('i'));
+        assert!(ui.detail);
+        let screen = render(80, 24, &ui, &theme()).backend().to_string();
+        let view = sample_view();
+        let first = crate::tui::state::shown(&view)[0].id;
+        assert!(screen.contains(&format!("candidate #{first}")), "{screen}");
+        assert!(screen.contains("c_k       0.9"), "{screen}");
+        assert!(screen.contains("residual  worst"), "{screen}");
+        insta::assert_snapshot!(screen);
+    }
+
+    #[test]
+    fn x_lists_the_rejected_candidates() {
+        use ratatui::crossterm::event::KeyCode;
+        let mut ui = UiState::default();
+        let rows = |ui: &UiState| {
+            let screen = render(80, 24, ui, &theme()).backend().to_string();
+            screen
+                .lines()
+                .filter(|l| l.contains(" rejected    "))
+                .count()
+        };
+        assert_eq!(rows(&ui), 0);
+        press(&mut ui, KeyCode::Char('x'));
+        assert_eq!(rows(&ui), 1);
+    }
+
+    #[test]
+    fn a_click_on_a_table_row_or_near_a_map_mark_selects_that_candidate() {
+        let view = sample_view();
+        let mut ui = UiState::default();
+        let areas = Areas::of(Rect::new(0, 0, 80, 24), &ui);
+        // Third row of the table (border, header, rows).
+        ui.click(
+            areas.candidates.x + 3,
+            areas.candidates.y + 4,
+            &view,
+            &areas,
+        );
+        assert_eq!(ui.selected_candidate, Some(2));
+        // On the map, where candidate 0 is drawn.
+        let screen = render(80, 24, &UiState::default(), &theme())
+            .backend()
+            .to_string();
+        let mark = format!("*{}", crate::tui::state::shown(&view)[0].id);
+        let (row, line) = screen
+            .lines()
+            .enumerate()
+            .find(|(_, l)| l.chars().take(36).collect::<String>().contains(&mark))
+            .unwrap();
+        let col = line.chars().position(|c| c == '*').unwrap() - 1;
+        ui.click(col as u16 + 1, row as u16, &view, &areas);
+        assert_eq!(ui.selected_candidate, Some(0), "{line}");
     }
 
     #[test]

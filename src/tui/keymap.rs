@@ -25,6 +25,10 @@ pub enum Action {
     ToggleSideView,
     NextCandidate,
     PrevCandidate,
+    EventLog,
+    ToggleRejected,
+    Detail,
+    Snapshot,
 }
 
 /// One key binding: the key, how the help overlay names it, and what it does.
@@ -194,6 +198,34 @@ pub const KEYMAP: &[Binding] = &[
         "Shift-Tab",
         Action::PrevCandidate,
         "select the previous candidate",
+    ),
+    bind(
+        KeyCode::Char('i'),
+        NONE,
+        "i",
+        Action::Detail,
+        "candidate details: c_k, support, neighbours, residuals",
+    ),
+    bind(
+        KeyCode::Char('x'),
+        NONE,
+        "x",
+        Action::ToggleRejected,
+        "list / hide the rejected candidates",
+    ),
+    bind(
+        KeyCode::Char('e'),
+        NONE,
+        "e",
+        Action::EventLog,
+        "the whole event log: scroll, / filters",
+    ),
+    bind(
+        KeyCode::Char('s'),
+        NONE,
+        "s",
+        Action::Snapshot,
+        "snapshot: report JSON and map SVG beside the log",
     ),
 ];
 

@@ -8,7 +8,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::canvas::{Canvas, Points};
 use ratatui::widgets::{Block, Widget};
 
-use super::state::{UiState, shown};
+use super::state::UiState;
 use super::theme::{DENSITY_STEPS, Theme};
 use crate::app::view::EngineView;
 use crate::estimate::labeling::Status;
@@ -95,7 +95,7 @@ impl Widget for MapWidget<'_> {
             };
             buf.set_string(col, xrow, &text, self.theme.dim);
         }
-        let shown = shown(v);
+        let shown = self.ui.shown(v);
         let selected = self
             .ui
             .selected_candidate

@@ -149,6 +149,20 @@ pub fn run_loop<B: Backend, E: EventSource>(
                 dirty = true;
             }
             Some(Event::Resize(..)) => dirty = true,
+            Some(Event::Mouse(m))
+                if m.kind
+                    == ratatui::crossterm::event::MouseEventKind::Down(
+                        ratatui::crossterm::event::MouseButton::Left,
+                    ) =>
+            {
+                let size = terminal.size().unwrap_or_default();
+                let areas = app::Areas::of(
+                    ratatui::layout::Rect::new(0, 0, size.width, size.height),
+                    ui,
+                );
+                ui.click(m.column, m.row, &view, &areas);
+                dirty = true;
+            }
             _ => {}
         }
         if ui.quit {
@@ -168,9 +182,14 @@ pub fn run_loop<B: Backend, E: EventSource>(
     })
 }
 
+/// Mouse button reports on, in SGR encoding; and off again.
+const MOUSE_ON: &str = "\x1b[?1000h\x1b[?1006h";
+const MOUSE_OFF: &str = "\x1b[?1006l\x1b[?1000l";
+
 /// Put the terminal back as it was: raw mode off, main screen, cursor shown. Errors are
 /// ignored: after SIGHUP there is no terminal left to restore.
 fn restore_terminal() {
+    let _ = std::io::Write::write_all(&mut std::io::stdout(), MOUSE_OFF.as_bytes());
     let _ = terminal::disable_raw_mode();
     let _ = execute!(
         std::io::stdout(),
@@ -192,6 +211,9 @@ impl TerminalGuard {
             cursor::Hide
         )
         .context("entering the alternate screen")?;
+        // Clicks only (X10 press reports, SGR encoded): crossterm's EnableMouseCapture also
+        // asks for every mouse motion, a stream of reports over a slow SSH link.
+        let _ = std::io::Write::write_all(&mut std::io::stdout(), MOUSE_ON.as_bytes());
         Ok(guard)
     }
 }
@@ -200,6 +222,12 @@ impl Drop for TerminalGuard {
     fn drop(&mut self) {
         restore_terminal();
     }
+}
+
+/// A terminal without colour or braille glyphs (`TERM` dumb, vt100-class, ansi): the
+/// console draws without colour and with dots.
+pub fn plain_terminal(term: Option<&str>) -> bool {
+    term.is_some_and(|t| t == "dumb" || t == "ansi" || t.starts_with("vt1") || t.starts_with("vt2"))
 }
 
 /// Whether the console can run here: stdout and stdin are terminals.
@@ -211,7 +239,10 @@ pub fn available() -> bool {
 /// panic, and on SIGTERM, SIGHUP and SIGINT.
 pub fn run(session: &Session, opts: &TuiOptions) -> anyhow::Result<LoopStats> {
     let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
-    let theme = Theme::new(opts.theme, opts.marker, no_color);
+    let term = std::env::var("TERM").ok();
+    let plain = plain_terminal(term.as_deref());
+    let marker = if plain { MarkerKind::Dot } else { opts.marker };
+    let theme = Theme::new(opts.theme, marker, no_color || plain);
     let stop = crate::app::signals::stop_flag()?;
     let _watchdog = crate::app::signals::Watchdog::arm(stop.clone(), session.closer());
     let previous = std::panic::take_hook();
@@ -298,6 +329,17 @@ mod tests {
             "relabel ran: {:?}",
             engine.stats()
         );
+    }
+
+    #[test]
+    fn dumb_and_vt100_terminals_get_a_plain_console() {
+        for t in ["dumb", "vt100", "vt220", "ansi"] {
+            assert!(plain_terminal(Some(t)), "{t}");
+        }
+        for t in ["xterm-256color", "screen", "tmux-256color", "linux"] {
+            assert!(!plain_terminal(Some(t)), "{t}");
+        }
+        assert!(!plain_terminal(None));
     }
 
     #[test]

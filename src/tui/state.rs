@@ -56,28 +56,28 @@ impl ParamSpec {
 
 pub const PARAMS: &[ParamSpec] = &[
     ParamSpec {
-        name: "fusion_range",
+        name: "fusion_range_m",
         unit: "m",
         get: |p, _| p.fusion_range_m,
         set: |p, v| p.fusion_range_m = v,
         step: Step::Times(1.1, 1.5),
     },
     ParamSpec {
-        name: "bandwidth_pos",
+        name: "bandwidth_m",
         unit: "m",
         get: |p, _| p.bandwidth_m,
         set: |p, v| p.bandwidth_m = v,
         step: Step::Times(1.1, 1.5),
     },
     ParamSpec {
-        name: "bandwidth_str",
+        name: "bandwidth_uci",
         unit: "uCi",
         get: |p, _| p.bandwidth_uci,
         set: |p, v| p.bandwidth_uci = v,
         step: Step::Times(1.1, 1.5),
     },
     ParamSpec {
-        name: "source_thresh",
+        name: "source_thresh_uci",
         unit: "uCi",
         get: |p, _| p.source_thresh_uci,
         set: |p, v| p.source_thresh_uci = v,
@@ -133,7 +133,34 @@ pub struct UiState {
     pub sent: Option<(Params, std::time::Instant)>,
     /// `q` was pressed on a live mission: the next key confirms (q or y) or cancels.
     pub confirm_quit: bool,
+    /// The table lists the rejected candidates too (`x`).
+    pub show_rejected: bool,
+    /// The selected candidate's details are open (`i`).
+    pub detail: bool,
+    /// The full event log is open (`e`).
+    pub event_log: Option<EventLogState>,
     pub quit: bool,
+}
+
+/// The full-screen event log: how far it is scrolled back and what it is filtered by.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EventLogState {
+    /// Lines scrolled back from the newest.
+    pub back: usize,
+    pub filter: String,
+    /// Keys go to the filter (after `/`, until Enter or Esc).
+    pub typing: bool,
+}
+
+impl EventLogState {
+    /// The events that pass the filter (case-insensitive), oldest first.
+    pub fn matching<'a>(&self, view: &'a EngineView) -> Vec<&'a crate::app::view::Event> {
+        let needle = self.filter.to_lowercase();
+        view.events
+            .iter()
+            .filter(|e| needle.is_empty() || e.text.to_lowercase().contains(&needle))
+            .collect()
+    }
 }
 
 /// A sent change the view has not shown after this long was lost (refused): stop building on it.
@@ -152,6 +179,9 @@ impl Default for UiState {
             message: None,
             sent: None,
             confirm_quit: false,
+            show_rejected: false,
+            detail: false,
+            event_log: None,
             quit: false,
         }
     }
@@ -170,6 +200,9 @@ impl UiState {
         if self.editing.is_some() {
             return self.edit_key(key, view);
         }
+        if self.event_log.is_some() {
+            return self.event_log_key(key, view);
+        }
         if std::mem::take(&mut self.confirm_quit) {
             if matches!(key.code, KeyCode::Char('q' | 'y' | 'Y')) {
                 self.quit = true;
@@ -180,6 +213,7 @@ impl UiState {
         }
         if key.code == KeyCode::Esc {
             self.help = false;
+            self.detail = false;
             self.message = None;
             return Vec::new();
         }
@@ -231,11 +265,53 @@ impl UiState {
             Action::Relabel => return vec![Command::Relabel],
             Action::Refilter => return vec![Command::Refilter],
             Action::EndStep => return vec![Command::EndTimeStep],
-            Action::ToggleTruth => self.show_truth = !self.show_truth,
-            Action::ToggleReadings => self.color_readings = !self.color_readings,
+            Action::ToggleTruth => {
+                self.show_truth = !self.show_truth;
+                self.message = Some(match (self.show_truth, view.truth.is_some()) {
+                    (_, false) => "no ground truth for this mission".into(),
+                    (true, true) => "ground truth shown (x on the map)".into(),
+                    (false, true) => "ground truth hidden".into(),
+                });
+            }
+            Action::ToggleReadings => {
+                self.color_readings = !self.color_readings;
+                self.message = Some(if self.color_readings {
+                    "readings coloured by count rate".into()
+                } else {
+                    "path drawn plain".into()
+                });
+            }
+            Action::ToggleRejected => {
+                self.show_rejected = !self.show_rejected;
+                self.selected_candidate = None;
+                let n = view
+                    .candidates
+                    .iter()
+                    .filter(|c| c.status == Status::Rejected)
+                    .count();
+                self.message = Some(if self.show_rejected {
+                    format!("{n} rejected candidates listed")
+                } else {
+                    "rejected candidates hidden".into()
+                });
+            }
+            Action::Detail => {
+                if self.selected_candidate.is_none() && !self.shown(view).is_empty() {
+                    self.selected_candidate = Some(0);
+                }
+                self.detail = !self.detail && self.selected_candidate.is_some();
+                if self.selected_candidate.is_none() {
+                    self.message = Some("no candidate to show yet".into());
+                }
+            }
+            Action::EventLog => self.event_log = Some(EventLogState::default()),
+            Action::Snapshot => {
+                self.message = Some("saving a snapshot (see the event log)".into());
+                return vec![Command::Snapshot];
+            }
             Action::ToggleSideView => self.side_view = !self.side_view,
             Action::NextCandidate | Action::PrevCandidate => {
-                let n = shown_candidates(view);
+                let n = self.shown(view).len();
                 self.selected_candidate = match (n, self.selected_candidate) {
                     (0, _) => None,
                     (_, None) => Some(if action == Action::NextCandidate {
@@ -298,6 +374,103 @@ impl UiState {
         }
     }
 
+    /// The candidates the table lists, in its order (with the rejected ones after `x`).
+    pub fn shown<'a>(&self, view: &'a EngineView) -> Vec<&'a crate::estimate::labeling::Candidate> {
+        let mut list = shown(view);
+        if self.show_rejected {
+            list.extend(
+                view.candidates
+                    .iter()
+                    .filter(|c| c.status == Status::Rejected),
+            );
+        }
+        list
+    }
+
+    /// A left click at terminal cell `(col, row)`: a row of the candidate table, or the
+    /// candidate nearest the click on the map (within two cells), becomes the selection.
+    pub fn click(&mut self, col: u16, row: u16, view: &EngineView, areas: &super::app::Areas) {
+        let list = self.shown(view);
+        let inside = |r: &ratatui::layout::Rect| {
+            col >= r.x && col < r.x + r.width && row >= r.y && row < r.y + r.height
+        };
+        if inside(&areas.candidates) {
+            // Border and header rows come first.
+            let i = row.saturating_sub(areas.candidates.y + 2) as usize;
+            if row >= areas.candidates.y + 2 && i < list.len() {
+                self.selected_candidate = Some(i);
+            }
+            return;
+        }
+        if !inside(&areas.map) {
+            return;
+        }
+        // The map's plot: inside the border, right of the 5-column label strip, above the
+        // label row (as `map::MapWidget` draws it).
+        let m = areas.map;
+        let (px, py) = (m.x + 1 + 5, m.y + 1);
+        let (pw, ph) = (m.width.saturating_sub(7), m.height.saturating_sub(3));
+        if pw == 0 || ph == 0 || col < px || row < py {
+            return;
+        }
+        let side = view.side.as_ref().filter(|_| self.side_view);
+        let (vlo, vhi) = side.map_or((view.area_min[1], view.area_max[1]), |s| (s.z_min, s.z_max));
+        let (xlo, xhi) = (view.area_min[0], view.area_max[0]);
+        let cell_x = (xhi - xlo) / f64::from(pw);
+        let cell_v = (vhi - vlo) / f64::from(ph);
+        let x = xlo + (f64::from(col - px) + 0.5) * cell_x;
+        let v = vhi - (f64::from(row - py) + 0.5) * cell_v;
+        let best = list
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let cv = if side.is_some() {
+                    c.source.z()
+                } else {
+                    c.source.y()
+                };
+                let (dx, dv) = ((c.source.x() - x) / cell_x, (cv - v) / cell_v);
+                (i, dx.hypot(dv))
+            })
+            .filter(|(_, d)| *d <= 2.0)
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((i, _)) = best {
+            self.selected_candidate = Some(i);
+        }
+    }
+
+    fn event_log_key(&mut self, key: KeyEvent, view: &EngineView) -> Vec<Command> {
+        let Some(log) = self.event_log.as_mut() else {
+            return Vec::new();
+        };
+        let page = 10;
+        if log.typing {
+            match key.code {
+                KeyCode::Esc | KeyCode::Enter => log.typing = false,
+                KeyCode::Backspace => {
+                    log.filter.pop();
+                }
+                KeyCode::Char(c) if log.filter.len() < 40 => log.filter.push(c),
+                _ => {}
+            }
+            log.back = 0;
+            return Vec::new();
+        }
+        let total = log.matching(view).len();
+        match key.code {
+            KeyCode::Esc | KeyCode::Char('e' | 'q') => self.event_log = None,
+            KeyCode::Char('/') => log.typing = true,
+            KeyCode::Up => log.back = (log.back + 1).min(total.saturating_sub(1)),
+            KeyCode::Down => log.back = log.back.saturating_sub(1),
+            KeyCode::PageUp => log.back = (log.back + page).min(total.saturating_sub(1)),
+            KeyCode::PageDown => log.back = log.back.saturating_sub(page),
+            KeyCode::Home => log.back = total.saturating_sub(1),
+            KeyCode::End => log.back = 0,
+            _ => {}
+        }
+        Vec::new()
+    }
+
     fn edit_key(&mut self, key: KeyEvent, view: &EngineView) -> Vec<Command> {
         let Some(buf) = self.editing.as_mut() else {
             return Vec::new();
@@ -348,10 +521,6 @@ pub fn shown(view: &EngineView) -> Vec<&crate::estimate::labeling::Candidate> {
             .then(b.confidence.total_cmp(&a.confidence))
     });
     list
-}
-
-fn shown_candidates(view: &EngineView) -> usize {
-    shown(view).len()
 }
 
 #[cfg(test)]

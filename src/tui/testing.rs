@@ -79,6 +79,7 @@ pub fn finished_view(
     readings: Vec<Reading>,
     events: Vec<Event>,
 ) -> EngineView {
+    let time_s = readings.iter().map(|r| r.t).fold(0.0, f64::max);
     let path = readings.into_iter().collect();
     let events = events.into_iter().collect();
     let ctx = ViewContext {
@@ -92,6 +93,8 @@ pub fn finished_view(
         engine_rate: 0.0,
         events: &events,
         log_path: None,
+        time_s,
+        arrival: None,
     };
     EngineView::capture(engine, &ctx)
 }
