@@ -244,6 +244,30 @@ fn console_frame(c: &mut Criterion) {
     let ui = UiState::default();
     let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, false);
     let area = Rect::new(0, 0, 120, 40);
+    // What the engine thread does per published frame: snapshot the engine into a view
+    // (density grid over every particle, a 4,000-particle sample, candidates, events).
+    let (engine, readings) = radloc::tui::testing::solved_fig5_with(100_000);
+    let path: std::collections::VecDeque<_> = readings.into_iter().collect();
+    let events = std::collections::VecDeque::new();
+    g.bench_function("capture_view", |b| {
+        b.iter(|| {
+            let ctx = radloc::app::view::ViewContext {
+                mission: "fig5",
+                truth: None,
+                path: &path,
+                feed: radloc::app::view::Feed::Replay { speed: 1.0 },
+                paused: false,
+                finished: false,
+                rejected: 0,
+                engine_rate: 0.0,
+                events: &events,
+                log_path: None,
+                time_s: 0.0,
+                arrival: None,
+            };
+            black_box(radloc::app::view::EngineView::capture(&engine, &ctx))
+        })
+    });
     g.bench_function("render_120x40", |b| {
         b.iter(|| {
             let mut buf = Buffer::empty(area);

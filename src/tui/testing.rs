@@ -101,9 +101,14 @@ pub fn finished_view(
 
 /// An engine that ran the Fig. 5 survey to the end (2,000 particles).
 pub fn solved_fig5() -> Localizer {
-    let (mut engine, readings) = fig5(2000);
-    engine.solve(&group_into_passes(readings));
-    engine
+    solved_fig5_with(2000).0
+}
+
+/// The same with `particles` particles, and the survey's readings.
+pub fn solved_fig5_with(particles: usize) -> (Localizer, Vec<Reading>) {
+    let (mut engine, readings) = fig5(particles);
+    engine.solve(&group_into_passes(readings.clone()));
+    (engine, readings)
 }
 
 /// The view after the Fig. 5 survey ran to the end, with `particles` particles.
