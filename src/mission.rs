@@ -780,9 +780,6 @@ impl Mission {
         if e.bg_thresh.is_some() {
             p.bg_thresh = e.bg_thresh;
         }
-        if p.method == Method::Naive {
-            p.max_iterations = 1;
-        }
         // The diagonal of a square of the survey's area: bounds are generous factors of it.
         p.validate_for_span((2.0 * shape.area_m2).sqrt())?;
         Ok(p)

@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use crate::app::session::{Command, param_changes};
+use crate::app::command::{Command, param_changes};
 use crate::engine::Localizer;
 use crate::engine::replay::{Progress, Replay};
 use crate::log::recorder::Recorder;
@@ -221,7 +221,7 @@ pub fn apply_engine_command(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::app::session::Command;
+    use crate::app::command::Command;
     use crate::estimate::labeling::Status;
     use crate::tui::testing::solved_fig5;
 

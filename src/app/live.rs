@@ -145,9 +145,7 @@ impl Live {
         }
         if self.engine.estimate_due() {
             self.estimate();
-            if self.engine.needs_another_iteration()
-                && self.engine.stats().iteration < self.engine.params().max_iterations
-            {
+            if self.engine.needs_another_iteration() {
                 self.engine.next_iteration();
                 self.engine.refilter_history();
             }

@@ -1,4 +1,5 @@
 //! The runtime around the engine: loading inputs, running, writing outputs.
+pub mod command;
 pub mod drive;
 pub mod inputs;
 pub mod live;

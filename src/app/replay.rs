@@ -84,8 +84,8 @@ fn log_readings(
 /// Operator commands recorded in a log, as a schedule `(engine step, command)`.
 pub fn recorded_commands(
     log: &crate::log::reader::LogContents,
-) -> std::collections::VecDeque<(u64, crate::app::session::Command)> {
-    use crate::app::session::Command;
+) -> std::collections::VecDeque<(u64, crate::app::command::Command)> {
+    use crate::app::command::Command;
     let mut out = std::collections::VecDeque::new();
     for m in log
         .messages
@@ -166,7 +166,7 @@ pub struct Prepared {
     /// The mission file's text, attached to the log.
     pub mission_text: String,
     /// Commands to re-apply (`--with-commands`).
-    pub schedule: std::collections::VecDeque<(u64, crate::app::session::Command)>,
+    pub schedule: std::collections::VecDeque<(u64, crate::app::command::Command)>,
     pub seed: u64,
     pub config: EngineConfig,
     pub passes: Vec<Vec<crate::readings::Reading>>,

@@ -12,67 +12,18 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub use super::command::Command;
+use super::command::speed_label;
 use super::drive::{Drive, apply_engine_command, estimate_summary};
 use super::inputs::{Input, Inputs};
 use super::live::Live;
 use super::view::{Arrival, EngineView, Event, Feed, MAX_PATH, ViewContext};
 use crate::engine::replay::Progress;
-use crate::engine::{Localizer, Params};
+use crate::engine::Localizer;
 use crate::estimate::labeling::Status;
 use crate::log::recorder::Recorder;
 use crate::model::Source;
 use crate::readings::Reading;
-
-/// What the operator (or a replayed log) asks of the engine.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Command {
-    SetPaused(bool),
-    /// Replay speed factor (`f64::INFINITY`: as fast as the engine goes).
-    SetSpeed(f64),
-    SetParams(Box<Params>),
-    /// Cluster and label again now, on the current particles.
-    Relabel,
-    /// Rebuild the particles from every reading so far, then relabel.
-    Refilter,
-    /// End the current time step now.
-    EndTimeStep,
-    /// Save the state as it stands (report JSON and map SVG) next to the log.
-    Snapshot,
-    Quit,
-}
-
-impl Command {
-    /// The command's name in the log's `/console/commands` (`rad.Command.command`): the
-    /// one place it is spelled, for writing and for reading back.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Command::SetPaused(true) => "pause",
-            Command::SetPaused(false) => "resume",
-            Command::SetSpeed(_) => "speed",
-            Command::SetParams(_) => "set_params",
-            Command::Relabel => "relabel",
-            Command::Refilter => "refilter",
-            Command::EndTimeStep => "end_time_step",
-            Command::Snapshot => "snapshot",
-            Command::Quit => "quit",
-        }
-    }
-
-    /// A recorded command that changes the engine, as `--with-commands` re-applies it
-    /// (`params`: the recorded parameters of a `set_params`). Console-only ones (pause,
-    /// speed, snapshot, quit) give `None`: they change nothing a replay reproduces.
-    pub fn replayable(name: &str, params: Option<Params>) -> Option<Command> {
-        if let Some(p) = params {
-            let set = Command::SetParams(Box::new(p));
-            if set.name() == name {
-                return Some(set);
-            }
-        }
-        [Command::Relabel, Command::Refilter, Command::EndTimeStep]
-            .into_iter()
-            .find(|c| c.name() == name)
-    }
-}
 
 /// The latest view, and a counter that changes with it.
 struct Slot {
@@ -651,39 +602,9 @@ impl Runner {
     }
 }
 
-/// `x20`, `max`.
 /// A warning's kind: its text without the numbers in it.
 pub fn warning_kind(warning: &str) -> String {
     warning.chars().filter(|c| !c.is_ascii_digit()).collect()
-}
-
-pub fn speed_label(speed: f64) -> String {
-    if speed.is_infinite() {
-        "max".into()
-    } else {
-        format!("x{speed}")
-    }
-}
-
-/// One line per parameter that differs: `name old -> new`, numbers without float noise.
-pub fn param_changes(old: &Params, new: &Params) -> Vec<String> {
-    let (Ok(a), Ok(b)) = (serde_json::to_value(old), serde_json::to_value(new)) else {
-        return Vec::new();
-    };
-    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
-        return Vec::new();
-    };
-    let show = |v: &serde_json::Value| match v.as_f64() {
-        Some(x) if v.is_f64() => crate::engine::params::round_for_message(x),
-        _ => v.to_string(),
-    };
-    a.iter()
-        .filter(|(k, v)| b.get(*k) != Some(v))
-        .map(|(k, v)| {
-            let n = b.get(k).cloned().unwrap_or_default();
-            format!("{k} {} -> {}", show(v), show(&n))
-        })
-        .collect()
 }
 
 fn empty_view(
@@ -943,19 +864,5 @@ mod tests {
         });
         assert!(v.events.iter().any(|e| e.text.starts_with("relabel")));
         assert!(session.finish().is_some());
-    }
-
-    #[test]
-    fn param_changes_name_each_changed_key() {
-        let p = setup(1.0).engine.params().clone();
-        let mut q = p.clone();
-        q.k = 5;
-        assert_eq!(param_changes(&p, &q), vec!["k 3 -> 5".to_string()]);
-        let mut r = p.clone();
-        r.fusion_range_m = 1.5 * 1.1;
-        assert_eq!(
-            param_changes(&p, &r),
-            vec![format!("fusion_range_m {} -> 1.65", p.fusion_range_m)]
-        );
     }
 }

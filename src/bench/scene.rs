@@ -141,9 +141,6 @@ pub fn trial_params(
     params.particles = protocol.particles;
     params.method = method;
     params.steps_per_estimate = steps;
-    if method == Method::Naive {
-        params.max_iterations = 1;
-    }
     params
 }
 

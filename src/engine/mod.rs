@@ -611,8 +611,13 @@ impl Localizer {
     /// deliberate: a rerun draws fresh particles, and for the paper's method those re-rolls
     /// find sources (measured: stopping without progress cut its recall on 3 sources from
     /// 0.89 to 0.70).
+    ///
+    /// The one place Alg. 1's outer-loop rule is written: replays and live feeds both ask
+    /// it, and the naive method (no outer loop) answers no here, not in each caller.
     pub fn needs_another_iteration(&self) -> bool {
-        self.params.method != Method::Naive && self.stats.checksum > self.stats.bg_thresh
+        self.params.method != Method::Naive
+            && self.stats.checksum > self.stats.bg_thresh
+            && self.stats.iteration < self.params.max_iterations
     }
 
     /// Begin the next outer-loop iteration: fresh particles, resolved sources kept.

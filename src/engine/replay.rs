@@ -97,8 +97,7 @@ impl Replay {
             return Progress::StepEnded;
         }
         engine.estimate();
-        let more = engine.needs_another_iteration()
-            && engine.stats().iteration < engine.params().max_iterations;
+        let more = engine.needs_another_iteration();
         if more {
             engine.next_iteration();
             self.step = 0;

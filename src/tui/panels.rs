@@ -9,7 +9,7 @@ use ratatui::widgets::{Block, Cell, Clear, Paragraph, Row, Table, Widget, Wrap};
 use super::keymap::KEYMAP;
 use super::state::{PARAMS, UiState};
 use super::theme::Theme;
-use crate::app::session::speed_label;
+use crate::app::command::speed_label;
 use crate::app::view::{EngineView, Feed};
 use crate::estimate::labeling::Status;
 

@@ -4,7 +4,7 @@
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 use super::keymap::{Action, lookup};
-use crate::app::session::Command;
+use crate::app::command::Command;
 use crate::app::view::{EngineView, Feed};
 use crate::engine::Params;
 use crate::estimate::labeling::Status;
