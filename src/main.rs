@@ -472,6 +472,8 @@ fn console_replay(
         events,
         publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
         recorder,
+        schedule: Default::default(),
+        ending: radloc::app::session::Ending::Console,
     });
     let shown = radloc::tui::run(&session, console);
     let finished = session
@@ -524,6 +526,7 @@ fn console_stream(
         truth: mission.truth(seed),
         events,
         publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        ending: radloc::app::session::Ending::Console,
     });
     let shown = radloc::tui::run(&session, console);
     let finished = session
@@ -538,6 +541,7 @@ fn console_stream(
         input,
         started.elapsed().as_secs_f64(),
     );
+    report.warnings.extend(finished.notes);
     let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, true));
     if let Some(path) = &opts.report {
         write_json(path, &report)?;

@@ -62,6 +62,8 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
         events: Vec::new(),
         publish_every: Duration::from_millis(5),
         recorder,
+        schedule: Default::default(),
+        ending: radloc::app::session::Ending::Console,
     });
     // Mid-survey: pause, widen the bandwidth, relabel, resume; after the end: relabel again.
     wait_until(&session, |v| v.stats.readings >= 60);

@@ -84,7 +84,6 @@ pub fn param_changes(old: &Params, new: &Params) -> Vec<String> {
         .collect()
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

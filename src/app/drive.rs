@@ -15,6 +15,8 @@ pub struct Drive {
     pub recorder: Option<Recorder>,
     /// Calls to `tick` so far: where recorded commands are placed (`rad.Command.at`).
     pub ticks: u64,
+    /// Recorded commands still to apply, at their ticks (`--with-commands`).
+    schedule: VecDeque<(u64, Command)>,
 }
 
 impl Drive {
@@ -24,11 +26,42 @@ impl Drive {
             replay: Replay::new(passes),
             recorder,
             ticks: 0,
+            schedule: VecDeque::new(),
         }
     }
 
-    /// One step of the replay, recorded. Returns what it did, and the reading it took.
+    /// Apply the scheduled commands due by now (also after the last tick: an operator's
+    /// relabel once the survey was done is recorded there).
+    pub fn apply_due(&mut self) {
+        while self
+            .schedule
+            .front()
+            .is_some_and(|(at, _)| *at <= self.ticks)
+        {
+            if let Some((_, cmd)) = self.schedule.pop_front() {
+                self.apply(&cmd);
+            }
+        }
+    }
+
+    /// Re-apply these recorded commands at their ticks.
+    pub fn with_schedule(mut self, schedule: VecDeque<(u64, Command)>) -> Drive {
+        self.schedule = schedule;
+        self
+    }
+
+    /// One step of the replay, recorded, after the scheduled commands now due. Returns what
+    /// it did, and the reading it took.
     pub fn tick(&mut self) -> (Progress, Option<Reading>) {
+        while self
+            .schedule
+            .front()
+            .is_some_and(|(at, _)| *at <= self.ticks)
+        {
+            if let Some((_, cmd)) = self.schedule.pop_front() {
+                self.apply(&cmd);
+            }
+        }
         let upcoming = self.replay.upcoming().cloned();
         let new = self.replay.upcoming_is_new();
         let progress = self.replay.advance(&mut self.engine);
@@ -83,24 +116,6 @@ impl Drive {
 
     pub fn estimate_summary(&self, what: &str) -> String {
         estimate_summary(&self.engine, what)
-    }
-
-    /// Run to the end, applying `schedule` (commands at their recorded ticks), stopping
-    /// early when `stop` says so. Returns whether it was stopped.
-    pub fn run(&mut self, mut schedule: VecDeque<(u64, Command)>, stop: &dyn Fn() -> bool) -> bool {
-        loop {
-            while schedule.front().is_some_and(|(at, _)| *at <= self.ticks) {
-                if let Some((_, cmd)) = schedule.pop_front() {
-                    self.apply(&cmd);
-                }
-            }
-            if stop() {
-                return true;
-            }
-            if self.tick().0 == Progress::Finished {
-                return false;
-            }
-        }
     }
 
     /// A replay stopped before its end: estimate on the readings taken, so the log and the

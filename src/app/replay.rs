@@ -377,28 +377,32 @@ pub struct HeadlessRun {
     pub interrupted: bool,
 }
 
-/// Run the whole algorithm headless, logging; SIGINT, SIGTERM and SIGHUP stop it between
-/// readings and the log is still finished properly.
+/// Run the whole algorithm headless, logging, on the same engine thread as the console
+/// (`Session`, `Ending::Headless`); SIGINT, SIGTERM and SIGHUP stop it between readings,
+/// and the log is still finished properly.
 pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
-    use std::sync::atomic::Ordering;
+    use crate::app::session::{Ending, HEADLESS_PUBLISH, ReplaySetup, Session};
     let prep = prepare(opts)?;
     let (recorder, log_warning) = without_log_on_error(open_recorder(&prep, opts));
     let log_path = recorder.as_ref().map(|r| r.path_display());
     let stop = crate::app::signals::stop_flag()?;
     let started = Instant::now();
-    let mut drive = crate::app::drive::Drive::new(
-        Localizer::new(prep.config.clone()),
-        prep.passes.clone(),
+    let session = Session::start_replay(ReplaySetup {
+        engine: Localizer::new(prep.config.clone()),
+        passes: prep.passes.clone(),
+        mission: prep.mission.name.clone(),
+        truth: prep.truth.clone(),
+        speed: f64::INFINITY,
+        rejected: prep.input.rejected,
+        events: Vec::new(),
+        publish_every: HEADLESS_PUBLISH,
         recorder,
-    );
-    let interrupted = drive.run(prep.schedule.clone(), &|| stop.load(Ordering::Relaxed));
-    if interrupted {
-        drive.estimate_cut_short();
-    }
-    if let Some(e) = drive.finish_log() {
-        crate::error::warn(&format!("warning: the log is incomplete: {e}"));
-    }
-    let mut report = report_for(&prep, &drive.engine, started.elapsed().as_secs_f64());
+        schedule: prep.schedule.clone(),
+        ending: Ending::Headless,
+    });
+    let (finished, interrupted) = session.wait_headless(&stop);
+    let finished = finished.ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
     report.warnings.extend(log_warning);
     if interrupted {
         report.note_cut_short("stopped by a signal");

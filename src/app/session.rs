@@ -18,8 +18,8 @@ use super::drive::{Drive, apply_engine_command, estimate_summary};
 use super::inputs::{Input, Inputs};
 use super::live::Live;
 use super::view::{Arrival, EngineView, Event, Feed, MAX_PATH, ViewContext};
-use crate::engine::replay::Progress;
 use crate::engine::Localizer;
+use crate::engine::replay::Progress;
 use crate::estimate::labeling::Status;
 use crate::log::recorder::Recorder;
 use crate::model::Source;
@@ -70,7 +70,24 @@ pub struct Finished {
     pub input: Option<crate::report::InputCounts>,
     /// The survey ran to its end (a replay's last reading, a live input's end).
     pub completed: bool,
+    /// A live session's readings a second between its first and last reading.
+    pub sustained_rate: f64,
+    /// What the driver has to say in the report (merged time steps, the UDP caveat).
+    pub notes: Vec<String>,
+    /// A live session's lines and rejections (the first few named).
+    pub tally: Option<crate::readings::file::LoadedReadings>,
 }
+
+/// How a session ends: `Console` when the operator quits (the view stays after the survey
+/// is done), `Headless` as soon as the survey is done.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    Console,
+    Headless,
+}
+
+/// How often a headless session publishes a view: never, in practice (nobody draws it).
+pub const HEADLESS_PUBLISH: Duration = Duration::from_secs(3600);
 
 /// How a replay session starts.
 pub struct ReplaySetup {
@@ -84,6 +101,9 @@ pub struct ReplaySetup {
     pub publish_every: Duration,
     /// Where the run is logged, if it is.
     pub recorder: Option<Recorder>,
+    /// Recorded commands to re-apply at their engine steps (`--with-commands`).
+    pub schedule: VecDeque<(u64, Command)>,
+    pub ending: Ending,
 }
 
 /// How a live session starts.
@@ -95,6 +115,7 @@ pub struct LiveSetup {
     pub truth: Option<Vec<Source>>,
     pub events: Vec<Event>,
     pub publish_every: Duration,
+    pub ending: Ending,
 }
 
 /// A live stream and when it last delivered.
@@ -112,8 +133,23 @@ enum Feeder {
     Live(Box<LiveFeed>),
 }
 
+/// What a session starts from.
+struct Start {
+    feeder: Feeder,
+    log_path: Option<String>,
+    mission: String,
+    truth: Option<Vec<Source>>,
+    speed: f64,
+    rejected: u64,
+    events: Vec<Event>,
+    publish_every: Duration,
+    ending: Ending,
+}
+
 /// "waiting for data" after this long without input.
 const WAITING_AFTER: Duration = Duration::from_secs(2);
+/// How long a live session waits for input before it looks at the commands again.
+const LIVE_WAIT: Duration = Duration::from_millis(5);
 /// Inputs handled between two looks at the command channel.
 const INPUT_BATCH: usize = 256;
 
@@ -139,7 +175,10 @@ struct Runner {
     time_s: f64,
     /// When live readings arrived, over the last `ARRIVAL_WINDOW`.
     arrivals: VecDeque<Instant>,
+    /// The first live reading's arrival (for the sustained rate).
+    first_arrival: Option<Instant>,
     started: Instant,
+    ending: Ending,
 }
 
 /// The window a live feed's arrival rate is measured over.
@@ -215,8 +254,9 @@ impl Runner {
         })
     }
 
-    fn note_arrival(&mut self) {
-        let now = Instant::now();
+    /// A live reading was taken at `now`.
+    fn note_arrival(&mut self, now: Instant) {
+        self.first_arrival.get_or_insert(now);
         self.arrivals.push_back(now);
         while self
             .arrivals
@@ -443,7 +483,10 @@ impl Runner {
     }
 
     /// Take what the live inputs delivered (at most a batch); true if anything came.
-    fn live_work(&mut self) -> bool {
+    /// `wait`: how long to wait for the first input when none is waiting (the engine thread
+    /// waits on its input, not on the command channel, so a reading is taken the moment it
+    /// arrives; commands are looked at between batches).
+    fn live_work(&mut self, wait: Duration) -> bool {
         let Feeder::Live(feed) = &mut self.feeder else {
             return false;
         };
@@ -453,12 +496,20 @@ impl Runner {
         let mut got = false;
         let (mut readings, mut events) = (Vec::new(), Vec::new());
         let before_resolved = feed.live.engine.resolved().len();
+        let mut first = match feed.inputs.rx.recv_timeout(wait) {
+            Ok(i) => Some(Ok(i)),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => Some(Err(TryRecvError::Disconnected)),
+        };
         let started = Instant::now();
         for _ in 0..INPUT_BATCH {
-            let input = match feed.inputs.rx.try_recv() {
+            let next = first.take().unwrap_or_else(|| feed.inputs.rx.try_recv());
+            let input = match next {
                 Ok(i) => i,
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => {
+                    // Every input is gone: the survey ends as it would on a closed input.
+                    feed.live.finish();
                     feed.ended = true;
                     break;
                 }
@@ -476,7 +527,7 @@ impl Runner {
                     if feed.live.readings > n
                         && let Some(r) = feed.live.engine.last_reading()
                     {
-                        readings.push(r.clone());
+                        readings.push((r.clone(), Instant::now()));
                     }
                     if feed.live.tally.rejected > rejected
                         && let Some(rej) = feed
@@ -517,8 +568,8 @@ impl Runner {
         self.busy += started.elapsed();
         self.busy_readings += readings.len();
         let resolved_now = self.engine().resolved().len();
-        for r in readings {
-            self.note_arrival();
+        for (r, at) in readings {
+            self.note_arrival(at);
             self.push_path(r);
         }
         for e in events {
@@ -536,14 +587,21 @@ impl Runner {
         self.publish();
         let mut due = Instant::now();
         let live = matches!(self.feeder, Feeder::Live(_));
+        // Input was waiting at the last look: look for commands without waiting.
+        let mut busy = false;
         loop {
+            if self.ending == Ending::Headless && self.finished() {
+                if let Feeder::Replay(d) = &mut self.feeder {
+                    d.apply_due();
+                }
+                break;
+            }
             let idle = self.finished() || (self.paused && !live);
-            let timeout = if live || idle {
-                Duration::from_millis(if live {
-                    5
-                } else {
-                    self.publish_every.as_millis() as u64
-                })
+            // A live session waits on its input instead (`live_work`).
+            let timeout = if busy || live {
+                Duration::ZERO
+            } else if idle {
+                self.publish_every.min(Duration::from_secs(1))
             } else {
                 due.saturating_duration_since(Instant::now())
             };
@@ -559,7 +617,16 @@ impl Runner {
                 Err(RecvTimeoutError::Timeout) => {}
             }
             if live {
-                self.live_work();
+                let wait = if busy || self.finished() {
+                    Duration::ZERO
+                } else {
+                    LIVE_WAIT
+                };
+                busy = self.live_work(wait);
+                if self.finished() && !busy {
+                    // Input over: nothing to wait on but the operator.
+                    std::thread::sleep(LIVE_WAIT);
+                }
             } else if !idle {
                 let wait = self.replay_work();
                 due = Instant::now() + wait;
@@ -573,6 +640,14 @@ impl Runner {
             }
         }
         let completed = self.finished();
+        let sustained_rate = match (self.first_arrival, self.arrivals.back()) {
+            (Some(a), Some(b)) if *b > a => {
+                self.busy_readings.saturating_sub(1) as f64 / (*b - a).as_secs_f64()
+            }
+            _ => 0.0,
+        };
+        let mut notes = Vec::new();
+        let mut tally = None;
         let (engine, error, input) = match self.feeder {
             Feeder::Replay(mut d) => {
                 d.estimate_cut_short();
@@ -587,6 +662,13 @@ impl Runner {
                 let input = l
                     .live
                     .input_counts(l.inputs.dropped.load(Ordering::Relaxed));
+                if l.inputs.bound.starts_with("udp://") {
+                    notes.push(super::stream::udp_note());
+                }
+                if l.live.merged_steps > 0 {
+                    notes.push(super::live::merged_steps_warning(l.live.merged_steps));
+                }
+                tally = Some(std::mem::take(&mut l.live.tally));
                 (l.live.engine, e, Some(input))
             }
         };
@@ -598,6 +680,9 @@ impl Runner {
             engine,
             input,
             completed,
+            sustained_rate,
+            notes,
+            tally,
         }
     }
 }
@@ -632,25 +717,16 @@ fn empty_view(
 }
 
 impl Session {
-    fn spawn(
-        runner_parts: (Feeder, Option<String>),
-        mission: String,
-        truth: Option<Vec<Source>>,
-        speed: f64,
-        rejected: u64,
-        events: Vec<Event>,
-        publish_every: Duration,
-    ) -> Session {
-        let (feeder, log_path) = runner_parts;
-        let feed = match &feeder {
-            Feeder::Replay(_) => Feed::Replay { speed },
+    fn spawn(start: Start) -> Session {
+        let feed = match &start.feeder {
+            Feeder::Replay(_) => Feed::Replay { speed: start.speed },
             Feeder::Live(_) => Feed::Live { waiting: false },
         };
-        let engine = match &feeder {
+        let engine = match &start.feeder {
             Feeder::Replay(d) => &d.engine,
             Feeder::Live(l) => &l.live.engine,
         };
-        let placeholder = empty_view(engine, &mission, truth.as_deref(), feed);
+        let placeholder = empty_view(engine, &start.mission, start.truth.as_deref(), feed);
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),
             version: AtomicU64::new(0),
@@ -658,24 +734,26 @@ impl Session {
         });
         let (tx, rx) = channel();
         let runner = Runner {
-            feeder,
-            log_path,
-            mission,
-            truth,
-            speed,
+            feeder: start.feeder,
+            log_path: start.log_path,
+            mission: start.mission,
+            truth: start.truth,
+            speed: start.speed,
             paused: false,
-            rejected,
+            rejected: start.rejected,
             path: VecDeque::new(),
-            events: events.into_iter().collect(),
+            events: start.events.into_iter().collect(),
             slot: slot.clone(),
-            publish_every,
+            publish_every: start.publish_every,
             last_publish: Instant::now(),
             busy: Duration::ZERO,
             busy_readings: 0,
             warned: Default::default(),
             time_s: 0.0,
             arrivals: VecDeque::new(),
+            first_arrival: None,
             started: Instant::now(),
+            ending: start.ending,
         };
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())
@@ -691,16 +769,19 @@ impl Session {
     /// Start replaying on a new thread.
     pub fn start_replay(setup: ReplaySetup) -> Session {
         let log_path = setup.recorder.as_ref().map(Recorder::path_display);
-        let drive = Drive::new(setup.engine, setup.passes, setup.recorder);
-        Session::spawn(
-            (Feeder::Replay(Box::new(drive)), log_path),
-            setup.mission,
-            setup.truth,
-            setup.speed,
-            setup.rejected,
-            setup.events,
-            setup.publish_every,
-        )
+        let drive =
+            Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
+        Session::spawn(Start {
+            feeder: Feeder::Replay(Box::new(drive)),
+            log_path,
+            mission: setup.mission,
+            truth: setup.truth,
+            speed: setup.speed,
+            rejected: setup.rejected,
+            events: setup.events,
+            publish_every: setup.publish_every,
+            ending: setup.ending,
+        })
     }
 
     /// Start taking a live stream on a new thread.
@@ -713,15 +794,31 @@ impl Session {
             last_input: Instant::now(),
             ended: false,
         };
-        Session::spawn(
-            (Feeder::Live(Box::new(feed)), log_path),
-            setup.mission,
-            setup.truth,
-            1.0,
-            0,
-            setup.events,
-            setup.publish_every,
-        )
+        Session::spawn(Start {
+            feeder: Feeder::Live(Box::new(feed)),
+            log_path,
+            mission: setup.mission,
+            truth: setup.truth,
+            speed: 1.0,
+            rejected: 0,
+            events: setup.events,
+            publish_every: setup.publish_every,
+            ending: setup.ending,
+        })
+    }
+
+    /// Run a headless session (`Ending::Headless`) to its end, or until `stop` is raised
+    /// (a signal), then take its engine back. Returns whether it was stopped.
+    pub fn wait_headless(self, stop: &AtomicBool) -> (Option<Finished>, bool) {
+        let mut stopped = false;
+        while !self.slot.closed.load(Ordering::Acquire) {
+            if stop.load(Ordering::Relaxed) && !stopped {
+                stopped = true;
+                self.send(Command::Quit);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        (self.finish_all(), stopped)
     }
 
     /// A handle that can end this session from another thread.
@@ -804,6 +901,8 @@ mod tests {
             events: Vec::new(),
             publish_every: Duration::from_millis(5),
             recorder: None,
+            schedule: Default::default(),
+            ending: Ending::Console,
         }
     }
 

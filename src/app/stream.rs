@@ -4,11 +4,9 @@
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
-use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
 use std::time::{Duration, Instant};
 
-use super::inputs::{Input, Listen, parse_listen, start};
+use super::inputs::{Listen, parse_listen, start};
 use super::live::Live;
 use super::replay::LogTarget;
 use crate::engine::{EngineConfig, Localizer};
@@ -172,12 +170,14 @@ pub fn stream_report(
     })
 }
 
-/// Run a live stream headless until its input ends, it idles, or a signal arrives.
+/// Run a live stream headless until its input ends, it idles, or a signal arrives: the
+/// console's engine thread (`Session`, `Ending::Headless`) with nobody drawing.
 pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
+    use crate::app::session::{Ending, HEADLESS_PUBLISH, LiveSetup, Session};
     let StreamSetup {
         mission,
         seed,
-        mut live,
+        live,
         log_path,
         inputs,
         log_warning,
@@ -185,84 +185,31 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     let stop = super::signals::stop_flag()?;
     crate::error::warn(&format!("listening on {}", inputs.bound));
     let started = Instant::now();
-    let mut last_input = Instant::now();
-    let (mut first_reading, mut last_reading) = (None, None);
-    let mut interrupted = false;
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            interrupted = true;
-            break;
-        }
-        // Drain what is waiting; only when nothing is, do deferred work and then wait.
-        let next = match inputs.rx.try_recv() {
-            Ok(input) => Ok(input),
-            Err(TryRecvError::Empty) => {
-                live.idle();
-                inputs.rx.recv_timeout(Duration::from_millis(50))
-            }
-            Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
-        };
-        match next {
-            Ok(input) => {
-                last_input = Instant::now();
-                match input {
-                    Input::Line {
-                        source,
-                        line,
-                        bytes,
-                    } => {
-                        let before = live.readings;
-                        live.line(&source, line, &bytes);
-                        if live.readings > before {
-                            first_reading.get_or_insert_with(Instant::now);
-                            last_reading = Some(Instant::now());
-                        }
-                    }
-                    Input::TooLong { source, line, len } => live.too_long(&source, line, len),
-                    Input::Closed { .. } if inputs.ends_on_close => break,
-                    Input::Closed { .. } => {}
-                }
-            }
-            Err(RecvTimeoutError::Disconnected) => break,
-            // Idle means nothing was waiting for the whole timeout, not a long estimate.
-            Err(RecvTimeoutError::Timeout) => {
-                if opts
-                    .until_idle
-                    .is_some_and(|s| last_input.elapsed().as_secs_f64() >= s)
-                {
-                    break;
-                }
-            }
-        }
+    let session = Session::start_live(LiveSetup {
+        live,
+        inputs,
+        until_idle: opts.until_idle,
+        mission: mission.name.clone(),
+        truth: mission.truth(seed),
+        events: Vec::new(),
+        publish_every: HEADLESS_PUBLISH,
+        ending: Ending::Headless,
+    });
+    let (finished, interrupted) = session.wait_headless(&stop);
+    let finished = finished.ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    let input = finished.input.clone().unwrap_or_default();
+    if let Some(tally) = &finished.tally {
+        crate::app::replay::warn_rejections(tally, &opts.listen);
     }
-    live.finish();
-    if let Some(e) = live.finish_log() {
-        crate::error::warn(&format!("warning: the log is incomplete: {e}"));
-    }
-    let sustained_rate = match (first_reading, last_reading) {
-        (Some(a), Some(b)) if b > a => {
-            live.readings.saturating_sub(1) as f64 / (b - a).as_secs_f64()
-        }
-        _ => 0.0,
-    };
-    let input = live.input_counts(inputs.dropped.load(Ordering::Relaxed));
-    crate::app::replay::warn_rejections(&live.tally, &opts.listen);
     let mut report = stream_report(
         &mission,
         seed,
-        &live.engine,
+        &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
     );
     report.warnings.extend(log_warning);
-    if inputs.bound.starts_with("udp://") {
-        report.warnings.push(udp_note());
-    }
-    if live.merged_steps > 0 {
-        report
-            .warnings
-            .push(super::live::merged_steps_warning(live.merged_steps));
-    }
+    report.warnings.extend(finished.notes);
     if interrupted {
         report.note_cut_short("stopped by a signal");
     }
@@ -273,7 +220,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         report,
         log_path,
         interrupted,
-        sustained_rate,
+        sustained_rate: finished.sustained_rate,
     })
 }
 

@@ -68,6 +68,8 @@ pub fn replay_setup(speed: f64) -> ReplaySetup {
         events: Vec::new(),
         publish_every: Duration::from_millis(10),
         recorder: None,
+        schedule: Default::default(),
+        ending: crate::app::session::Ending::Console,
     }
 }
 
