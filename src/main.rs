@@ -29,12 +29,9 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
-use radloc::app::replay::{
-    LogTarget, ReplayOptions, prepare, replay_logged, report_for, simulate_to, write_json,
-};
+use radloc::app::replay::{LogTarget, ReplayOptions, replay_logged, simulate_to, write_json};
 use radloc::error::{bad_input, exit_status};
 use radloc::mission::parse_set;
-use radloc::report::Report;
 use radloc::tui::theme::{MarkerKind, ThemeKind};
 
 #[derive(Parser)]
@@ -246,18 +243,6 @@ fn parse_sets(sets: &[String]) -> anyhow::Result<Vec<(String, String)>> {
 /// Exit status of a run stopped before its end (128 + SIGINT, as shells report it).
 const INTERRUPTED: u8 = radloc::app::signals::CUT_SHORT;
 
-/// A console run's outputs, and whether it was cut short (`LoopEnd::cut_short`).
-struct ConsoleRun {
-    report: Report,
-    log_path: Option<String>,
-    cut_short: bool,
-}
-
-/// Say in the report that the run was cut short, if it was.
-fn note_cut_short(report: &mut Report, why: Option<&str>) -> bool {
-    why.map(|w| report.note_cut_short(w)).is_some()
-}
-
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Replay {
@@ -287,7 +272,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 (run.report, run.log_path, run.interrupted)
             } else {
                 let console = console.options();
-                let run = console_replay(&opts, speed, &console)?;
+                let run = radloc::app::console::replay(&opts, speed, &console)?;
                 (run.report, run.log_path, run.cut_short)
             };
             out!("{}", result.summary());
@@ -337,7 +322,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             // Stdin carries the readings, so the console needs it as a terminal too: a piped
             // stream runs headless.
             if !no_tui && radloc::tui::available() && opts.listen != "-" {
-                let run = console_stream(&opts, &console.options())?;
+                let run = radloc::app::console::stream(&opts, &console.options())?;
                 out!("{}", run.report.summary());
                 if let Some(path) = &opts.report {
                     outln!("report: {}", path.display());
@@ -369,7 +354,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let sent = radloc::app::stream::feed(&file, &to, speed)?;
             outln!("sent {sent} lines to {to}");
         }
-        Command::Inspect { log } => out!("{}", inspect(&log)?),
+        Command::Inspect { log } => out!("{}", radloc::log::inspect::summary(&log)?),
         Command::Bench {
             which:
                 BenchCommand::Table1 {
@@ -411,236 +396,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// `radloc replay` in the console: the engine on its thread, the TUI on this one.
-fn console_replay(
-    opts: &ReplayOptions,
-    speed: f64,
-    console: &radloc::tui::TuiOptions,
-) -> anyhow::Result<ConsoleRun> {
-    use radloc::app::session::{ReplaySetup, Session};
-    use radloc::app::view::Event;
-    if !(speed.is_finite() && speed >= 0.0) {
-        return Err(bad_input(format!(
-            "--speed must be a non-negative number (got {speed})"
-        )));
-    }
-    if opts.with_commands {
-        return Err(bad_input("--with-commands replays headless: add --no-tui"));
-    }
-    let prep = prepare(opts)?;
-    let (recorder, log_warning) =
-        radloc::app::replay::without_log_on_error(radloc::app::replay::open_recorder(&prep, opts));
-    let log_path = recorder.as_ref().map(|r| r.path_display());
-    let mut events = Vec::new();
-    if let Some(w) = log_warning {
-        events.push(Event {
-            t: 0.0,
-            text: format!("warning: {w}"),
-        });
-    }
-    if let Some(p) = &log_path {
-        events.push(Event {
-            t: 0.0,
-            text: format!("logging to {p}"),
-        });
-    }
-    if prep.input.rejected > 0 {
-        events.push(Event {
-            t: 0.0,
-            text: format!(
-                "input: {} of {} lines rejected",
-                prep.input.rejected, prep.input.lines
-            ),
-        });
-        for r in &prep.first_rejections {
-            events.push(Event {
-                t: 0.0,
-                text: format!("input line {}: {}", r.line, r.reason),
-            });
-        }
-    }
-    let started = std::time::Instant::now();
-    let session = Session::start_replay(ReplaySetup {
-        engine: radloc::engine::Localizer::new(prep.config.clone()),
-        passes: prep.passes.clone(),
-        mission: prep.mission.name.clone(),
-        truth: prep.truth.clone(),
-        speed: if speed == 0.0 { f64::INFINITY } else { speed },
-        rejected: prep.input.rejected,
-        events,
-        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
-        recorder,
-        schedule: Default::default(),
-        ending: radloc::app::session::Ending::Console,
-    });
-    let shown = radloc::tui::run(&session, console);
-    let finished = session
-        .finish_all()
-        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    let end = shown?.end;
-    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
-    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, false));
-    if let Some(path) = &opts.report {
-        write_json(path, &report)?;
-    }
-    Ok(ConsoleRun {
-        report,
-        log_path,
-        cut_short,
-    })
-}
-
-/// `radloc stream` in the console: the same screen as a replay, status LIVE.
-fn console_stream(
-    opts: &radloc::app::stream::StreamOptions,
-    console: &radloc::tui::TuiOptions,
-) -> anyhow::Result<ConsoleRun> {
-    use radloc::app::session::{LiveSetup, Session};
-    use radloc::app::view::Event;
-    let setup = radloc::app::stream::prepare_stream(opts)?;
-    let mut events = vec![Event {
-        t: 0.0,
-        text: format!("listening on {}", setup.inputs.bound),
-    }];
-    if let Some(w) = &setup.log_warning {
-        events.push(Event {
-            t: 0.0,
-            text: format!("warning: {w}"),
-        });
-    }
-    if let Some(p) = &setup.log_path {
-        events.push(Event {
-            t: 0.0,
-            text: format!("logging to {p}"),
-        });
-    }
-    let started = std::time::Instant::now();
-    let (mission, seed, log_path) = (setup.mission.clone(), setup.seed, setup.log_path.clone());
-    let session = Session::start_live(LiveSetup {
-        live: setup.live,
-        inputs: setup.inputs,
-        until_idle: opts.until_idle,
-        mission: mission.name.clone(),
-        truth: mission.truth(seed),
-        events,
-        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
-        ending: radloc::app::session::Ending::Console,
-    });
-    let shown = radloc::tui::run(&session, console);
-    let finished = session
-        .finish_all()
-        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    let end = shown?.end;
-    let input = finished.input.unwrap_or_default();
-    let mut report = radloc::app::stream::stream_report(
-        &mission,
-        seed,
-        &finished.engine,
-        input,
-        started.elapsed().as_secs_f64(),
-    );
-    report.warnings.extend(finished.notes);
-    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, true));
-    if let Some(path) = &opts.report {
-        write_json(path, &report)?;
-    }
-    Ok(ConsoleRun {
-        report,
-        log_path,
-        cut_short,
-    })
-}
-
-/// `radloc inspect LOG.mcap`.
-fn inspect(path: &Path) -> anyhow::Result<String> {
-    use std::fmt::Write as _;
-    let log = radloc::log::reader::read_log(path, &|t| {
-        t == "/estimator/resolved" || t == "/console/params"
-    })?;
-    let mut s = String::new();
-    let state = if log.complete {
-        "complete".to_string()
-    } else {
-        format!(
-            "INCOMPLETE (the writer did not finish it): read {}",
-            log.stopped.clone().unwrap_or_default()
-        )
-    };
-    let _ = writeln!(s, "{}: {} bytes, {state}", path.display(), log.bytes);
-    for (name, meta) in &log.metadata {
-        let keys = ["mission", "seed", "radloc_version"];
-        let shown: Vec<String> = keys
-            .iter()
-            .filter_map(|k| meta.get(*k).map(|v| format!("{k} {v}")))
-            .collect();
-        let _ = writeln!(s, "metadata {name}: {}", shown.join(", "));
-    }
-    for (name, data) in &log.attachments {
-        let _ = writeln!(s, "attachment {name} ({} bytes)", data.len());
-    }
-    let _ = writeln!(
-        s,
-        "{:<28} {:<22} {:>8} {:>10} {:>10}",
-        "channel", "schema", "messages", "first (s)", "last (s)"
-    );
-    let secs = |t: Option<u64>| t.map_or("-".to_string(), |t| format!("{:.1}", t as f64 / 1e9));
-    for (topic, c) in &log.channels {
-        let _ = writeln!(
-            s,
-            "{topic:<28} {:<22} {:>8} {:>10} {:>10}",
-            c.schema,
-            c.count,
-            secs(c.first_time),
-            secs(c.last_time)
-        );
-    }
-    let resolved = log
-        .messages
-        .iter()
-        .rev()
-        .find(|m| m.topic == "/estimator/resolved");
-    match resolved.and_then(|m| serde_json::from_slice::<serde_json::Value>(&m.data).ok()) {
-        Some(v) => {
-            let list = v["sources"].as_array().cloned().unwrap_or_default();
-            let _ = writeln!(s, "resolved sources at the end: {}", list.len());
-            for src in list {
-                let p = &src["position"];
-                let _ = writeln!(
-                    s,
-                    "  ({:.2}, {:.2}) {:.1} uCi, c_k {:.2}",
-                    p[0].as_f64().unwrap_or(f64::NAN),
-                    p[1].as_f64().unwrap_or(f64::NAN),
-                    src["strength_uci"].as_f64().unwrap_or(f64::NAN),
-                    src["confidence"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-        None => {
-            let _ = writeln!(s, "resolved sources at the end: none recorded");
-        }
-    }
-    let changes: Vec<_> = log
-        .messages
-        .iter()
-        .filter(|m| m.topic == "/console/params")
-        .collect();
-    let _ = writeln!(s, "parameter changes: {}", changes.len());
-    for m in changes {
-        if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data) {
-            let _ = writeln!(
-                s,
-                "  t {:.1} s (step {}): {} {} -> {}",
-                m.log_time as f64 / 1e9,
-                v["at"],
-                v["name"].as_str().unwrap_or("?"),
-                v["old"],
-                v["new"]
-            );
-        }
-    }
-    Ok(s)
 }
 
 fn check_bench_args(runs: usize, sources: &[usize]) -> anyhow::Result<()> {

@@ -1,5 +1,6 @@
 //! The runtime around the engine: loading inputs, running, writing outputs.
 pub mod command;
+pub mod console;
 pub mod drive;
 pub mod inputs;
 pub mod live;

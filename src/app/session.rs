@@ -320,9 +320,9 @@ impl Runner {
         }
     }
 
-    /// Log sources resolved now that were not (within one bandwidth) before.
+    /// Log sources resolved now that were not before (`Params::new_source_radius_m`).
     fn describe_resolved(&mut self, before: &[Source]) {
-        let radius = self.engine().params().bandwidth_m;
+        let radius = self.engine().params().new_source_radius_m();
         let new: Vec<String> = self
             .engine()
             .resolved_records()

@@ -521,7 +521,7 @@ impl Localizer {
                 bounds: refit_bounds,
                 max_iter: 60,
                 min_gain: p.min_gain,
-                merge_radius_m: p.bandwidth_m,
+                merge_radius_m: p.merge_radius_m(),
                 interaction_radius_m: 2.0 * p.fusion_range_m,
                 fit_background: p.fit_background,
                 background_prior: Some((
@@ -531,9 +531,7 @@ impl Localizer {
             },
             area_min: self.config.area_min.clone(),
             area_max: self.config.area_max.clone(),
-            // A quarter bandwidth: the refit places interior sources to a few centimetres,
-            // and one pinned at (or beyond) the edge comes out within this of it.
-            edge_m: 0.25 * p.bandwidth_m,
+            edge_m: p.edge_margin_m(),
             lines: p.source_models.contains(&params::SourceModel::Line),
             dipoles: p.source_models.contains(&params::SourceModel::Dipole),
         }
@@ -553,8 +551,7 @@ impl Localizer {
             &self.label_params(),
         );
         let (mut candidates, resolved) = (labeling.candidates, labeling.model);
-        // Numbers carry over between estimates. A source is the same one if it moved less
-        // than one position bandwidth: the kernel cannot place it closer than that anyway.
+        // Numbers carry over between estimates (`Params::same_source_radius_m`).
         // A source resolved earlier and kept as known (paper mode) keeps its number to itself.
         let kept: Vec<usize> = self
             .resolved_records
@@ -576,7 +573,7 @@ impl Localizer {
         crate::estimate::identity::carry_ids(
             &mut candidates,
             &previous,
-            self.params.bandwidth_m,
+            self.params.same_source_radius_m(),
             &mut self.next_id,
         );
         self.stats.background_cps = labeling.background_cps;
@@ -594,7 +591,7 @@ impl Localizer {
                     .cloned()
             })
             .collect();
-        let radius = self.params.bandwidth_m;
+        let radius = self.params.new_source_radius_m();
         self.stats.progressed = resolved
             .iter()
             .any(|s| self.resolved.iter().all(|o| o.distance(s) >= radius));

@@ -374,6 +374,39 @@ impl SurveyShape {
     }
 }
 
+/// Radii that follow the position bandwidth, each named for what it decides. They scale
+/// with `bandwidth_m` because the kernel cannot place a source closer than about one
+/// bandwidth: two estimates nearer than that are taken for one source.
+impl Params {
+    /// The refit merges two sources nearer than this into one.
+    pub fn merge_radius_m(&self) -> f64 {
+        self.bandwidth_m
+    }
+
+    /// A source within this of the area's edge may lie outside it (a quarter bandwidth: the
+    /// refit places interior sources to a few centimetres, and one pinned at or beyond the
+    /// edge comes out within this of it).
+    pub fn edge_margin_m(&self) -> f64 {
+        0.25 * self.bandwidth_m
+    }
+
+    /// A candidate keeps an earlier estimate's number if it moved less than this.
+    pub fn same_source_radius_m(&self) -> f64 {
+        self.bandwidth_m
+    }
+
+    /// A resolved source this far from every earlier one is new: the outer loop made
+    /// progress, and the event log says "resolved".
+    pub fn new_source_radius_m(&self) -> f64 {
+        self.bandwidth_m
+    }
+
+    /// The size of a candidate's sphere in the log's scene (Foxglove).
+    pub fn marker_size_m(&self) -> f64 {
+        self.bandwidth_m
+    }
+}
+
 /// A value as a message shows it: four significant digits, no float noise.
 pub fn round_for_message(v: f64) -> String {
     if v != 0.0 && (v.abs() >= 1e6 || v.abs() < 1e-3) {

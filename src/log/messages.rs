@@ -114,7 +114,7 @@ fn status_color(s: Status) -> Value {
 
 /// Candidates as spheres (diameter: the mean-shift position bandwidth, the uncertainty of
 /// a mode) with text labels giving `c_k`.
-pub fn scene(t: f64, candidates: &[Candidate], bandwidth_m: f64) -> Value {
+pub fn scene(t: f64, candidates: &[Candidate], size_m: f64) -> Value {
     let entities: Vec<Value> = candidates
         .iter()
         .map(|c| {
@@ -124,8 +124,8 @@ pub fn scene(t: f64, candidates: &[Candidate], bandwidth_m: f64) -> Value {
                 "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [
                     {"key": "status", "value": c.status.name()}, {"key": "strength_uci", "value": format!("{:.2}", c.source.strength_uci)}],
                 "arrows": [], "cubes": [], "cylinders": [], "lines": [], "triangles": [], "models": [],
-                "spheres": [{"pose": pose(x, y, z), "size": {"x": bandwidth_m, "y": bandwidth_m, "z": bandwidth_m}, "color": status_color(c.status)}],
-                "texts": [{"pose": pose(x, y, z + bandwidth_m), "billboard": true, "font_size": 14.0, "scale_invariant": true,
+                "spheres": [{"pose": pose(x, y, z), "size": {"x": size_m, "y": size_m, "z": size_m}, "color": status_color(c.status)}],
+                "texts": [{"pose": pose(x, y, z + size_m), "billboard": true, "font_size": 14.0, "scale_invariant": true,
                     "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
                     "text": format!("#{} {} {:.1} uCi c_k {:.2}", c.id, c.status.name(), c.source.strength_uci, c.confidence)}],
             })

@@ -138,7 +138,11 @@ impl Recorder {
 
     /// An estimate ran: candidates, resolved sources, stats and the particles behind them.
     pub fn on_estimate(&mut self, engine: &Localizer) {
-        let v = msg::scene(self.now, engine.candidates(), engine.params().bandwidth_m);
+        let v = msg::scene(
+            self.now,
+            engine.candidates(),
+            engine.params().marker_size_m(),
+        );
         self.put("/estimator/candidates", &v);
         self.put(
             "/estimator/candidates_raw",

@@ -1,0 +1,158 @@
+//! The mission console around a run: the engine on its thread (`session`), the TUI on
+//! this one, and the report when the operator is done.
+
+use crate::app::replay::{ReplayOptions, prepare, report_for, write_json};
+use crate::error::bad_input;
+use crate::report::Report;
+
+/// A console run's outputs, and whether it was cut short (`LoopEnd::cut_short`).
+pub struct ConsoleRun {
+    pub report: Report,
+    pub log_path: Option<String>,
+    pub cut_short: bool,
+}
+
+/// Say in the report that the run was cut short, if it was.
+fn note_cut_short(report: &mut Report, why: Option<&str>) -> bool {
+    why.map(|w| report.note_cut_short(w)).is_some()
+}
+
+/// `radloc replay` in the console: the engine on its thread, the TUI on this one.
+pub fn replay(
+    opts: &ReplayOptions,
+    speed: f64,
+    console: &crate::tui::TuiOptions,
+) -> anyhow::Result<ConsoleRun> {
+    use crate::app::session::{ReplaySetup, Session};
+    use crate::app::view::Event;
+    if !(speed.is_finite() && speed >= 0.0) {
+        return Err(bad_input(format!(
+            "--speed must be a non-negative number (got {speed})"
+        )));
+    }
+    if opts.with_commands {
+        return Err(bad_input("--with-commands replays headless: add --no-tui"));
+    }
+    let prep = prepare(opts)?;
+    let (recorder, log_warning) =
+        crate::app::replay::without_log_on_error(crate::app::replay::open_recorder(&prep, opts));
+    let log_path = recorder.as_ref().map(|r| r.path_display());
+    let mut events = Vec::new();
+    if let Some(w) = log_warning {
+        events.push(Event {
+            t: 0.0,
+            text: format!("warning: {w}"),
+        });
+    }
+    if let Some(p) = &log_path {
+        events.push(Event {
+            t: 0.0,
+            text: format!("logging to {p}"),
+        });
+    }
+    if prep.input.rejected > 0 {
+        events.push(Event {
+            t: 0.0,
+            text: format!(
+                "input: {} of {} lines rejected",
+                prep.input.rejected, prep.input.lines
+            ),
+        });
+        for r in &prep.first_rejections {
+            events.push(Event {
+                t: 0.0,
+                text: format!("input line {}: {}", r.line, r.reason),
+            });
+        }
+    }
+    let started = std::time::Instant::now();
+    let session = Session::start_replay(ReplaySetup {
+        engine: crate::engine::Localizer::new(prep.config.clone()),
+        passes: prep.passes.clone(),
+        mission: prep.mission.name.clone(),
+        truth: prep.truth.clone(),
+        speed: if speed == 0.0 { f64::INFINITY } else { speed },
+        rejected: prep.input.rejected,
+        events,
+        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        recorder,
+        schedule: Default::default(),
+        ending: crate::app::session::Ending::Console,
+    });
+    let shown = crate::tui::run(&session, console);
+    let finished = session
+        .finish_all()
+        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    let end = shown?.end;
+    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, false));
+    if let Some(path) = &opts.report {
+        write_json(path, &report)?;
+    }
+    Ok(ConsoleRun {
+        report,
+        log_path,
+        cut_short,
+    })
+}
+
+/// `radloc stream` in the console: the same screen as a replay, status LIVE.
+pub fn stream(
+    opts: &crate::app::stream::StreamOptions,
+    console: &crate::tui::TuiOptions,
+) -> anyhow::Result<ConsoleRun> {
+    use crate::app::session::{LiveSetup, Session};
+    use crate::app::view::Event;
+    let setup = crate::app::stream::prepare_stream(opts)?;
+    let mut events = vec![Event {
+        t: 0.0,
+        text: format!("listening on {}", setup.inputs.bound),
+    }];
+    if let Some(w) = &setup.log_warning {
+        events.push(Event {
+            t: 0.0,
+            text: format!("warning: {w}"),
+        });
+    }
+    if let Some(p) = &setup.log_path {
+        events.push(Event {
+            t: 0.0,
+            text: format!("logging to {p}"),
+        });
+    }
+    let started = std::time::Instant::now();
+    let (mission, seed, log_path) = (setup.mission.clone(), setup.seed, setup.log_path.clone());
+    let session = Session::start_live(LiveSetup {
+        live: setup.live,
+        inputs: setup.inputs,
+        until_idle: opts.until_idle,
+        mission: mission.name.clone(),
+        truth: mission.truth(seed),
+        events,
+        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        ending: crate::app::session::Ending::Console,
+    });
+    let shown = crate::tui::run(&session, console);
+    let finished = session
+        .finish_all()
+        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    let end = shown?.end;
+    let input = finished.input.unwrap_or_default();
+    let mut report = crate::app::stream::stream_report(
+        &mission,
+        seed,
+        &finished.engine,
+        input,
+        started.elapsed().as_secs_f64(),
+    );
+    report.warnings.extend(finished.notes);
+    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, true));
+    if let Some(path) = &opts.report {
+        write_json(path, &report)?;
+    }
+    Ok(ConsoleRun {
+        report,
+        log_path,
+        cut_short,
+    })
+}
