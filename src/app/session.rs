@@ -148,6 +148,8 @@ struct Start {
 
 /// "waiting for data" after this long without input.
 const WAITING_AFTER: Duration = Duration::from_secs(2);
+/// How often a finished session republishes its view (for the clock in the status line).
+const IDLE_PUBLISH: Duration = Duration::from_secs(1);
 /// How long a live session waits for input before it looks at the commands again.
 const LIVE_WAIT: Duration = Duration::from_millis(5);
 /// Inputs handled between two looks at the command channel.
@@ -589,6 +591,8 @@ impl Runner {
         let live = matches!(self.feeder, Feeder::Live(_));
         // Input was waiting at the last look: look for commands without waiting.
         let mut busy = false;
+        // The finished state has been published.
+        let mut shown_done = false;
         loop {
             if self.ending == Ending::Headless && self.finished() {
                 if let Feeder::Replay(d) = &mut self.feeder {
@@ -633,10 +637,17 @@ impl Runner {
             }
             // A paused live view is frozen: readings are taken, the view is not refreshed.
             let frozen = self.paused && live;
-            if !frozen
-                && (self.last_publish.elapsed() >= self.publish_every || self.finished() && idle)
-            {
+            // Once the survey is done the view changes only by commands (published at once)
+            // and by the clock in the status line: once a second is enough (measured at 1e5
+            // particles: republishing every frame cost 3 % of a core idle).
+            let every = if self.finished() && shown_done {
+                IDLE_PUBLISH
+            } else {
+                self.publish_every
+            };
+            if !frozen && (self.last_publish.elapsed() >= every || self.finished() && !shown_done) {
                 self.publish();
+                shown_done = self.finished();
             }
         }
         let completed = self.finished();
