@@ -18,6 +18,17 @@ impl Tmux {
 
     /// Start `radloc SUBCOMMAND <copy of MISSION> EXTRA` in a 110x32 tmux pane.
     fn start_with(name: &str, subcommand: &str, mission_file: &str, extra: &str) -> Tmux {
+        Tmux::start_sized(name, subcommand, mission_file, extra, (110, 32))
+    }
+
+    /// The same in a tmux window of `size` (its status bar takes a row of it).
+    fn start_sized(
+        name: &str,
+        subcommand: &str,
+        mission_file: &str,
+        extra: &str,
+        size: (u16, u16),
+    ) -> Tmux {
         let dir = tempfile::tempdir().unwrap();
         let mission = dir.path().join("console-e2e.toml");
         std::fs::copy(
@@ -42,9 +53,9 @@ impl Tmux {
                 "new-session",
                 "-d",
                 "-x",
-                "110",
+                &size.0.to_string(),
                 "-y",
-                "32",
+                &size.1.to_string(),
                 &script,
             ])
             .env_remove("NO_COLOR")
@@ -197,4 +208,57 @@ fn a_live_stream_shows_in_the_console_as_live() {
     assert!(t.wait_screen("stop the live").contains("stop the live"));
     t.keys(&["y"]);
     assert_restored(&t, "0");
+}
+
+#[test]
+fn an_80x24_window_inside_tmux_fits_and_the_paused_status_keeps_its_help_hint() {
+    let t = Tmux::start_sized(
+        "small",
+        "replay",
+        "missions/fig5-three-sources.toml",
+        "--speed 5 --no-log",
+        (80, 24),
+    );
+    let screen = t.wait_screen("REPLAY");
+    assert!(!screen.contains("too small"), "{screen}");
+    t.keys(&["Space"]);
+    let screen = t.wait_screen("PAUSED");
+    let status = screen.lines().rev().find(|l| l.contains("PAUSED")).unwrap_or("");
+    assert!(status.trim_end().ends_with("? help"), "{screen}");
+    assert!(screen.contains("status"), "the table's status column reads whole: {screen}");
+    t.keys(&["q"]);
+    assert_restored(&t, "130");
+}
+
+#[test]
+fn killing_the_tmux_session_finishes_the_log_with_the_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("killed.mcap");
+    let t = Tmux::start(
+        "kill-session",
+        &format!("--speed 0 --log {}", log.display()),
+    );
+    t.wait_screen("DONE");
+    let pid = t.radloc_pid().expect("radloc is running");
+    Command::new("tmux")
+        .args(["-L", &t.socket, "kill-session"])
+        .status()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while Path::new(&format!("/proc/{pid}")).exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !Path::new(&format!("/proc/{pid}/cmdline")).exists()
+            || std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| c.is_empty()),
+        "radloc outlived its terminal by 2 s"
+    );
+    let contents = radloc::log::reader::read_log(&log, &|t| t == "/estimator/resolved").unwrap();
+    assert!(contents.complete, "{:?}", contents.stopped);
+    assert!(
+        contents
+            .messages
+            .iter()
+            .any(|m| m.topic == "/estimator/resolved")
+    );
 }
