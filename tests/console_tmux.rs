@@ -223,9 +223,16 @@ fn an_80x24_window_inside_tmux_fits_and_the_paused_status_keeps_its_help_hint() 
     assert!(!screen.contains("too small"), "{screen}");
     t.keys(&["Space"]);
     let screen = t.wait_screen("PAUSED");
-    let status = screen.lines().rev().find(|l| l.contains("PAUSED")).unwrap_or("");
+    let status = screen
+        .lines()
+        .rev()
+        .find(|l| l.contains("PAUSED"))
+        .unwrap_or("");
     assert!(status.trim_end().ends_with("? help"), "{screen}");
-    assert!(screen.contains("status"), "the table's status column reads whole: {screen}");
+    assert!(
+        screen.contains("status"),
+        "the table's status column reads whole: {screen}"
+    );
     t.keys(&["q"]);
     assert_restored(&t, "130");
 }

@@ -2,6 +2,7 @@
 pub mod command;
 pub mod console;
 pub mod drive;
+pub mod feed;
 pub mod inputs;
 pub mod live;
 pub mod replay;

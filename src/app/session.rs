@@ -2,24 +2,25 @@
 //!
 //! The UI never blocks the engine: it sends `Command`s over a channel and reads the latest
 //! `EngineView` from a shared slot whenever it draws. The engine publishes at most every
-//! `publish_every`, and at once after a command. Readings come from a recorded survey
-//! (replayed at a speed) or a live stream; both go through the same commands and log.
+//! `publish_every`, and at once after a command. Readings come from a feed (`feed`): a
+//! recorded survey (replayed at a speed) or a live stream; everything else is the same for
+//! both, and for the console and headless runs (`Ending`).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError, channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 pub use super::command::Command;
 use super::command::speed_label;
-use super::drive::{Drive, apply_engine_command, estimate_summary};
-use super::inputs::{Input, Inputs};
+use super::drive::Drive;
+use super::feed::{LiveFeed, ReadingFeed};
+use super::inputs::Inputs;
 use super::live::Live;
 use super::view::{Arrival, EngineView, Event, Feed, MAX_PATH, ViewContext};
 use crate::engine::Localizer;
-use crate::engine::replay::Progress;
 use crate::estimate::labeling::Status;
 use crate::log::recorder::Recorder;
 use crate::model::Source;
@@ -118,24 +119,9 @@ pub struct LiveSetup {
     pub ending: Ending,
 }
 
-/// A live stream and when it last delivered.
-struct LiveFeed {
-    live: Live,
-    inputs: Inputs,
-    until_idle: Option<f64>,
-    last_input: Instant,
-    ended: bool,
-}
-
-/// Where readings come from.
-enum Feeder {
-    Replay(Box<Drive>),
-    Live(Box<LiveFeed>),
-}
-
 /// What a session starts from.
 struct Start {
-    feeder: Feeder,
+    feed: Box<dyn ReadingFeed>,
     log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
@@ -146,23 +132,24 @@ struct Start {
     ending: Ending,
 }
 
-/// "waiting for data" after this long without input.
-const WAITING_AFTER: Duration = Duration::from_secs(2);
 /// How often a finished session republishes its view (for the clock in the status line).
 const IDLE_PUBLISH: Duration = Duration::from_secs(1);
 /// How long a live session waits for input before it looks at the commands again.
 const LIVE_WAIT: Duration = Duration::from_millis(5);
-/// Inputs handled between two looks at the command channel.
-const INPUT_BATCH: usize = 256;
+/// The window a live feed's arrival rate is measured over.
+const ARRIVAL_WINDOW: Duration = Duration::from_secs(10);
+/// Events kept for the log panel.
+const MAX_EVENTS: usize = 200;
 
-/// The engine thread's state besides the engine.
+/// The engine thread's state besides the feed (which owns the engine).
 struct Runner {
-    feeder: Feeder,
+    feed: Box<dyn ReadingFeed>,
     log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
     speed: f64,
     paused: bool,
+    /// Input lines rejected before the run (a replay's file).
     rejected: u64,
     path: VecDeque<Reading>,
     events: VecDeque<Event>,
@@ -183,36 +170,13 @@ struct Runner {
     ending: Ending,
 }
 
-/// The window a live feed's arrival rate is measured over.
-const ARRIVAL_WINDOW: Duration = Duration::from_secs(10);
-
-/// Events kept for the log panel.
-const MAX_EVENTS: usize = 200;
-
 impl Runner {
     fn engine(&self) -> &Localizer {
-        match &self.feeder {
-            Feeder::Replay(d) => &d.engine,
-            Feeder::Live(l) => &l.live.engine,
-        }
-    }
-
-    fn finished(&self) -> bool {
-        match &self.feeder {
-            Feeder::Replay(d) => d.replay.is_finished(),
-            Feeder::Live(l) => l.ended,
-        }
-    }
-
-    fn recorder(&mut self) -> Option<&mut Recorder> {
-        match &mut self.feeder {
-            Feeder::Replay(d) => d.recorder.as_mut(),
-            Feeder::Live(l) => l.live.recorder.as_mut(),
-        }
+        self.feed.engine()
     }
 
     fn log(&mut self, text: String) {
-        if let Some(rec) = self.recorder() {
+        if let Some(rec) = self.feed.recorder() {
             rec.log(2, &text);
         }
         self.event(text);
@@ -237,7 +201,7 @@ impl Runner {
 
     /// A live feed's arrival rate and the age of its last reading (`None` for a replay).
     fn arrival(&self) -> Option<Arrival> {
-        if !matches!(self.feeder, Feeder::Live(_)) {
+        if !self.feed.is_live() {
             return None;
         }
         let now = Instant::now();
@@ -276,23 +240,15 @@ impl Runner {
         } else {
             0.0
         };
-        let (feed, rejected) = match &self.feeder {
-            Feeder::Replay(_) => (Feed::Replay { speed: self.speed }, self.rejected),
-            Feeder::Live(l) => (
-                Feed::Live {
-                    waiting: !l.ended && l.last_input.elapsed() >= WAITING_AFTER,
-                },
-                l.live.tally.rejected,
-            ),
-        };
+        let (feed, rejected) = self.feed.status(self.speed);
         let ctx = ViewContext {
             mission: &self.mission,
             truth: self.truth.as_deref(),
             path: &self.path,
             feed,
             paused: self.paused,
-            finished: self.finished(),
-            rejected,
+            finished: self.feed.finished(),
+            rejected: rejected.max(self.rejected),
             engine_rate: rate,
             events: &self.events,
             log_path: self.log_path.as_deref(),
@@ -349,15 +305,11 @@ impl Runner {
         }
     }
 
+    /// Record a console-only command (pause, speed, snapshot, quit) in the log.
     fn record(&mut self, name: &str, detail: &str) {
-        match &mut self.feeder {
-            Feeder::Replay(d) => d.record(name, detail),
-            Feeder::Live(l) => {
-                let at = l.live.readings;
-                if let Some(rec) = l.live.recorder.as_mut() {
-                    rec.on_command(name, at, detail, None);
-                }
-            }
+        let at = self.feed.step();
+        if let Some(rec) = self.feed.recorder() {
+            rec.on_command(name, at, detail, None);
         }
     }
 
@@ -390,8 +342,7 @@ impl Runner {
             Command::SetPaused(p) => {
                 self.paused = p;
                 self.record(Command::SetPaused(p).name(), "");
-                let live = matches!(self.feeder, Feeder::Live(_));
-                self.log(match (p, live) {
+                self.log(match (p, self.feed.is_live()) {
                     (true, true) => "view frozen (readings are still taken)".into(),
                     (true, false) => "paused".into(),
                     (false, _) => "resumed".into(),
@@ -405,29 +356,7 @@ impl Runner {
             Command::Snapshot => self.snapshot(),
             other => {
                 let before = self.engine().resolved().to_vec();
-                let lines = match &mut self.feeder {
-                    Feeder::Replay(d) => d.apply(&other),
-                    Feeder::Live(l) => {
-                        let at = l.live.readings;
-                        let live = &mut l.live;
-                        let (lines, end_step) = apply_engine_command(
-                            &mut live.engine,
-                            live.recorder.as_mut(),
-                            at,
-                            &other,
-                        );
-                        if end_step {
-                            live.end_time_step();
-                        }
-                        for line in &lines {
-                            if let Some(rec) = live.recorder.as_mut() {
-                                rec.log(2, line);
-                            }
-                        }
-                        lines
-                    }
-                };
-                for line in lines {
+                for line in self.feed.apply(&other) {
                     self.event(line);
                 }
                 if matches!(
@@ -441,167 +370,57 @@ impl Runner {
         true
     }
 
-    /// One unit of replay work; returns how long to wait before the next.
-    fn replay_work(&mut self) -> Duration {
-        let Feeder::Replay(drive) = &mut self.feeder else {
-            return Duration::ZERO;
-        };
-        let before = drive.engine.resolved().to_vec();
+    /// One piece of the feed's work, with its events; returns whether more input may be
+    /// waiting, and how long a replay waits before its next reading.
+    fn work(&mut self, wait: Duration) -> (bool, Duration) {
+        let before = self.engine().resolved().to_vec();
         let started = Instant::now();
-        let (progress, reading) = drive.tick();
-        self.busy += started.elapsed();
-        match progress {
-            Progress::Assimilated => {
-                self.busy_readings += 1;
-                if let Some(r) = reading {
-                    let wait = Duration::from_secs_f64((r.dwell_s / self.speed).clamp(0.0, 10.0));
-                    self.push_path(r);
-                    return wait;
-                }
+        let work = self.feed.work(wait);
+        self.busy += started
+            .elapsed()
+            .saturating_sub(if self.feed.is_live() && !work.busy {
+                wait
+            } else {
+                Duration::ZERO
+            });
+        self.busy_readings += work.readings.len();
+        let mut pause = Duration::ZERO;
+        for (r, at) in work.readings {
+            match at {
+                Some(at) => self.note_arrival(at),
+                None => pause = Duration::from_secs_f64((r.dwell_s / self.speed).clamp(0.0, 10.0)),
             }
-            Progress::StepEnded => {
-                let s = self.engine().stats();
-                let text = format!(
-                    "time step {} ended (iteration {})",
-                    s.time_steps, s.iteration
-                );
-                self.log(text);
-            }
-            Progress::Estimated { more } => {
-                let text = estimate_summary(self.engine(), "estimate");
-                self.log(text);
-                self.describe_resolved(&before);
-                self.log_new_warnings();
-                if more {
-                    let it = self.engine().stats().iteration;
-                    self.log(format!("checksum over bg_thresh: iteration {it} starts"));
-                } else {
-                    self.log("survey done".into());
-                }
-            }
-            Progress::Finished => {}
-        }
-        Duration::ZERO
-    }
-
-    /// Take what the live inputs delivered (at most a batch); true if anything came.
-    /// `wait`: how long to wait for the first input when none is waiting (the engine thread
-    /// waits on its input, not on the command channel, so a reading is taken the moment it
-    /// arrives; commands are looked at between batches).
-    fn live_work(&mut self, wait: Duration) -> bool {
-        let Feeder::Live(feed) = &mut self.feeder else {
-            return false;
-        };
-        if feed.ended {
-            return false;
-        }
-        let mut got = false;
-        let (mut readings, mut events) = (Vec::new(), Vec::new());
-        let before_resolved = feed.live.engine.resolved().len();
-        let mut first = match feed.inputs.rx.recv_timeout(wait) {
-            Ok(i) => Some(Ok(i)),
-            Err(RecvTimeoutError::Timeout) => None,
-            Err(RecvTimeoutError::Disconnected) => Some(Err(TryRecvError::Disconnected)),
-        };
-        let started = Instant::now();
-        for _ in 0..INPUT_BATCH {
-            let next = first.take().unwrap_or_else(|| feed.inputs.rx.try_recv());
-            let input = match next {
-                Ok(i) => i,
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => {
-                    // Every input is gone: the survey ends as it would on a closed input.
-                    feed.live.finish();
-                    feed.ended = true;
-                    break;
-                }
-            };
-            got = true;
-            feed.last_input = Instant::now();
-            match input {
-                Input::Line {
-                    source,
-                    line,
-                    bytes,
-                } => {
-                    let (n, rejected) = (feed.live.readings, feed.live.tally.rejected);
-                    feed.live.line(&source, line, &bytes);
-                    if feed.live.readings > n
-                        && let Some(r) = feed.live.engine.last_reading()
-                    {
-                        readings.push((r.clone(), Instant::now()));
-                    }
-                    if feed.live.tally.rejected > rejected
-                        && let Some(rej) = feed
-                            .live
-                            .tally
-                            .first_rejections
-                            .last()
-                            .filter(|_| feed.live.tally.rejected <= 5)
-                    {
-                        events.push(format!("input {source} line {}: {}", rej.line, rej.reason));
-                    }
-                }
-                Input::TooLong { source, line, len } => feed.live.too_long(&source, line, len),
-                Input::Closed { source } => {
-                    events.push(format!("{source} closed"));
-                    if feed.inputs.ends_on_close {
-                        feed.live.finish();
-                        feed.ended = true;
-                        events.push("input ended".into());
-                    }
-                }
-            }
-            if feed.ended {
-                break;
-            }
-        }
-        if !got && !feed.ended {
-            feed.live.idle();
-            if feed
-                .until_idle
-                .is_some_and(|s| feed.last_input.elapsed().as_secs_f64() >= s)
-            {
-                feed.live.finish();
-                feed.ended = true;
-                events.push("input idle: stream ended".into());
-            }
-        }
-        self.busy += started.elapsed();
-        self.busy_readings += readings.len();
-        let resolved_now = self.engine().resolved().len();
-        for (r, at) in readings {
-            self.note_arrival(at);
             self.push_path(r);
         }
-        for e in events {
+        for e in work.events {
             self.log(e);
         }
-        if resolved_now != before_resolved {
-            let text = estimate_summary(self.engine(), "estimate");
-            self.log(text);
+        if work.estimated {
+            self.describe_resolved(&before);
             self.log_new_warnings();
         }
-        got
+        for e in work.closing {
+            self.log(e);
+        }
+        (work.busy, pause)
     }
 
     fn run(mut self, commands: Receiver<Command>) -> Finished {
         self.publish();
         let mut due = Instant::now();
-        let live = matches!(self.feeder, Feeder::Live(_));
+        let live = self.feed.is_live();
         // Input was waiting at the last look: look for commands without waiting.
         let mut busy = false;
         // The finished state has been published.
         let mut shown_done = false;
         loop {
-            if self.ending == Ending::Headless && self.finished() {
-                if let Feeder::Replay(d) = &mut self.feeder {
-                    d.apply_due();
-                }
+            if self.ending == Ending::Headless && self.feed.finished() {
+                self.feed.settle();
                 break;
             }
-            let idle = self.finished() || (self.paused && !live);
-            // A live session waits on its input instead (`live_work`).
+            let finished = self.feed.finished();
+            let idle = finished || (self.paused && !live);
+            // A live session waits on its input instead (`ReadingFeed::work`).
             let timeout = if busy || live {
                 Duration::ZERO
             } else if idle {
@@ -620,80 +439,51 @@ impl Runner {
                 Err(RecvTimeoutError::Disconnected) => break,
                 Err(RecvTimeoutError::Timeout) => {}
             }
-            if live {
-                let wait = if busy || self.finished() {
-                    Duration::ZERO
-                } else {
-                    LIVE_WAIT
-                };
-                busy = self.live_work(wait);
-                if self.finished() && !busy {
-                    // Input over: nothing to wait on but the operator.
-                    std::thread::sleep(LIVE_WAIT);
-                }
+            if live && !finished {
+                let wait = if busy { Duration::ZERO } else { LIVE_WAIT };
+                busy = self.work(wait).0;
+            } else if live {
+                // Input over: nothing to wait on but the operator.
+                std::thread::sleep(LIVE_WAIT);
             } else if !idle {
-                let wait = self.replay_work();
-                due = Instant::now() + wait;
+                let (_, pause) = self.work(Duration::ZERO);
+                due = Instant::now() + pause;
             }
             // A paused live view is frozen: readings are taken, the view is not refreshed.
             let frozen = self.paused && live;
             // Once the survey is done the view changes only by commands (published at once)
             // and by the clock in the status line: once a second is enough (measured at 1e5
             // particles: republishing every frame cost 3 % of a core idle).
-            let every = if self.finished() && shown_done {
+            let finished = self.feed.finished();
+            let every = if finished && shown_done {
                 IDLE_PUBLISH
             } else {
                 self.publish_every
             };
-            if !frozen && (self.last_publish.elapsed() >= every || self.finished() && !shown_done) {
+            if !frozen && (self.last_publish.elapsed() >= every || finished && !shown_done) {
                 self.publish();
-                shown_done = self.finished();
+                shown_done = finished;
             }
         }
-        let completed = self.finished();
+        let completed = self.feed.finished();
         let sustained_rate = match (self.first_arrival, self.arrivals.back()) {
             (Some(a), Some(b)) if *b > a => {
                 self.busy_readings.saturating_sub(1) as f64 / (*b - a).as_secs_f64()
             }
             _ => 0.0,
         };
-        let mut notes = Vec::new();
-        let mut tally = None;
-        let (engine, error, input) = match self.feeder {
-            Feeder::Replay(mut d) => {
-                d.estimate_cut_short();
-                let e = d.finish_log();
-                (d.engine, e, None)
-            }
-            Feeder::Live(mut l) => {
-                if !l.ended {
-                    l.live.finish();
-                }
-                let e = l.live.finish_log();
-                let input = l
-                    .live
-                    .input_counts(l.inputs.dropped.load(Ordering::Relaxed));
-                if l.inputs.bound.starts_with("udp://") {
-                    notes.push(super::stream::udp_note());
-                }
-                if l.live.merged_steps > 0 {
-                    notes.push(super::live::merged_steps_warning(l.live.merged_steps));
-                }
-                tally = Some(std::mem::take(&mut l.live.tally));
-                (l.live.engine, e, Some(input))
-            }
-        };
-        if let Some(e) = error {
+        let closed = self.feed.close();
+        if let Some(e) = &closed.log_error {
             crate::error::warn(&format!("warning: the log is incomplete: {e}"));
         }
         self.slot.closed.store(true, Ordering::Release);
         Finished {
-            engine,
-            input,
+            engine: closed.engine,
+            input: closed.input,
             completed,
             sustained_rate,
-            notes,
-            tally,
+            notes: closed.notes,
+            tally: closed.tally,
         }
     }
 }
@@ -729,15 +519,13 @@ fn empty_view(
 
 impl Session {
     fn spawn(start: Start) -> Session {
-        let feed = match &start.feeder {
-            Feeder::Replay(_) => Feed::Replay { speed: start.speed },
-            Feeder::Live(_) => Feed::Live { waiting: false },
-        };
-        let engine = match &start.feeder {
-            Feeder::Replay(d) => &d.engine,
-            Feeder::Live(l) => &l.live.engine,
-        };
-        let placeholder = empty_view(engine, &start.mission, start.truth.as_deref(), feed);
+        let (feed, _) = start.feed.status(start.speed);
+        let placeholder = empty_view(
+            start.feed.engine(),
+            &start.mission,
+            start.truth.as_deref(),
+            feed,
+        );
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),
             version: AtomicU64::new(0),
@@ -745,7 +533,7 @@ impl Session {
         });
         let (tx, rx) = channel();
         let runner = Runner {
-            feeder: start.feeder,
+            feed: start.feed,
             log_path: start.log_path,
             mission: start.mission,
             truth: start.truth,
@@ -783,7 +571,7 @@ impl Session {
         let drive =
             Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
         Session::spawn(Start {
-            feeder: Feeder::Replay(Box::new(drive)),
+            feed: Box::new(drive),
             log_path,
             mission: setup.mission,
             truth: setup.truth,
@@ -798,15 +586,9 @@ impl Session {
     /// Start taking a live stream on a new thread.
     pub fn start_live(setup: LiveSetup) -> Session {
         let log_path = setup.live.recorder.as_ref().map(Recorder::path_display);
-        let feed = LiveFeed {
-            live: setup.live,
-            inputs: setup.inputs,
-            until_idle: setup.until_idle,
-            last_input: Instant::now(),
-            ended: false,
-        };
+        let feed = LiveFeed::new(setup.live, setup.inputs, setup.until_idle);
         Session::spawn(Start {
-            feeder: Feeder::Live(Box::new(feed)),
+            feed: Box::new(feed),
             log_path,
             mission: setup.mission,
             truth: setup.truth,
