@@ -251,20 +251,12 @@ fn console_frame(c: &mut Criterion) {
     let events = std::collections::VecDeque::new();
     g.bench_function("capture_view", |b| {
         b.iter(|| {
-            let ctx = radloc::app::view::ViewContext {
-                mission: "fig5",
-                truth: None,
-                path: &path,
-                feed: radloc::app::view::Feed::Replay { speed: 1.0 },
-                paused: false,
-                finished: false,
-                rejected: 0,
-                engine_rate: 0.0,
-                events: &events,
-                log_path: None,
-                time_s: 0.0,
-                arrival: None,
-            };
+            let ctx = radloc::app::view::ViewContext::plain(
+                "fig5",
+                &path,
+                &events,
+                radloc::app::view::Feed::Replay { speed: 1.0 },
+            );
             black_box(radloc::app::view::EngineView::capture(&engine, &ctx))
         })
     });

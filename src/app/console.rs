@@ -12,9 +12,45 @@ pub struct ConsoleRun {
     pub cut_short: bool,
 }
 
-/// Say in the report that the run was cut short, if it was.
-fn note_cut_short(report: &mut Report, why: Option<&str>) -> bool {
-    why.map(|w| report.note_cut_short(w)).is_some()
+impl ConsoleRun {
+    /// The report, saying why the run was cut short if it was (`LoopEnd::cut_short`), and
+    /// written to `path` when asked.
+    fn finish(
+        mut report: Report,
+        why: Option<&str>,
+        path: Option<&std::path::Path>,
+        log_path: Option<String>,
+    ) -> anyhow::Result<ConsoleRun> {
+        if let Some(w) = why {
+            report.note_cut_short(w);
+        }
+        if let Some(path) = path {
+            write_json(path, &report)?;
+        }
+        Ok(ConsoleRun {
+            report,
+            log_path,
+            cut_short: why.is_some(),
+        })
+    }
+}
+
+/// A frame at the console's frame rate: how often the engine publishes a view.
+fn frame_time(console: &crate::tui::TuiOptions) -> std::time::Duration {
+    std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0))
+}
+
+/// Run the console over `session` until it ends; the engine thread's result and how the
+/// console ended.
+fn show(
+    session: crate::app::session::Session,
+    console: &crate::tui::TuiOptions,
+) -> anyhow::Result<(crate::app::session::Finished, crate::tui::LoopEnd)> {
+    let shown = crate::tui::run(&session, console);
+    let finished = session
+        .finish_all()
+        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
+    Ok((finished, shown?.end))
 }
 
 /// `radloc replay` in the console: the engine on its thread, the TUI on this one.
@@ -74,26 +110,15 @@ pub fn replay(
         speed: if speed == 0.0 { f64::INFINITY } else { speed },
         rejected: prep.input.rejected,
         events,
-        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        publish_every: frame_time(console),
         recorder,
         schedule: Default::default(),
         ending: crate::app::session::Ending::Console,
     });
-    let shown = crate::tui::run(&session, console);
-    let finished = session
-        .finish_all()
-        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    let end = shown?.end;
-    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
-    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, false));
-    if let Some(path) = &opts.report {
-        write_json(path, &report)?;
-    }
-    Ok(ConsoleRun {
-        report,
-        log_path,
-        cut_short,
-    })
+    let (finished, end) = show(session, console)?;
+    let report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let why = end.cut_short(finished.completed, false);
+    ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)
 }
 
 /// `radloc stream` in the console: the same screen as a replay, status LIVE.
@@ -129,14 +154,10 @@ pub fn stream(
         mission: mission.name.clone(),
         truth: mission.truth(seed),
         events,
-        publish_every: std::time::Duration::from_secs_f64(1.0 / console.fps.clamp(1.0, 120.0)),
+        publish_every: frame_time(console),
         ending: crate::app::session::Ending::Console,
     });
-    let shown = crate::tui::run(&session, console);
-    let finished = session
-        .finish_all()
-        .ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    let end = shown?.end;
+    let (finished, end) = show(session, console)?;
     let input = finished.input.unwrap_or_default();
     let mut report = crate::app::stream::stream_report(
         &mission,
@@ -146,13 +167,6 @@ pub fn stream(
         started.elapsed().as_secs_f64(),
     );
     report.warnings.extend(finished.notes);
-    let cut_short = note_cut_short(&mut report, end.cut_short(finished.completed, true));
-    if let Some(path) = &opts.report {
-        write_json(path, &report)?;
-    }
-    Ok(ConsoleRun {
-        report,
-        log_path,
-        cut_short,
-    })
+    let why = end.cut_short(finished.completed, true);
+    ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)
 }

@@ -53,15 +53,7 @@ impl Drive {
     /// One step of the replay, recorded, after the scheduled commands now due. Returns what
     /// it did, and the reading it took.
     pub fn tick(&mut self) -> (Progress, Option<Reading>) {
-        while self
-            .schedule
-            .front()
-            .is_some_and(|(at, _)| *at <= self.ticks)
-        {
-            if let Some((_, cmd)) = self.schedule.pop_front() {
-                self.apply(&cmd);
-            }
-        }
+        self.apply_due();
         let upcoming = self.replay.upcoming().cloned();
         let new = self.replay.upcoming_is_new();
         let progress = self.replay.advance(&mut self.engine);

@@ -501,18 +501,8 @@ fn empty_view(
 ) -> EngineView {
     let (path, events) = (VecDeque::new(), VecDeque::new());
     let ctx = ViewContext {
-        mission,
         truth,
-        path: &path,
-        feed,
-        paused: false,
-        finished: false,
-        rejected: 0,
-        engine_rate: 0.0,
-        events: &events,
-        log_path: None,
-        time_s: 0.0,
-        arrival: None,
+        ..ViewContext::plain(mission, &path, &events, feed)
     };
     EngineView::capture(engine, &ctx)
 }

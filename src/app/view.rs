@@ -218,6 +218,32 @@ pub struct Arrival {
     pub last_age_s: Option<f64>,
 }
 
+impl<'a> ViewContext<'a> {
+    /// A context of a mission, the path and the events alone: no truth, not paused, not
+    /// finished, nothing rejected, no live arrivals.
+    pub fn plain(
+        mission: &'a str,
+        path: &'a VecDeque<Reading>,
+        events: &'a VecDeque<Event>,
+        feed: Feed,
+    ) -> ViewContext<'a> {
+        ViewContext {
+            mission,
+            truth: None,
+            path,
+            feed,
+            paused: false,
+            finished: false,
+            rejected: 0,
+            engine_rate: 0.0,
+            events,
+            log_path: None,
+            time_s: path.iter().map(|r| r.t).fold(0.0, f64::max),
+            arrival: None,
+        }
+    }
+}
+
 impl EngineView {
     /// Snapshot the engine for drawing.
     pub fn capture(engine: &Localizer, ctx: &ViewContext<'_>) -> EngineView {

@@ -76,12 +76,7 @@ impl Localizer {
                 out.push(format!(
                     "a {:.1} uCi source at ({}) is at the edge of the area: it may lie outside it; widen [area] past it to localize it",
                     c.source.strength_uci,
-                    c.source
-                        .position
-                        .iter()
-                        .map(|v| format!("{v:.2}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    c.source.position_text()
                 ));
             }
         }

@@ -63,6 +63,15 @@ pub struct Source {
 }
 
 impl Source {
+    /// `x, y[, z]` to two decimals, as messages name a position.
+    pub fn position_text(&self) -> String {
+        self.position
+            .iter()
+            .map(|v| format!("{v:.2}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     pub fn ground(x: f64, y: f64, strength_uci: f64) -> Self {
         Source {
             position: vec![x, y],

@@ -325,15 +325,7 @@ pub fn detail(view: &EngineView, ui: &UiState, theme: &Theme, area: Rect, buf: &
         return;
     };
     let mut lines = vec![
-        Line::from(format!(
-            "position  {}",
-            c.source
-                .position
-                .iter()
-                .map(|v| format!("{v:.2}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        )),
+        Line::from(format!("position  {}", c.source.position_text())),
         Line::from(format!(
             "strength  {:.1} uCi ({})",
             c.source.strength_uci,

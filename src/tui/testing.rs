@@ -81,22 +81,12 @@ pub fn finished_view(
     readings: Vec<Reading>,
     events: Vec<Event>,
 ) -> EngineView {
-    let time_s = readings.iter().map(|r| r.t).fold(0.0, f64::max);
     let path = readings.into_iter().collect();
     let events = events.into_iter().collect();
     let ctx = ViewContext {
-        mission,
         truth,
-        path: &path,
-        feed: Feed::Replay { speed: 20.0 },
-        paused: false,
         finished: true,
-        rejected: 0,
-        engine_rate: 0.0,
-        events: &events,
-        log_path: None,
-        time_s,
-        arrival: None,
+        ..ViewContext::plain(mission, &path, &events, Feed::Replay { speed: 20.0 })
     };
     EngineView::capture(engine, &ctx)
 }
