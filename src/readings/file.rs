@@ -176,49 +176,84 @@ pub fn parse_ndjson<R: Read>(
     parse_lines(input, &mut LineDecoder::new(defaults, None))
 }
 
-/// Parse CSV (a header row with the NDJSON field names) from a reader.
-pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedReadings, String> {
+/// One CSV line as a record (`trim`med, any number of fields).
+fn csv_line(line: &[u8], record: &mut csv::StringRecord) -> Result<(), String> {
     let mut reader = csv::ReaderBuilder::new()
-        .comment(Some(b'#'))
+        .has_headers(false)
         .trim(csv::Trim::All)
         .flexible(true)
-        .from_reader(input);
-    let headers = reader
-        .headers()
-        .map_err(|e| format!("bad CSV header: {e}"))?
-        .clone();
-    for needed in ["x", "y", "counts"] {
-        if !headers.iter().any(|h| h == needed) {
-            return Err(format!("CSV header has no `{needed}` column"));
+        .from_reader(line);
+    match reader.read_record(record) {
+        Ok(true) => Ok(()),
+        Ok(false) => {
+            record.clear();
+            Ok(())
         }
+        Err(e) => Err(format!("bad CSV row: {e}")),
     }
+}
+
+/// Parse CSV (a header row with the NDJSON field names) from a reader.
+///
+/// Read a line at a time, each bounded by `MAX_LINE_BYTES` like NDJSON: a field cannot
+/// grow without bound, and an unterminated quote costs its own row, not the rest of the
+/// file (read as one stream, the `csv` crate lets a quote run on to the end). Readings
+/// never need a quoted field across lines, so none is allowed to span one.
+pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedReadings, String> {
+    let mut reader = BufReader::new(input);
+    let mut buf = Vec::new();
     let mut out = LoadedReadings::default();
-    let mut end_passes = 0u32;
+    let mut headers: Option<csv::StringRecord> = None;
     let mut record = csv::StringRecord::new();
-    loop {
-        let line_no = reader.position().line() + 1;
-        match reader.read_record(&mut record) {
-            Ok(false) => break,
-            Ok(true) => {}
-            Err(e) => {
-                out.lines += 1;
-                out.reject(line_no, format!("bad CSV row: {e}"));
-                continue;
+    let mut end_passes = 0u32;
+    let mut line_no = 0u64;
+    while let Some(line) =
+        read_bounded_line(&mut reader, &mut buf, MAX_LINE_BYTES).map_err(|e| e.to_string())?
+    {
+        line_no += 1;
+        let Ok(()) = line else {
+            if headers.is_none() {
+                return Err(format!("bad CSV header: line {line_no} is too long"));
             }
-        }
-        let line_no = record.position().map_or(line_no, |p| p.line());
-        if record.iter().all(str::is_empty) {
+            out.lines += 1;
+            out.reject(
+                line_no,
+                format!("line too long (limit {MAX_LINE_BYTES} bytes)"),
+            );
+            continue;
+        };
+        let text = buf.strip_prefix(b"\xef\xbb\xbf").unwrap_or(&buf);
+        if text.first() == Some(&b'#') {
             continue;
         }
+        let parsed = csv_line(text, &mut record);
+        if parsed.is_ok() && record.iter().all(str::is_empty) {
+            continue;
+        }
+        let Some(head) = &headers else {
+            parsed.map_err(|e| format!("bad CSV header: {e}"))?;
+            for needed in ["x", "y", "counts"] {
+                if !record.iter().any(|h| h == needed) {
+                    return Err(format!("CSV header has no `{needed}` column"));
+                }
+            }
+            headers = Some(record.clone());
+            continue;
+        };
         out.lines += 1;
-        let parsed = record
-            .deserialize::<RawRecord>(Some(&headers))
-            .map_err(|e| format!("bad CSV row: {e}"))
-            .and_then(|raw| raw.validate(defaults, out.readings.len() as u64));
+        let parsed = parsed.and_then(|()| {
+            record
+                .deserialize::<RawRecord>(Some(head))
+                .map_err(|e| format!("bad CSV row: {e}"))
+                .and_then(|raw| raw.validate(defaults, out.readings.len() as u64))
+        });
         match parsed {
             Ok(rec) => out.accept(rec, line_no, &mut end_passes),
             Err(reason) => out.reject(line_no, reason),
         }
+    }
+    if headers.is_none() {
+        return Err("CSV header has no `x` column (the file is empty)".into());
     }
     Ok(out)
 }
@@ -347,6 +382,17 @@ mod tests {
         assert_eq!(got.rejected, 2);
         assert_eq!(got.first_rejections[0].line, 3);
         assert_eq!(got.readings[1].pass, Some(1));
+    }
+
+    #[test]
+    fn a_csv_unterminated_quote_or_huge_field_costs_its_own_row_only() {
+        let huge = "9".repeat(MAX_LINE_BYTES * 2);
+        let text = format!("x,y,counts\n1,2,3\n4,\"5,6\n{huge},1,1\n7,8,9\n10,11,12\n");
+        let got = parse_csv(text.as_bytes(), D).unwrap();
+        assert_eq!(got.readings.len(), 3, "{:?}", got.first_rejections);
+        assert_eq!(got.rejected, 2);
+        assert!(got.first_rejections[1].reason.contains("too long"));
+        assert_eq!(got.first_rejections[0].line, 3);
     }
 
     #[test]
