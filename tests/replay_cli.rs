@@ -509,3 +509,33 @@ fn a_log_that_cannot_be_written_costs_the_log_not_the_result() {
     assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
     assert!(warned(&r, "log could not be written"), "{r}");
 }
+
+#[test]
+fn a_log_that_fills_up_during_the_run_is_said_at_once_and_in_the_report() {
+    // A 50 KB file-size limit (SIGXFSZ ignored, so writes fail with EFBIG) stands in for a
+    // disk that fills up after the log was opened.
+    let dir = tempfile::tempdir().unwrap();
+    let (log, report) = (dir.path().join("run.mcap"), dir.path().join("r.json"));
+    let script = format!(
+        "trap '' XFSZ; ulimit -f 100; exec {} replay {} --no-tui --log {} --report {}",
+        env!("CARGO_BIN_EXE_radloc"),
+        mission("fig5-three-sources.toml").display(),
+        log.display(),
+        report.display()
+    );
+    let out = std::process::Command::new("sh")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(err.contains("stopped being written"), "{err}");
+    assert_eq!(
+        err.matches("stopped being written").count(),
+        1,
+        "said once: {err}"
+    );
+    let r = read_json(&report);
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+    assert!(warned(&r, "stopped being written"), "{r}");
+}

@@ -116,7 +116,8 @@ pub fn replay(
         ending: crate::app::session::Ending::Console,
     });
     let (finished, end) = show(session, console)?;
-    let report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    report.warnings.extend(finished.notes);
     let why = end.cut_short(finished.completed, false);
     ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)
 }

@@ -404,6 +404,7 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     let finished = finished.ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
     let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
     report.warnings.extend(log_warning);
+    report.warnings.extend(finished.notes);
     if interrupted {
         report.note_cut_short("stopped by a signal");
     }

@@ -168,9 +168,24 @@ struct Runner {
     first_arrival: Option<Instant>,
     started: Instant,
     ending: Ending,
+    /// Said once, at once, and again in the report: the log stopped being written.
+    log_failure: Option<String>,
 }
 
 impl Runner {
+    /// A log write that failed since the last look is said now: in the event log, and on
+    /// stderr for a headless run (the console's stderr is under its screen).
+    fn report_log_failure(&mut self) {
+        let Some(text) = self.feed.recorder().and_then(Recorder::take_new_error) else {
+            return;
+        };
+        if self.ending == Ending::Headless {
+            crate::error::warn(&format!("warning: {text}"));
+        }
+        self.event(format!("warning: {text}"));
+        self.log_failure = Some(text);
+    }
+
     fn engine(&self) -> &Localizer {
         self.feed.engine()
     }
@@ -449,6 +464,7 @@ impl Runner {
                 let (_, pause) = self.work(Duration::ZERO);
                 due = Instant::now() + pause;
             }
+            self.report_log_failure();
             // A paused live view is frozen: readings are taken, the view is not refreshed.
             let frozen = self.paused && live;
             // Once the survey is done the view changes only by commands (published at once)
@@ -472,9 +488,17 @@ impl Runner {
             }
             _ => 0.0,
         };
+        self.report_log_failure();
         let closed = self.feed.close();
-        if let Some(e) = &closed.log_error {
-            crate::error::warn(&format!("warning: the log is incomplete: {e}"));
+        let mut notes = closed.notes;
+        match (&closed.log_error, self.log_failure.take()) {
+            (_, Some(said)) => notes.push(said),
+            (Some(e), None) => {
+                let text = format!("the log is incomplete: {e}");
+                crate::error::warn(&format!("warning: {text}"));
+                notes.push(text);
+            }
+            (None, None) => {}
         }
         self.slot.closed.store(true, Ordering::Release);
         Finished {
@@ -482,7 +506,7 @@ impl Runner {
             input: closed.input,
             completed,
             sustained_rate,
-            notes: closed.notes,
+            notes,
             tally: closed.tally,
         }
     }
@@ -543,6 +567,7 @@ impl Session {
             first_arrival: None,
             started: Instant::now(),
             ending: start.ending,
+            log_failure: None,
         };
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())

@@ -35,6 +35,8 @@ pub struct Recorder {
     path: VecDeque<crate::readings::Reading>,
     /// The first write error, kept so a full disk is reported once, not per reading.
     pub error: Option<String>,
+    /// The error has not been reported yet (`take_new_error`).
+    unreported: bool,
 }
 
 impl Recorder {
@@ -47,6 +49,7 @@ impl Recorder {
             last_path: None,
             path: VecDeque::new(),
             error: None,
+            unreported: false,
         }
     }
 
@@ -63,7 +66,7 @@ impl Recorder {
             return;
         }
         if let Err(e) = self.logger.write(topic, self.now, value) {
-            self.error = Some(format!("{e:#}"));
+            self.fail(format!("{e:#}"));
         }
     }
 
@@ -71,8 +74,28 @@ impl Recorder {
         if self.error.is_none()
             && let Err(e) = self.logger.flush()
         {
-            self.error = Some(format!("{e:#}"));
+            self.fail(format!("{e:#}"));
         }
+    }
+
+    fn fail(&mut self, why: String) {
+        self.error = Some(why);
+        self.unreported = true;
+    }
+
+    /// The write error, the first time it is asked for after it happened: the session says
+    /// so at once (a full disk mid-run), not only at the end.
+    pub fn take_new_error(&mut self) -> Option<String> {
+        if !std::mem::take(&mut self.unreported) {
+            return None;
+        }
+        self.error.as_ref().map(|e| {
+            format!(
+                "the log {} stopped being written at t = {:.0} s ({e}): the run goes on without it, the result is not affected",
+                self.logger.path().display(),
+                self.now
+            )
+        })
     }
 
     pub fn rejected(&mut self, source: &str, line: u64, reason: &str) {
