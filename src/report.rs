@@ -55,6 +55,10 @@ pub struct InputCounts {
     pub rejected_by_reason: std::collections::BTreeMap<String, u64>,
     #[serde(skip_serializing_if = "is_zero")]
     pub dropped: u64,
+    /// UDP datagrams the kernel dropped before radloc read them (a full socket buffer);
+    /// absent where they cannot be counted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kernel_dropped: Option<u64>,
     /// Readings taken but treated as outliers by the estimate (see `warnings` for lines).
     pub outliers: u64,
 }

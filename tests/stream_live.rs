@@ -193,8 +193,48 @@ fn feed_plays_a_file_into_a_udp_stream() {
     let dropped = r["input"]["dropped"].as_u64().unwrap_or(0);
     // Loopback UDP at this pace loses nothing, and anything lost would be counted.
     assert_eq!(got + dropped, 300, "{}", r["input"]);
-    // What radloc cannot count is said, not hidden.
-    assert!(warned(&r, "kernel dropped"), "{}", r["warnings"]);
+    // UDP's losses are said, and the kernel's are counted where /proc has them.
+    assert!(warned(&r, "UDP input"), "{}", r["warnings"]);
+}
+
+#[test]
+fn a_udp_flood_accounts_for_every_datagram_taken_or_dropped() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start_stream(
+        "udp://127.0.0.1:0",
+        &report,
+        &["--set", "filter.particles=500"],
+    );
+    let target = addr.trim_start_matches("udp://").to_string();
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    // Far faster than radloc takes them: the socket buffer and the queue overflow.
+    let mut sent = 0u64;
+    for k in 0..60_000u64 {
+        let line = format!(
+            r#"{{"t": {k}, "x": {}, "y": {}, "counts": 3}}"#,
+            (k % 20) as f64,
+            ((k / 20) % 20) as f64
+        );
+        if socket.send_to(line.as_bytes(), &target).is_ok() {
+            sent += 1;
+        }
+    }
+    assert!(child.wait().unwrap().success());
+    let r = read_json(&report);
+    let input = &r["input"];
+    let taken = input["readings"].as_u64().unwrap();
+    let queue = input["dropped"].as_u64().unwrap_or(0);
+    let Some(kernel) = input["kernel_dropped"].as_u64() else {
+        // No /proc/net/udp here: the report must say the kernel's drops are not counted.
+        assert!(warned(&r, "not counted"), "{}", r["warnings"]);
+        return;
+    };
+    assert_eq!(taken + queue + kernel, sent, "{input}");
+    assert!(warned(
+        &r,
+        &format!("{kernel} datagrams dropped by the kernel")
+    ));
 }
 
 #[test]

@@ -311,12 +311,16 @@ impl ReadingFeed for LiveFeed {
             self.live.finish();
         }
         let log_error = self.live.finish_log();
-        let input = self
+        let mut input = self
             .live
             .input_counts(self.inputs.dropped.load(Ordering::Relaxed));
+        input.kernel_dropped = self
+            .inputs
+            .udp_inode
+            .and_then(super::udp_drops::kernel_drops);
         let mut notes = Vec::new();
         if self.inputs.bound.starts_with("udp://") {
-            notes.push(super::stream::udp_note());
+            notes.push(super::stream::udp_note(input.kernel_dropped));
         }
         if self.live.merged_steps > 0 {
             notes.push(super::live::merged_steps_warning(self.live.merged_steps));

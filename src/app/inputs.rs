@@ -60,6 +60,8 @@ pub struct Inputs {
     pub bound: String,
     /// The stream ends with this source (stdin).
     pub ends_on_close: bool,
+    /// A UDP listener's socket inode, for the kernel's drop count (`udp_drops`).
+    pub udp_inode: Option<u64>,
 }
 
 /// Read lines from `reader` into the queue until it ends; blocking sends hold the producer
@@ -114,6 +116,7 @@ pub fn start(listen: &Listen) -> anyhow::Result<Inputs> {
                 dropped,
                 bound: "-".into(),
                 ends_on_close: true,
+                udp_inode: None,
             })
         }
         Listen::Tcp(addr) => {
@@ -144,6 +147,7 @@ pub fn start(listen: &Listen) -> anyhow::Result<Inputs> {
                 dropped,
                 bound,
                 ends_on_close: false,
+                udp_inode: None,
             })
         }
         Listen::Udp(addr) => {
@@ -157,6 +161,7 @@ pub fn start(listen: &Listen) -> anyhow::Result<Inputs> {
                     .unwrap_or_else(|_| addr.clone())
             );
             let counter = dropped.clone();
+            let udp_inode = super::udp_drops::socket_inode(&socket);
             std::thread::spawn(move || {
                 let source: Arc<str> = Arc::from("udp");
                 let mut buf = vec![0u8; 65_536];
@@ -182,6 +187,7 @@ pub fn start(listen: &Listen) -> anyhow::Result<Inputs> {
                 dropped,
                 bound,
                 ends_on_close: false,
+                udp_inode,
             })
         }
     }

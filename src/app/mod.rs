@@ -10,4 +10,5 @@ pub mod session;
 pub mod signals;
 pub mod snapshot;
 pub mod stream;
+pub mod udp_drops;
 pub mod view;

@@ -36,8 +36,13 @@ pub struct StreamOptions {
 
 /// UDP loss radloc cannot see: `input.dropped` counts the datagrams radloc received but could
 /// not keep up with; those the kernel dropped before radloc read them are counted nowhere.
-pub fn udp_note() -> String {
-    "UDP input: datagrams the kernel dropped before radloc read them (a full socket buffer) are not counted in input.dropped; for a lossless count use TCP".into()
+pub fn udp_note(kernel_dropped: Option<u64>) -> String {
+    match kernel_dropped {
+        Some(n) => format!(
+            "UDP input: {n} datagrams dropped by the kernel before radloc read them (a full socket buffer, input.kernel_dropped) and input.dropped by radloc's queue; UDP loses datagrams under load, for a lossless stream use TCP"
+        ),
+        None => "UDP input: datagrams the kernel dropped before radloc read them (a full socket buffer) are not counted here (no /proc/net/udp); for a lossless count use TCP".into(),
+    }
 }
 
 /// Refuse to listen beyond this machine unless asked: the listener has no access control,
