@@ -85,14 +85,6 @@ impl Drive {
         }
     }
 
-    /// Record a console-only command (pause, speed, quit).
-    pub fn record(&mut self, name: &str, detail: &str) {
-        let at = self.ticks;
-        if let Some(rec) = self.recorder.as_mut() {
-            rec.on_command(name, at, detail, None);
-        }
-    }
-
     /// Apply a command that changes the engine, and record it. Returns the event lines.
     pub fn apply(&mut self, cmd: &Command) -> Vec<String> {
         let (lines, end_step) =
@@ -104,10 +96,6 @@ impl Drive {
             self.log_line(2, l);
         }
         lines
-    }
-
-    pub fn estimate_summary(&self, what: &str) -> String {
-        estimate_summary(&self.engine, what)
     }
 
     /// A replay stopped before its end: estimate on the readings taken, so the log and the

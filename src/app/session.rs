@@ -170,6 +170,8 @@ struct Runner {
     ending: Ending,
     /// Said once, at once, and again in the report: the log stopped being written.
     log_failure: Option<String>,
+    /// The resolved sources the event log has described (`describe_resolved`).
+    resolved_seen: Vec<Source>,
 }
 
 impl Runner {
@@ -293,8 +295,11 @@ impl Runner {
         }
     }
 
-    /// Log sources resolved now that were not before (`Params::new_source_radius_m`).
-    fn describe_resolved(&mut self, before: &[Source]) {
+    /// Log sources resolved now that were not when this was last asked
+    /// (`Params::new_source_radius_m`).
+    fn describe_resolved(&mut self) {
+        let now = self.engine().resolved().to_vec();
+        let before = std::mem::replace(&mut self.resolved_seen, now);
         let radius = self.engine().params().new_source_radius_m();
         let new: Vec<String> = self
             .engine()
@@ -370,7 +375,6 @@ impl Runner {
             }
             Command::Snapshot => self.snapshot(),
             other => {
-                let before = self.engine().resolved().to_vec();
                 for line in self.feed.apply(&other) {
                     self.event(line);
                 }
@@ -378,7 +382,7 @@ impl Runner {
                     other,
                     Command::Relabel | Command::Refilter | Command::SetParams(_)
                 ) {
-                    self.describe_resolved(&before);
+                    self.describe_resolved();
                 }
             }
         }
@@ -388,16 +392,13 @@ impl Runner {
     /// One piece of the feed's work, with its events; returns whether more input may be
     /// waiting, and how long a replay waits before its next reading.
     fn work(&mut self, wait: Duration) -> (bool, Duration) {
-        let before = self.engine().resolved().to_vec();
         let started = Instant::now();
         let work = self.feed.work(wait);
-        self.busy += started
-            .elapsed()
-            .saturating_sub(if self.feed.is_live() && !work.busy {
-                wait
-            } else {
-                Duration::ZERO
-            });
+        // The processing speed a replay's status line shows (a live feed shows its arrival
+        // rate instead, and its time includes waiting for input).
+        if !self.feed.is_live() {
+            self.busy += started.elapsed();
+        }
         self.busy_readings += work.readings.len();
         let mut pause = Duration::ZERO;
         for (r, at) in work.readings {
@@ -411,7 +412,7 @@ impl Runner {
             self.log(e);
         }
         if work.estimated {
-            self.describe_resolved(&before);
+            self.describe_resolved();
             self.log_new_warnings();
         }
         for e in work.closing {
@@ -568,6 +569,7 @@ impl Session {
             started: Instant::now(),
             ending: start.ending,
             log_failure: None,
+            resolved_seen: Vec::new(),
         };
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())

@@ -47,11 +47,11 @@ mod tests {
         assert_eq!(drops_in_table(table, 1), None);
     }
 
+    #[cfg(target_os = "linux")]
     #[test]
     fn a_bound_socket_is_found_with_no_drops() {
         let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        if let Some(inode) = socket_inode(&socket) {
-            assert_eq!(kernel_drops(inode), Some(0));
-        }
+        let inode = socket_inode(&socket).expect("/proc/self/fd names the socket");
+        assert_eq!(kernel_drops(inode), Some(0));
     }
 }

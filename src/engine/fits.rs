@@ -33,39 +33,28 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                for (r, _) in self
-                    .evidence
-                    .iter()
-                    .zip(&self.outlier)
-                    .filter(|(_, o)| !**o)
-                {
+                for r in self.kept_evidence() {
                     let p = r.position();
-                    let d = c
+                    let d2: f64 = c
                         .source
                         .position
                         .iter()
                         .zip(p)
-                        .take(c.source.position.len());
-                    if d.map(|(a, b)| (a - b) * (a - b)).sum::<f64>() > radius * radius {
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum();
+                    if d2 > radius * radius {
                         continue;
                     }
                     let e = r.efficiency.unwrap_or(det.efficiency);
                     let known =
                         r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p));
-                    let own = if in_model {
-                        0.0
-                    } else {
-                        r.dwell_s * c.source.rate_at(e, p)
-                    };
-                    let with = known + own;
+                    // `known` holds the candidate already when it is in the model.
+                    let own = r.dwell_s * c.source.rate_at(e, p);
+                    let without = if in_model { known - own } else { known };
+                    let with = without + own;
                     fit.readings += 1;
                     fit.observed_counts += r.counts as f64;
-                    fit.expected_without += known
-                        - if in_model {
-                            r.dwell_s * c.source.rate_at(e, p)
-                        } else {
-                            0.0
-                        };
+                    fit.expected_without += without;
                     fit.expected_with += with;
                     let z = (r.counts as f64 - with).abs() / with.max(1e-9).sqrt();
                     fit.worst_residual = fit.worst_residual.max(z);
@@ -73,5 +62,28 @@ impl Localizer {
                 fit
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::estimate::labeling::Status;
+
+    #[test]
+    fn a_resolved_source_explains_the_counts_around_it_and_without_it_they_are_short() {
+        let engine = crate::tui::testing::solved_fig5();
+        let resolved: Vec<_> = engine
+            .candidates()
+            .iter()
+            .filter(|c| c.status == Status::Resolved)
+            .collect();
+        assert_eq!(resolved.len(), 3);
+        for c in resolved {
+            let f = engine.fits().iter().find(|f| f.id == c.id).expect("a fit");
+            assert!(f.readings > 5, "{f:?}");
+            let off = |e: f64| (e / f.observed_counts - 1.0).abs();
+            assert!(off(f.expected_with) < 0.1, "{f:?}");
+            assert!(f.expected_without < 0.5 * f.observed_counts, "{f:?}");
+        }
     }
 }

@@ -351,13 +351,7 @@ impl Localizer {
 
     /// The evidence pooled by position, outliers left out.
     fn sites(&self) -> Vec<Site> {
-        let refs: Vec<&Reading> = self
-            .evidence
-            .iter()
-            .zip(&self.outlier)
-            .filter(|(_, o)| !**o)
-            .map(|(r, _)| r)
-            .collect();
+        let refs: Vec<&Reading> = self.kept_evidence().collect();
         pool(&refs, self.config.detector)
     }
 
@@ -395,15 +389,19 @@ impl Localizer {
     /// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
     /// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
     /// Outliers are left out of both.
-    fn update_checksum(&mut self) {
-        let det = self.detector();
-        let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
-        for (r, _) in self
-            .evidence
+    /// The evidence the estimate uses: every distinct reading but the screened outliers.
+    fn kept_evidence(&self) -> impl Iterator<Item = &Reading> {
+        self.evidence
             .iter()
             .zip(&self.outlier)
             .filter(|(_, o)| !**o)
-        {
+            .map(|(r, _)| r)
+    }
+
+    fn update_checksum(&mut self) {
+        let det = self.detector();
+        let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
+        for r in self.kept_evidence() {
             let e = r.efficiency.unwrap_or(det.efficiency);
             let i =
                 r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));

@@ -32,15 +32,35 @@ fn label(v: f64) -> String {
     }
 }
 
+/// Columns of the y-axis labels left of the plot.
+const Y_LABELS: u16 = 5;
+
+/// Where the map panel of `area` draws its plot: inside the border, right of the y labels,
+/// above the x labels. `None` when too small to draw. Drawing and mouse hits both use it.
+pub fn plot_rect(area: Rect) -> Option<Rect> {
+    let inner = Block::bordered().inner(area);
+    (inner.width >= 8 && inner.height >= 3).then(|| Rect {
+        x: inner.x + Y_LABELS,
+        y: inner.y,
+        width: inner.width - Y_LABELS,
+        height: inner.height - 1,
+    })
+}
+
+/// The map's extent: x-y from above, or x-z from the side for a 3-D run when `side_view`.
+pub fn bounds(view: &EngineView, side_view: bool) -> ([f64; 2], [f64; 2]) {
+    match view.side.as_ref().filter(|_| side_view) {
+        Some(s) => ([view.area_min[0], s.z_min], [view.area_max[0], s.z_max]),
+        None => (view.area_min, view.area_max),
+    }
+}
+
 impl Widget for MapWidget<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let v = self.view;
         // From above (x-y), or for a 3-D run from the side (x-z) when the operator asks.
         let side = v.side.as_ref().filter(|_| self.ui.side_view);
-        let (min, max) = match side {
-            Some(s) => ([v.area_min[0], s.z_min], [v.area_max[0], s.z_max]),
-            None => (v.area_min, v.area_max),
-        };
+        let (min, max) = bounds(v, self.ui.side_view);
         let (particles, path, density) = match side {
             Some(s) => (&s.particles, &s.path, &s.density),
             None => (&v.particles, &v.path, &v.density),
@@ -56,7 +76,7 @@ impl Widget for MapWidget<'_> {
             label(max[0] - min[0]),
             label(max[1] - min[1])
         );
-        let plot_cols = area.width.saturating_sub(2 + 5);
+        let plot_cols = plot_rect(area).map_or(0, |p| p.width);
         let mut block = Block::bordered().title(Span::styled(title, self.theme.title));
         if let Some(scale) = scale_bar(max[0] - min[0], plot_cols) {
             block = block.title_bottom(Line::styled(scale, self.theme.dim).right_aligned());
@@ -66,16 +86,8 @@ impl Widget for MapWidget<'_> {
         }
         let inner = block.inner(area);
         block.render(area, buf);
-        if inner.width < 8 || inner.height < 3 {
+        let Some(plot) = plot_rect(area) else {
             return;
-        }
-        // Left strip for y labels, bottom row for x labels.
-        let ylab = 5u16;
-        let plot = Rect {
-            x: inner.x + ylab,
-            y: inner.y,
-            width: inner.width - ylab,
-            height: inner.height - 1,
         };
         for (k, t) in ticks(min[1], max[1]).iter().enumerate() {
             let row = match k {

@@ -405,17 +405,16 @@ impl UiState {
         if !inside(&areas.map) {
             return;
         }
-        // The map's plot: inside the border, right of the 5-column label strip, above the
-        // label row (as `map::MapWidget` draws it).
-        let m = areas.map;
-        let (px, py) = (m.x + 1 + 5, m.y + 1);
-        let (pw, ph) = (m.width.saturating_sub(7), m.height.saturating_sub(3));
-        if pw == 0 || ph == 0 || col < px || row < py {
+        let Some(plot) = super::map::plot_rect(areas.map) else {
+            return;
+        };
+        let (px, py, pw, ph) = (plot.x, plot.y, plot.width, plot.height);
+        if col < px || row < py {
             return;
         }
-        let side = view.side.as_ref().filter(|_| self.side_view);
-        let (vlo, vhi) = side.map_or((view.area_min[1], view.area_max[1]), |s| (s.z_min, s.z_max));
-        let (xlo, xhi) = (view.area_min[0], view.area_max[0]);
+        let side = view.side.is_some() && self.side_view;
+        let (min, max) = super::map::bounds(view, self.side_view);
+        let (xlo, xhi, vlo, vhi) = (min[0], max[0], min[1], max[1]);
         let cell_x = (xhi - xlo) / f64::from(pw);
         let cell_v = (vhi - vlo) / f64::from(ph);
         let x = xlo + (f64::from(col - px) + 0.5) * cell_x;
@@ -424,11 +423,7 @@ impl UiState {
             .iter()
             .enumerate()
             .map(|(i, c)| {
-                let cv = if side.is_some() {
-                    c.source.z()
-                } else {
-                    c.source.y()
-                };
+                let cv = if side { c.source.z() } else { c.source.y() };
                 let (dx, dv) = ((c.source.x() - x) / cell_x, (cv - v) / cell_v);
                 (i, dx.hypot(dv))
             })
