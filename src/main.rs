@@ -155,6 +155,14 @@ enum Command {
         /// control: anyone who reaches it can inject readings).
         #[arg(long)]
         allow_remote: bool,
+        /// Close a TCP connection after this many seconds without input (a robot that
+        /// pauses longer reconnects).
+        #[arg(long, value_name = "SECONDS", default_value_t = radloc::app::net::DEFAULT_CONNECTION_TIMEOUT_S)]
+        connection_timeout: f64,
+        /// Shared-token handshake: each TCP connection must first send the token in FILE
+        /// (its first line, 16 characters or more) as a line of its own, or it is closed.
+        #[arg(long, value_name = "FILE")]
+        token_file: Option<PathBuf>,
     },
     /// Play a readings file (NDJSON or bGeigie) into a stream at its recorded pace.
     Feed {
@@ -165,6 +173,9 @@ enum Command {
         /// Pace factor: 2 plays twice as fast as recorded, 0 as fast as possible.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
+        /// Send the token in FILE first (a stream started with --token-file).
+        #[arg(long, value_name = "FILE")]
+        token_file: Option<PathBuf>,
     },
     /// Summarise an MCAP log: channels, counts, time range, resolved sources, parameter changes.
     Inspect { log: PathBuf },
@@ -299,6 +310,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             until_idle,
             estimate_every,
             allow_remote,
+            connection_timeout,
+            token_file,
         } => {
             if let Some(s) = until_idle
                 && !(s.is_finite() && s > 0.0)
@@ -318,6 +331,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 until_idle,
                 estimate_every,
                 allow_remote,
+                connection_timeout_s: connection_timeout,
+                token_file,
             };
             // Stdin carries the readings, so the console needs it as a terminal too: a piped
             // stream runs headless.
@@ -350,8 +365,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::from(INTERRUPTED));
             }
         }
-        Command::Feed { file, to, speed } => {
-            let sent = radloc::app::stream::feed(&file, &to, speed)?;
+        Command::Feed {
+            file,
+            to,
+            speed,
+            token_file,
+        } => {
+            let sent = radloc::app::stream::feed(&file, &to, speed, token_file.as_deref())?;
             outln!("sent {sent} lines to {to}");
         }
         Command::Inspect { log } => out!("{}", radloc::log::inspect::summary(&log)?),

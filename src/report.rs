@@ -59,6 +59,14 @@ pub struct InputCounts {
     /// absent where they cannot be counted.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kernel_dropped: Option<u64>,
+    /// TCP connections served, refused (over the bound or without the token) and closed
+    /// for silence (`--connection-timeout`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub connections: u64,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub connections_refused: u64,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub connections_timed_out: u64,
     /// Readings taken but treated as outliers by the estimate (see `warnings` for lines).
     pub outliers: u64,
 }

@@ -206,6 +206,7 @@ impl LiveFeed {
                 }
             }
             Input::TooLong { source, line, len } => self.live.too_long(&source, line, len),
+            Input::Note { source, text } => work.events.push(format!("{source} {text}")),
             Input::Closed { source } => {
                 work.events.push(format!("{source} closed"));
                 if self.inputs.ends_on_close {
@@ -310,15 +311,22 @@ impl ReadingFeed for LiveFeed {
         if !self.ended {
             self.live.finish();
         }
+        // The sockets close first: their descriptors are free for the log and the report.
+        drop(self.inputs.net.take());
         let log_error = self.live.finish_log();
+        let counters = &self.inputs.counters;
         let mut input = self
             .live
-            .input_counts(self.inputs.dropped.load(Ordering::Relaxed));
+            .input_counts(counters.udp_dropped.load(Ordering::Relaxed));
+        input.connections = counters.accepted.load(Ordering::Relaxed);
+        input.connections_refused = counters.refused_full.load(Ordering::Relaxed)
+            + counters.refused_token.load(Ordering::Relaxed);
+        input.connections_timed_out = counters.idle_closed.load(Ordering::Relaxed);
         input.kernel_dropped = self
             .inputs
             .udp_inode
             .and_then(super::udp_drops::kernel_drops);
-        let mut notes = Vec::new();
+        let mut notes = counters.warnings();
         if self.inputs.bound.starts_with("udp://") {
             notes.push(super::stream::udp_note(input.kernel_dropped));
         }

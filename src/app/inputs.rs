@@ -1,12 +1,13 @@
-//! Input threads for live streams: TCP (any number of robot connections, merged in arrival
-//! order, back-pressure through a bounded queue), UDP (one reading per datagram; dropped and
-//! counted when the engine cannot keep up), and stdin.
+//! Inputs of live streams: TCP (robot connections, merged in arrival order, back-pressure
+//! through a bounded queue) and UDP (one reading per datagram; dropped and counted when the
+//! engine cannot keep up), both served on tokio (`net`), and stdin on a thread of its own.
 
 use std::io::{BufReader, Read};
 use std::net::{TcpListener, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+
+use super::net::{NetCounters, NetInput, NetOptions, Socket, serve};
 
 use crate::error::bad_input;
 use crate::readings::file::{MAX_LINE_BYTES, read_bounded_line};
@@ -50,12 +51,16 @@ pub enum Input {
     },
     /// A connection closed, or stdin ended.
     Closed { source: Arc<str> },
+    /// Something the event log should say about a connection (refused, timed out).
+    Note { source: Arc<str>, text: String },
 }
 
 pub struct Inputs {
     pub rx: Receiver<Input>,
-    /// UDP datagrams dropped because the queue was full.
-    pub dropped: Arc<AtomicU64>,
+    /// What the network listener counted (refusals, time-outs, UDP queue drops).
+    pub counters: Arc<NetCounters>,
+    /// The network listener; dropping it closes every socket.
+    pub net: Option<NetInput>,
     /// The bound address (for an ephemeral port), as `tcp://...` or `udp://...`.
     pub bound: String,
     /// The stream ends with this source (stdin).
@@ -105,92 +110,51 @@ fn pump<R: Read>(reader: R, source: Arc<str>, tx: &SyncSender<Input>) {
 }
 
 /// Start listening.
-pub fn start(listen: &Listen) -> anyhow::Result<Inputs> {
+pub fn start(listen: &Listen, options: NetOptions) -> anyhow::Result<Inputs> {
     let (tx, rx) = sync_channel(QUEUE);
-    let dropped = Arc::new(AtomicU64::new(0));
-    match listen {
+    let (bound, socket, udp_inode) = match listen {
         Listen::Stdin => {
             std::thread::spawn(move || pump(std::io::stdin().lock(), Arc::from("stdin"), &tx));
-            Ok(Inputs {
+            return Ok(Inputs {
                 rx,
-                dropped,
+                counters: Arc::default(),
+                net: None,
                 bound: "-".into(),
                 ends_on_close: true,
                 udp_inode: None,
-            })
+            });
         }
         Listen::Tcp(addr) => {
             let listener = TcpListener::bind(addr)
                 .map_err(|e| bad_input(format!("--listen tcp://{addr}: {e}")))?;
-            let bound = format!(
-                "tcp://{}",
-                listener
-                    .local_addr()
-                    .map(|a| a.to_string())
-                    .unwrap_or_else(|_| addr.clone())
-            );
-            std::thread::spawn(move || {
-                for stream in listener.incoming().flatten() {
-                    let source: Arc<str> = Arc::from(format!(
-                        "tcp:{}",
-                        stream
-                            .peer_addr()
-                            .map(|a| a.to_string())
-                            .unwrap_or_default()
-                    ));
-                    let tx = tx.clone();
-                    std::thread::spawn(move || pump(stream, source, &tx));
-                }
-            });
-            Ok(Inputs {
-                rx,
-                dropped,
-                bound,
-                ends_on_close: false,
-                udp_inode: None,
-            })
+            let bound = local_name("tcp", listener.local_addr(), addr);
+            (bound, Socket::Tcp(listener), None)
         }
         Listen::Udp(addr) => {
             let socket = UdpSocket::bind(addr)
                 .map_err(|e| bad_input(format!("--listen udp://{addr}: {e}")))?;
-            let bound = format!(
-                "udp://{}",
-                socket
-                    .local_addr()
-                    .map(|a| a.to_string())
-                    .unwrap_or_else(|_| addr.clone())
-            );
-            let counter = dropped.clone();
-            let udp_inode = super::udp_drops::socket_inode(&socket);
-            std::thread::spawn(move || {
-                let source: Arc<str> = Arc::from("udp");
-                let mut buf = vec![0u8; 65_536];
-                let mut line = 0u64;
-                while let Ok((n, _)) = socket.recv_from(&mut buf) {
-                    line += 1;
-                    let bytes = buf[..n].to_vec();
-                    match tx.try_send(Input::Line {
-                        source: source.clone(),
-                        line,
-                        bytes,
-                    }) {
-                        Ok(()) => {}
-                        Err(TrySendError::Full(_)) => {
-                            counter.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(TrySendError::Disconnected(_)) => break,
-                    }
-                }
-            });
-            Ok(Inputs {
-                rx,
-                dropped,
-                bound,
-                ends_on_close: false,
-                udp_inode,
-            })
+            let bound = local_name("udp", socket.local_addr(), addr);
+            let inode = super::udp_drops::socket_inode(&socket);
+            (bound, Socket::Udp(socket), inode)
         }
-    }
+    };
+    let (net, counters) = serve(socket, options, tx)?;
+    Ok(Inputs {
+        rx,
+        counters,
+        net: Some(net),
+        bound,
+        ends_on_close: false,
+        udp_inode,
+    })
+}
+
+/// `tcp://ADDR` of a bound socket (its real port when an ephemeral one was asked for).
+fn local_name(scheme: &str, local: std::io::Result<std::net::SocketAddr>, asked: &str) -> String {
+    let addr = local
+        .map(|a| a.to_string())
+        .unwrap_or_else(|_| asked.to_string());
+    format!("{scheme}://{addr}")
 }
 
 #[cfg(test)]

@@ -171,8 +171,7 @@ impl Live {
             rejected: self.tally.rejected,
             rejected_by_reason: self.tally.by_reason.clone(),
             dropped,
-            kernel_dropped: None,
-            outliers: 0,
+            ..Default::default()
         }
     }
 

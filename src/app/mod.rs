@@ -5,6 +5,7 @@ pub mod drive;
 pub mod feed;
 pub mod inputs;
 pub mod live;
+pub mod net;
 pub mod replay;
 pub mod session;
 pub mod signals;

@@ -252,8 +252,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         rejected: loaded.rejected,
         rejected_by_reason: loaded.by_reason.clone(),
         dropped: 0,
-        kernel_dropped: None,
-        outliers: 0,
+        ..Default::default()
     };
     let (area_min, area_max) = mission.area_for(&loaded.readings);
     let first_rejections = loaded.first_rejections.clone();

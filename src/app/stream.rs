@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use super::inputs::{Listen, parse_listen, start};
 use super::live::Live;
+use super::net::{NetOptions, Token};
 use super::replay::LogTarget;
 use crate::engine::{EngineConfig, Localizer};
 use crate::error::bad_input;
@@ -32,6 +33,34 @@ pub struct StreamOptions {
     pub estimate_every: usize,
     /// Listen on a non-loopback address (`--allow-remote`).
     pub allow_remote: bool,
+    /// Close a TCP connection silent this long (`--connection-timeout`).
+    pub connection_timeout_s: f64,
+    /// Each TCP connection must first send this file's token (`--token-file`).
+    pub token_file: Option<PathBuf>,
+}
+
+/// How the listener treats connections, from the options: the timeout checked, the token
+/// read, and a token refused where there is no handshake to carry it.
+pub fn net_options(opts: &StreamOptions, listen: &Listen) -> anyhow::Result<NetOptions> {
+    let s = opts.connection_timeout_s;
+    if !(s.is_finite() && s > 0.0 && s <= 1e6) {
+        return Err(bad_input(format!(
+            "--connection-timeout must be a number of seconds in (0, 1e6] (got {s})"
+        )));
+    }
+    let token = match (&opts.token_file, listen) {
+        (None, _) => None,
+        (Some(path), Listen::Tcp(_)) => Some(Token::load(path)?),
+        (Some(_), _) => {
+            return Err(bad_input(
+                "--token-file needs --listen tcp://...: UDP datagrams and stdin have no handshake to carry a token (keep UDP on loopback, or stream over TCP)",
+            ));
+        }
+    };
+    Ok(NetOptions {
+        connection_timeout: Duration::from_secs_f64(s),
+        token,
+    })
 }
 
 /// UDP loss radloc cannot see: `input.dropped` counts the datagrams radloc received but could
@@ -119,6 +148,7 @@ pub struct StreamSetup {
 pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let listen = parse_listen(&opts.listen)?;
     check_listen_scope(&listen, opts.allow_remote)?;
+    let net = net_options(opts, &listen)?;
     let text = crate::mission::read_mission_text(&opts.mission)?;
     let mission = Mission::from_text(&opts.mission, &text, &opts.sets)?;
     let seed = opts.seed.unwrap_or(mission.seed);
@@ -137,7 +167,7 @@ pub fn prepare_stream(opts: &StreamOptions) -> anyhow::Result<StreamSetup> {
     let log_path = recorder.as_ref().map(Recorder::path_display);
     let decoder = LineDecoder::new(mission.reading_defaults(), mission.geo_origin);
     let live = Live::new(engine, decoder, recorder, opts.estimate_every);
-    let inputs = start(&listen)?;
+    let inputs = start(&listen, net)?;
     Ok(StreamSetup {
         mission,
         seed,
@@ -245,8 +275,10 @@ fn line_time(line: &str) -> Option<f64> {
 }
 
 /// `radloc feed FILE --to ...`: send every line, paced by the recorded times divided by
-/// `speed` (0: as fast as the receiver takes them). Returns the lines sent.
-pub fn feed(file: &Path, to: &str, speed: f64) -> anyhow::Result<u64> {
+/// `speed` (0: as fast as the receiver takes them), after the token line when one is
+/// given. Returns the lines sent.
+pub fn feed(file: &Path, to: &str, speed: f64, token_file: Option<&Path>) -> anyhow::Result<u64> {
+    let token = token_file.map(Token::load).transpose()?;
     if !(speed.is_finite() && speed >= 0.0) {
         return Err(bad_input(format!(
             "--speed must be a non-negative number (got {speed})"
@@ -272,7 +304,17 @@ pub fn feed(file: &Path, to: &str, speed: f64) -> anyhow::Result<u64> {
                     Err(_) => std::thread::sleep(Duration::from_millis(100)),
                 }
             };
-            Sink::Tcp(std::io::BufWriter::new(stream))
+            let mut w = std::io::BufWriter::new(stream);
+            if let Some(t) = &token {
+                w.write_all(&t.line())
+                    .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+            }
+            Sink::Tcp(w)
+        }
+        Listen::Udp(_) if token.is_some() => {
+            return Err(bad_input(
+                "--token-file needs --to tcp://...: a UDP datagram has no handshake",
+            ));
         }
         Listen::Udp(addr) => Sink::Udp(
             UdpSocket::bind("0.0.0.0:0").map_err(|e| bad_input(format!("udp socket: {e}")))?,

@@ -83,33 +83,44 @@ impl LoadedReadings {
     }
 }
 
-/// One line of at most `limit` bytes. `Ok(None)` at end of input; `Err(len)` for a line that
-/// was longer than the limit (its rest is skipped, never buffered).
-pub fn read_bounded_line<R: BufRead>(
-    reader: &mut R,
-    buf: &mut Vec<u8>,
+/// Splits a byte stream into lines of at most `limit` bytes, fed one buffered chunk at a
+/// time: the one rule for every line-oriented input (files, stdin, TCP), blocking or async.
+/// A longer line is counted and skipped, never buffered.
+pub struct LineSplitter {
     limit: usize,
-) -> std::io::Result<Option<Result<(), usize>>> {
-    buf.clear();
-    let mut total = 0usize;
-    let mut too_long = false;
-    loop {
-        let chunk = reader.fill_buf()?;
-        if chunk.is_empty() {
-            return Ok(if total == 0 {
-                None
-            } else if too_long {
-                Some(Err(total))
-            } else {
-                Some(Ok(()))
-            });
+    total: usize,
+    too_long: bool,
+}
+
+/// What one chunk did to the line being read.
+pub enum Split {
+    /// The chunk ended inside the line: feed the next one.
+    More,
+    /// The line ended: `Ok` with its bytes (newline included) in the buffer, or `Err` with
+    /// the length of a line over the limit.
+    Line(Result<(), usize>),
+}
+
+impl LineSplitter {
+    pub fn new(limit: usize) -> Self {
+        LineSplitter {
+            limit,
+            total: 0,
+            too_long: false,
+        }
+    }
+
+    /// Take bytes of `chunk` into `buf`; returns how many were used and whether the line ended.
+    pub fn feed(&mut self, chunk: &[u8], buf: &mut Vec<u8>) -> std::io::Result<(usize, Split)> {
+        if self.total == 0 {
+            buf.clear();
         }
         let (take, done) = match chunk.iter().position(|&b| b == b'\n') {
             Some(i) => (i + 1, true),
             None => (chunk.len(), false),
         };
-        total += take;
-        if total > MAX_UNTERMINATED_BYTES {
+        self.total += take;
+        if self.total > MAX_UNTERMINATED_BYTES {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
                 format!(
@@ -118,17 +129,56 @@ pub fn read_bounded_line<R: BufRead>(
                 ),
             ));
         }
-        if !too_long {
-            if buf.len() + take > limit + 1 {
-                too_long = true;
+        if !self.too_long {
+            if buf.len() + take > self.limit + 1 {
+                self.too_long = true;
                 buf.clear();
             } else {
                 buf.extend_from_slice(&chunk[..take]);
             }
         }
-        reader.consume(take);
         if done {
-            return Ok(Some(if too_long { Err(total) } else { Ok(()) }));
+            Ok((take, Split::Line(self.finish())))
+        } else {
+            Ok((take, Split::More))
+        }
+    }
+
+    /// The input ended: the last line if it had no line end, `None` if there was none.
+    pub fn at_end(&mut self) -> Option<Result<(), usize>> {
+        (self.total > 0).then(|| self.finish())
+    }
+
+    fn finish(&mut self) -> Result<(), usize> {
+        let line = if self.too_long {
+            Err(self.total)
+        } else {
+            Ok(())
+        };
+        self.total = 0;
+        self.too_long = false;
+        line
+    }
+}
+
+/// One line of at most `limit` bytes. `Ok(None)` at end of input; `Err(len)` for a line that
+/// was longer than the limit (its rest is skipped, never buffered).
+pub fn read_bounded_line<R: BufRead>(
+    reader: &mut R,
+    buf: &mut Vec<u8>,
+    limit: usize,
+) -> std::io::Result<Option<Result<(), usize>>> {
+    let mut splitter = LineSplitter::new(limit);
+    buf.clear();
+    loop {
+        let chunk = reader.fill_buf()?;
+        if chunk.is_empty() {
+            return Ok(splitter.at_end());
+        }
+        let (used, split) = splitter.feed(chunk, buf)?;
+        reader.consume(used);
+        if let Split::Line(line) = split {
+            return Ok(Some(line));
         }
     }
 }
