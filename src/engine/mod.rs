@@ -5,6 +5,7 @@
 //! Drive it reading by reading (`observe`, `end_time_step`, `estimate`) for live input, or
 //! with `solve` for a recorded survey.
 
+mod evidence;
 mod fits;
 pub mod params;
 pub mod replay;
@@ -25,13 +26,14 @@ use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status,
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
 use crate::estimate::outliers;
 use crate::estimate::refit::RefitParams;
-use crate::estimate::sites::{Site, pool};
+use crate::estimate::sites::{Site, pool_onto};
 use crate::filter::init::{PositionPrior, guided, uniform};
 use crate::filter::update::{Jitter, Observation, ParticleFilter, UpdateSettings};
 use crate::filter::{ParamBounds, ParticleStore};
 use crate::model::physics::sources_rate;
 use crate::model::{Detector, Geometry, Source};
 use crate::readings::Reading;
+use evidence::Evidence;
 
 /// Particles clustered at most (see `Localizer::clusters`).
 pub const MAX_CLUSTERED: usize = 20_000;
@@ -116,13 +118,9 @@ pub struct Localizer {
     params: Params,
     rng: ChaCha8Rng,
     filter: ParticleFilter,
-    /// Every distinct reading so far: the evidence for `c_k`, the refit and the checksum.
-    evidence: Vec<Reading>,
-    /// One flag per evidence reading: screened out as an outlier (see `estimate::outliers`).
-    outlier: Vec<bool>,
-    /// The flagged readings' indices in `evidence`, in order (warnings name them without
-    /// scanning all the evidence every frame).
-    outlier_index: Vec<usize>,
+    /// Every distinct reading so far, in bounded memory: the evidence for `c_k`, the refit
+    /// and the checksum, with the outlier screen's flags.
+    evidence: Evidence,
     /// Time steps that read new evidence (the checksum is per such pass).
     passes: usize,
     /// The sources that explain counts (eq. 11): resolved ones and accepted edge sources.
@@ -151,9 +149,7 @@ impl Localizer {
             params,
             rng,
             filter,
-            evidence: Vec::new(),
-            outlier: Vec::new(),
-            outlier_index: Vec::new(),
+            evidence: Evidence::default(),
             passes: 0,
             resolved: Vec::new(),
             resolved_records: Vec::new(),
@@ -283,7 +279,12 @@ impl Localizer {
 
     /// Readings screened out as outliers at the last estimate.
     pub fn outlier_readings(&self) -> impl Iterator<Item = &Reading> {
-        self.outlier_index.iter().map(|&i| &self.evidence[i])
+        self.evidence.outliers()
+    }
+
+    /// How the evidence is held, when it is not every reading as read.
+    pub fn evidence_note(&self) -> Option<String> {
+        self.evidence.note()
     }
 
     fn observation(&self, r: &Reading) -> Observation {
@@ -317,8 +318,9 @@ impl Localizer {
     /// A new reading: keep it as evidence and assimilate it. Returns how many particles it
     /// reweighted (0: it was out of range of all of them).
     pub fn observe(&mut self, r: &Reading) -> usize {
-        self.evidence.push(r.clone());
-        self.outlier.push(false);
+        let screen = self.outlier_screen();
+        self.evidence
+            .push(r.clone(), self.config.detector, |rs| screen.flags(rs));
         self.stats.readings = self.evidence.len();
         self.assimilate(r)
     }
@@ -351,26 +353,29 @@ impl Localizer {
 
     /// The evidence pooled by position, outliers left out.
     fn sites(&self) -> Vec<Site> {
-        let refs: Vec<&Reading> = self.kept_evidence().collect();
-        pool(&refs, self.config.detector)
+        let refs: Vec<&Reading> = self.evidence.kept_recent().collect();
+        pool_onto(
+            self.evidence.folded_sites().cloned().collect(),
+            &refs,
+            self.config.detector,
+        )
+    }
+
+    /// The outlier screen as the parameters set it.
+    fn outlier_screen(&self) -> outliers::Screen {
+        outliers::Screen {
+            enabled: self.params.outlier_screen,
+            detector: self.detector(),
+            geometry: self.config.geometry,
+            radius_m: self.params.fusion_range_m,
+        }
     }
 
     /// Screen the evidence for readings that no source configuration explains.
     fn screen_outliers(&mut self) {
-        self.outlier = if self.params.outlier_screen {
-            outliers::screen(
-                &self.evidence,
-                self.detector(),
-                self.config.geometry,
-                self.params.fusion_range_m,
-            )
-        } else {
-            vec![false; self.evidence.len()]
-        };
-        self.outlier_index = (0..self.outlier.len())
-            .filter(|&i| self.outlier[i])
-            .collect();
-        self.stats.outliers = self.outlier_index.len();
+        let flags = self.outlier_screen().flags(self.evidence.recent());
+        self.evidence.set_outliers(flags);
+        self.stats.outliers = self.evidence.outlier_count();
     }
 
     /// The checksum: counts per time step that background and resolved sources do not
@@ -389,13 +394,10 @@ impl Localizer {
     /// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
     /// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
     /// Outliers are left out of both.
-    /// The evidence the estimate uses: every distinct reading but the screened outliers.
-    fn kept_evidence(&self) -> impl Iterator<Item = &Reading> {
-        self.evidence
-            .iter()
-            .zip(&self.outlier)
-            .filter(|(_, o)| !**o)
-            .map(|(r, _)| r)
+    /// The evidence the estimate uses: every distinct reading but the screened outliers
+    /// (folded sites as one reading each, `evidence`).
+    fn kept_evidence(&self) -> impl Iterator<Item = std::borrow::Cow<'_, Reading>> {
+        self.evidence.kept()
     }
 
     fn update_checksum(&mut self) {
@@ -628,8 +630,19 @@ impl Localizer {
         self.stale_filter.clear();
         self.filter = Self::fresh_filter(&self.config, &self.params, &mut self.rng);
         let evidence = std::mem::take(&mut self.evidence);
-        let mut pass = evidence.first().and_then(|r| r.pass);
-        for r in &evidence {
+        // Folded sites first, each once (their readings' passes are gone), then the recent
+        // readings pass by pass.
+        let folded: Vec<Reading> = evidence
+            .kept()
+            .take(evidence.folded_sites().count())
+            .map(std::borrow::Cow::into_owned)
+            .collect();
+        for r in &folded {
+            self.assimilate(r);
+        }
+        let recent = evidence.recent_all();
+        let mut pass = recent.first().and_then(|r| r.pass);
+        for r in recent {
             if r.pass != pass {
                 self.filter
                     .reinject(self.params.reinject_fraction, &mut self.rng);
@@ -727,6 +740,35 @@ mod tests {
             let resolved = engine.resolved_records();
             assert!(resolved.iter().all(|r| r.id >= 1));
         }
+    }
+
+    #[test]
+    fn a_survey_longer_than_the_recent_window_is_folded_and_finds_the_same_sources() {
+        let (mut whole, passes, truth) = engine(3, 6, Method::Refit, 21);
+        let (mut folded, _, _) = engine(3, 6, Method::Refit, 21);
+        // 100 readings a pass: everything but the last pass and a half gets folded.
+        folded.evidence = Evidence::with_limits(150, 10_000);
+        let a = whole.solve(&passes);
+        let b = folded.solve(&passes);
+        assert!(folded.evidence.folded_sites().count() > 0);
+        assert_eq!(b.stats.readings, a.stats.readings);
+        let found =
+            |o: &Outcome| -> Vec<Source> { o.resolved.iter().map(|c| c.source.clone()).collect() };
+        for o in [&a, &b] {
+            let s = crate::score::score(&found(o), &truth, 1.0);
+            assert_eq!(s.f1, 1.0, "{:?}", o.resolved);
+        }
+        assert!(folded.warnings().iter().any(|w| w.contains("folded into")));
+        assert!(!whole.warnings().iter().any(|w| w.contains("folded into")));
+        // A re-filter from the folded history still holds the sources.
+        folded.refilter_history();
+        folded.estimate();
+        let again: Vec<Source> = folded
+            .candidates()
+            .iter()
+            .map(|c| c.source.clone())
+            .collect();
+        assert_eq!(crate::score::score(&again, &truth, 1.0).recall, 1.0);
     }
 
     #[test]

@@ -25,6 +25,7 @@ impl Localizer {
                 stale.join(", ")
             ));
         }
+        out.extend(self.evidence_note());
         let stats = self.stats();
         let p = self.params();
         if stats.outliers > 0 {

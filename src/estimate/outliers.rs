@@ -15,7 +15,10 @@
 //! two readings of the same spot to its full value at the edge of the neighbourhood. So a
 //! reading is flagged only when the violation is gross.
 
-use std::collections::HashMap;
+use std::num::NonZero;
+
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
 
 use crate::model::physics::MIN_DISTANCE_SQ;
 use crate::model::{Detector, Geometry};
@@ -56,48 +59,45 @@ fn counts(readings: &[Reading], detector: Detector) -> Counts {
     }
 }
 
-/// Readings bucketed by horizontal cell, for radius queries.
-struct Grid {
-    cell: f64,
-    buckets: HashMap<(i64, i64), Vec<usize>>,
+/// The readings' positions in a k-d tree, for nearest-within-radius queries: the search
+/// costs a logarithm of the readings, however densely they crowd one spot (a 0.2 m grid
+/// read 10 times held ~20,000 readings per fusion range; a scan of grid cells was quadratic
+/// in that).
+struct Neighbourhood {
+    tree: ImmutableKdTree<f64, u32, 3, 32>,
+    points: Vec<[f64; 3]>,
 }
 
-impl Grid {
-    fn new(readings: &[Reading], cell: f64) -> Grid {
-        let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-        for (i, r) in readings.iter().enumerate() {
-            buckets.entry(Self::key(r, cell)).or_default().push(i);
+impl Neighbourhood {
+    fn new(readings: &[Reading]) -> Neighbourhood {
+        let points: Vec<[f64; 3]> = readings.iter().map(Reading::position).collect();
+        Neighbourhood {
+            tree: ImmutableKdTree::new_from_slice(&points),
+            points,
         }
-        Grid { cell, buckets }
     }
 
-    fn key(r: &Reading, cell: f64) -> (i64, i64) {
-        ((r.x / cell).floor() as i64, (r.y / cell).floor() as i64)
-    }
-
-    /// The nearest readings within `radius` (3-D distance) of reading `i`, with distances.
-    fn neighbours(&self, readings: &[Reading], i: usize, radius: f64, out: &mut Vec<(f64, usize)>) {
+    /// The nearest `MAX_NEIGHBOURS` readings within `radius` (3-D distance) of reading `i`,
+    /// with distances.
+    fn neighbours(&self, i: usize, radius: f64, out: &mut Vec<(f64, usize)>) {
         out.clear();
-        let r = &readings[i];
-        let (cx, cy) = Self::key(r, self.cell);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                let Some(list) = self.buckets.get(&(cx + dx, cy + dy)) else {
-                    continue;
-                };
-                for &j in list {
-                    if j == i {
-                        continue;
-                    }
-                    let o = &readings[j];
-                    let d =
-                        ((o.x - r.x).powi(2) + (o.y - r.y).powi(2) + (o.z - r.z).powi(2)).sqrt();
-                    if d <= radius {
-                        out.push((d, j));
-                    }
-                }
-            }
-        }
+        let Some(wanted) = NonZero::new(MAX_NEIGHBOURS + 1) else {
+            return;
+        };
+        // Ties at the last distance are cut by the tree: the same readings give the same
+        // tree, so the screen stays deterministic.
+        let found = self.tree.nearest_n_within::<SquaredEuclidean>(
+            &self.points[i],
+            radius * radius,
+            wanted,
+            false,
+        );
+        out.extend(
+            found
+                .iter()
+                .map(|n| (n.distance.sqrt(), n.item as usize))
+                .filter(|&(_, j)| j != i),
+        );
         if out.len() > MAX_NEIGHBOURS {
             out.select_nth_unstable_by(MAX_NEIGHBOURS - 1, |a, b| {
                 a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
@@ -133,6 +133,26 @@ fn too_high(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64) -> 
     predicted - c.counts[j] > Z_BOUND * variance.sqrt()
 }
 
+/// The screen as the engine's parameters set it.
+#[derive(Debug, Clone, Copy)]
+pub struct Screen {
+    pub enabled: bool,
+    pub detector: Detector,
+    pub geometry: Geometry,
+    pub radius_m: f64,
+}
+
+impl Screen {
+    /// One flag per reading (none when the screen is off).
+    pub fn flags(&self, readings: &[Reading]) -> Vec<bool> {
+        if self.enabled {
+            screen(readings, self.detector, self.geometry, self.radius_m)
+        } else {
+            vec![false; readings.len()]
+        }
+    }
+}
+
 /// Flag the readings that no source configuration reconciles with their neighbours within
 /// `radius_m`. Returns one flag per reading.
 ///
@@ -154,25 +174,24 @@ pub fn screen(
         return flagged;
     }
     let c = counts(readings, detector);
-    let grid = Grid::new(readings, radius_m);
+    let near_by = Neighbourhood::new(readings);
     let r_min: Vec<f64> = readings
         .iter()
         .map(|r| closest_source_m(r, geometry))
         .collect();
     let mut near = Vec::new();
-    let mut neighbours: Vec<Vec<(f64, usize)>> = Vec::with_capacity(n);
-    for i in 0..n {
-        grid.neighbours(readings, i, radius_m, &mut near);
-        neighbours.push(near.clone());
-    }
+    // Neighbours are looked up again in each round instead of stored: a stored list was
+    // 48 pairs a reading (25 MB at 50,000 readings, the largest allocation of a stream),
+    // and a second round runs only when the first flagged something.
     for _round in 0..3 {
         // Who each reading contradicts, and the share of its live neighbours that is.
         let mut against: Vec<Vec<usize>> = vec![Vec::new(); n];
         let mut share = vec![0.0; n];
         for i in (0..n).filter(|&i| !flagged[i]) {
-            let live: Vec<&(f64, usize)> =
-                neighbours[i].iter().filter(|(_, j)| !flagged[*j]).collect();
-            for &&(d, j) in &live {
+            near_by.neighbours(i, radius_m, &mut near);
+            let live: Vec<(f64, usize)> =
+                near.iter().copied().filter(|(_, j)| !flagged[*j]).collect();
+            for &(d, j) in &live {
                 if too_high(&c, i, j, d, r_min[i], radius_m)
                     || too_high(&c, j, i, d, r_min[j], radius_m)
                 {

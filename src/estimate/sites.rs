@@ -32,11 +32,23 @@ impl Site {
 
 /// Pool readings into sites, in order of first appearance.
 pub fn pool(readings: &[&Reading], detector: Detector) -> Vec<Site> {
-    let mut index: BTreeMap<(i64, i64, i64, u64), usize> = BTreeMap::new();
-    let mut sites: Vec<Site> = Vec::new();
+    pool_onto(Vec::new(), readings, detector)
+}
+
+/// Pool readings onto sites already pooled (the evidence folded earlier): a reading at a
+/// site's position joins it.
+pub fn pool_onto(mut sites: Vec<Site>, readings: &[&Reading], detector: Detector) -> Vec<Site> {
+    let mm = |v: f64| (v * 1000.0).round() as i64;
+    let mut index: BTreeMap<(i64, i64, i64, u64), usize> = sites
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let p = s.position;
+            ((mm(p[0]), mm(p[1]), mm(p[2]), s.efficiency.to_bits()), i)
+        })
+        .collect();
     for r in readings {
         let efficiency = r.efficiency.unwrap_or(detector.efficiency);
-        let mm = |v: f64| (v * 1000.0).round() as i64;
         let key = (mm(r.x), mm(r.y), mm(r.z), efficiency.to_bits());
         let i = *index.entry(key).or_insert_with(|| {
             sites.push(Site {
