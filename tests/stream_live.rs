@@ -3,16 +3,17 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::{mission, radloc, read_json, stderr, stdout, warned};
+use common::{mission, radloc, read_json, spawn_listening, stderr, stdout, warned};
 
 /// Start a headless stream; returns the child and the address it bound.
 fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_radloc"));
+    command
         .args([
             "stream",
             mission("live-two-sources.toml").to_str().unwrap(),
@@ -22,22 +23,8 @@ fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Chil
             "--no-log",
         ])
         .args(["--until-idle", "1.5", "--report", report.to_str().unwrap()])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    let mut first = String::new();
-    err.read_line(&mut first).unwrap();
-    let addr = first
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap_or_default()
-        .to_string();
-    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
-    (child, addr)
+        .args(extra);
+    spawn_listening(command)
 }
 
 fn simulated_lines() -> Vec<String> {

@@ -4,18 +4,19 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use common::{mission, read_json, stderr, warned};
+use common::{mission, read_json, spawn_listening, stderr, warned};
 
 /// Start a headless stream on an ephemeral loopback port under a descriptor limit of
 /// `nofile`; returns the child and the `HOST:PORT` it bound.
 fn start(report: &Path, nofile: u32, extra: &[&str]) -> (Child, String) {
-    let mut child = Command::new("sh")
+    let mut command = Command::new("sh");
+    command
         .arg("-c")
         .arg(format!("ulimit -n {nofile} && exec \"$0\" \"$@\""))
         .arg(env!("CARGO_BIN_EXE_radloc"))
@@ -31,23 +32,9 @@ fn start(report: &Path, nofile: u32, extra: &[&str]) -> (Child, String) {
             "--report",
             report.to_str().unwrap(),
         ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    let mut first = String::new();
-    err.read_line(&mut first).unwrap();
-    let addr = first
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap_or_default()
-        .trim_start_matches("tcp://")
-        .to_string();
-    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
-    (child, addr)
+        .args(extra);
+    let (child, addr) = spawn_listening(command);
+    (child, addr.trim_start_matches("tcp://").to_string())
 }
 
 fn threads_of(pid: u32) -> usize {

@@ -1,8 +1,9 @@
 //! Helpers shared by the end-to-end tests (included with `mod common;`).
 #![allow(dead_code)]
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 
 pub fn radloc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_radloc"))
@@ -37,4 +38,25 @@ pub fn warned(report: &serde_json::Value, needle: &str) -> bool {
         ws.iter()
             .any(|w| w.as_str().is_some_and(|w| w.contains(needle)))
     })
+}
+
+/// Spawn a `radloc stream` command; returns the child and the address it says it listens on
+/// (its first stderr line, `listening on tcp://...`). The rest of stderr is drained.
+pub fn spawn_listening(mut command: Command) -> (Child, String) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("radloc starts");
+    let mut err = BufReader::new(child.stderr.take().expect("stderr piped"));
+    let mut first = String::new();
+    err.read_line(&mut first).expect("stderr readable");
+    let addr = first
+        .trim()
+        .rsplit(' ')
+        .next()
+        .unwrap_or_default()
+        .to_string();
+    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    (child, addr)
 }
