@@ -108,6 +108,10 @@ enum Command {
         /// Write the report JSON here.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Write the survey and its result as GeoJSON here (WGS84 when the readings were
+        /// geographic): the path, the readings, the sources and candidates.
+        #[arg(long, value_name = "FILE")]
+        geojson: Option<PathBuf>,
         /// Seed for the engine and the simulator (default: the mission's).
         #[arg(long)]
         seed: Option<u64>,
@@ -139,6 +143,10 @@ enum Command {
         console: ConsoleArgs,
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Write the survey and its result as GeoJSON here (WGS84 when the readings were
+        /// geographic): the path, the readings, the sources and candidates.
+        #[arg(long, value_name = "FILE")]
+        geojson: Option<PathBuf>,
         #[arg(long)]
         seed: Option<u64>,
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -261,6 +269,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             readings,
             no_tui,
             report,
+            geojson,
             seed,
             sets,
             with_commands,
@@ -272,6 +281,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 mission,
                 readings,
                 report: report.clone(),
+                geojson,
                 seed,
                 sets: parse_sets(&sets)?,
                 log: log.target(),
@@ -304,6 +314,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             no_tui,
             console,
             report,
+            geojson,
             seed,
             sets,
             log,
@@ -324,6 +335,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 mission,
                 listen,
                 report: report.clone(),
+                geojson,
                 seed,
                 sets: parse_sets(&sets)?,
                 log: log.target(),

@@ -11,6 +11,7 @@ use serde::Deserialize;
 use crate::engine::{Params, SurveyShape};
 use crate::error::bad_input;
 use crate::estimate::labeling::Method;
+use crate::model::presets::{self, Preset};
 use crate::model::{Detector, Geometry, Source};
 use crate::readings::Reading;
 use crate::readings::record::ReadingDefaults;
@@ -27,7 +28,7 @@ struct MissionFile {
     #[serde(default)]
     geometry: Geometry,
     area: Option<AreaSection>,
-    detector: DetectorSection,
+    detector: DetectorKeys,
     #[serde(default)]
     filter: FilterSection,
     #[serde(default)]
@@ -54,17 +55,63 @@ struct AreaSection {
     max: Vec<f64>,
 }
 
-/// The detector: eq. 2's E and B, and defaults for readings that omit z or dwell.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// `[detector]` as written: a preset, or the values, or a preset with values overriding it.
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct DetectorKeys {
+    preset: Option<String>,
+    height_m: Option<f64>,
+    efficiency: Option<f64>,
+    background_cps: Option<f64>,
+    dwell_s: Option<f64>,
+}
+
+/// The detector: eq. 2's E and B, and defaults for readings that omit z or dwell.
+#[derive(Debug, Clone, PartialEq)]
 pub struct DetectorSection {
-    #[serde(default = "default_height")]
     pub height_m: f64,
     pub efficiency: f64,
-    #[serde(default)]
     pub background_cps: f64,
-    #[serde(default = "default_dwell")]
     pub dwell_s: f64,
+    /// The named detector the values came from, if any (`model::presets`).
+    pub preset: Option<&'static Preset>,
+}
+
+impl DetectorKeys {
+    /// The values in force: explicit keys, else the preset's, else the defaults.
+    fn resolve(&self) -> Result<DetectorSection, String> {
+        let preset = match &self.preset {
+            None => None,
+            Some(name) => Some(presets::find(name).ok_or_else(|| {
+                format!(
+                    "`detector.preset` = \"{name}\" is not a known detector (known: {})",
+                    presets::names()
+                )
+            })?),
+        };
+        let efficiency = self
+            .efficiency
+            .or(preset.map(Preset::efficiency))
+            .ok_or_else(|| {
+                format!(
+                    "`detector.efficiency` is missing: give it, or a `detector.preset` ({})",
+                    presets::names()
+                )
+            })?;
+        Ok(DetectorSection {
+            height_m: self.height_m.unwrap_or_else(default_height),
+            efficiency,
+            background_cps: self
+                .background_cps
+                .or(preset.map(Preset::background_cps))
+                .unwrap_or(0.0),
+            dwell_s: self
+                .dwell_s
+                .or(preset.and_then(|p| p.dwell_s))
+                .unwrap_or_else(default_dwell),
+            preset,
+        })
+    }
 }
 
 fn default_height() -> f64 {
@@ -408,7 +455,8 @@ impl Mission {
             }
             None => None,
         };
-        let d = &f.detector;
+        let detector = f.detector.resolve()?;
+        let d = &detector;
         if !(d.efficiency.is_finite() && d.efficiency > 0.0) {
             return Err(format!(
                 "`detector.efficiency` must be positive (got {})",
@@ -554,7 +602,7 @@ impl Mission {
             seed: f.seed,
             geometry: f.geometry,
             area,
-            detector: f.detector,
+            detector,
             readings,
             match_radius_m: f.score.match_radius_m,
             geo_origin: f.geo.map(|g| g.origin),
@@ -863,6 +911,36 @@ mod tests {
         assert!(e.contains("detector.efficiency"), "{e}");
         let e = err("[area\nmin = 1");
         assert!(e.contains("m.toml"), "{e}");
+    }
+
+    #[test]
+    fn a_detector_preset_gives_its_values_and_explicit_keys_override_them() {
+        let with = |keys: &str| MINIMAL.replace("efficiency = 1e-3", keys);
+        let (_d, p) = write(&with("preset = \"bgeigie-nano\""));
+        let m = Mission::load(&p, &[]).unwrap();
+        let nano = presets::find("bgeigie-nano").unwrap();
+        assert_eq!(m.detector.efficiency, nano.efficiency());
+        assert_eq!(m.detector.dwell_s, 5.0);
+        assert_eq!(m.detector.preset, Some(nano));
+        let (_d, p) = write(&with(
+            "preset = \"nai-2x2\"\nefficiency = 2e-4\nbackground_cps = 90",
+        ));
+        let m = Mission::load(&p, &[]).unwrap();
+        assert_eq!(
+            (m.detector.efficiency, m.detector.background_cps),
+            (2e-4, 90.0)
+        );
+        let e = err(&with("preset = \"geiger-9000\""));
+        assert!(
+            e.contains("detector.preset") && e.contains("geiger-9000"),
+            "{e}"
+        );
+        assert!(e.contains("bgeigie-nano"), "{e}");
+        let e = err(&with("height_m = 1.0"));
+        assert!(
+            e.contains("detector.efficiency") && e.contains("preset"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -23,6 +23,11 @@ pub struct SourceEntry {
     /// A dipole's moment (uCi m), eq. 13.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dipole_moment: Option<Vec<f64>>,
+    /// WGS84 degrees of `position`, when the readings were geographic.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lat: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lon: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -42,6 +47,24 @@ pub struct CandidateEntry {
     /// A dipole's moment (uCi m), eq. 13.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dipole_moment: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lat: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lon: Option<f64>,
+}
+
+/// Where the local frame is on the Earth: `{"origin": [lat, lon]}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GeoEntry {
+    pub origin: [f64; 2],
+}
+
+/// The named detector and the background as a dose rate (`[detector] preset`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DetectorEntry {
+    pub preset: String,
+    pub cps_per_usv_h: f64,
+    pub background_usv_h: f64,
 }
 
 /// `{"lines": n, "readings": n, "rejected": n}`, and for streams the rejections by reason
@@ -97,6 +120,10 @@ pub struct Report {
     /// Every condition under which the result should not be trusted as it stands, each with
     /// what to do. Empty when there is none.
     pub warnings: Vec<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub geo: Option<GeoEntry>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detector: Option<DetectorEntry>,
     pub input: InputCounts,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub score: Option<Score>,
@@ -131,6 +158,8 @@ fn entry(c: &Candidate) -> CandidateEntry {
             .dipole
             .as_ref()
             .map(|m| m.iter().map(|&v| round(v, 4)).collect()),
+        lat: None,
+        lon: None,
     }
 }
 
@@ -198,6 +227,8 @@ impl Report {
                         kind: e.kind,
                         ends: e.ends,
                         dipole_moment: e.dipole_moment,
+                        lat: None,
+                        lon: None,
                     }
                 })
                 .collect(),
@@ -212,11 +243,40 @@ impl Report {
             background_cps: round(o.stats.background_cps, 4),
             background_sd_cps: o.stats.background_sd_cps.map(|v| round(v, 4)),
             warnings,
+            geo: None,
+            detector: None,
             input,
             score: f.score,
             truth: f.truth,
             params: f.params.clone(),
         }
+    }
+
+    /// Place the result on the Earth (`geo`, each entry's `lat` and `lon`) when the readings
+    /// were geographic, and give the background as a dose rate when the detector is named.
+    pub fn locate(
+        &mut self,
+        frame: Option<&crate::readings::bgeigie::GeoFrame>,
+        preset: Option<&crate::model::presets::Preset>,
+    ) {
+        if let Some(f) = frame {
+            self.geo = Some(GeoEntry { origin: f.origin });
+            let at = |p: &[f64]| {
+                let [lat, lon] = f.to_geo(p[0], p.get(1).copied().unwrap_or(0.0));
+                (Some(round(lat, 7)), Some(round(lon, 7)))
+            };
+            for s in &mut self.sources {
+                (s.lat, s.lon) = at(&s.position);
+            }
+            for c in &mut self.candidates {
+                (c.lat, c.lon) = at(&c.position);
+            }
+        }
+        self.detector = preset.map(|p| DetectorEntry {
+            preset: p.name.to_string(),
+            cps_per_usv_h: round(p.cps_per_usv_h, 3),
+            background_usv_h: round(self.background_cps / p.cps_per_usv_h, 4),
+        });
     }
 
     /// The table printed after a headless run.
@@ -246,9 +306,14 @@ impl Report {
             self.passes,
             if self.passes == 1 { "" } else { "es" }
         );
+        let dose = self
+            .detector
+            .as_ref()
+            .map(|d| format!(" ({:.3} uSv/h, {})", d.background_usv_h, d.preset))
+            .unwrap_or_default();
         let _ = writeln!(
             s,
-            "background {:.3} cps; {} reading{} treated as outliers",
+            "background {:.3} cps{dose}; {} reading{} treated as outliers",
             self.background_cps,
             self.input.outliers,
             if self.input.outliers == 1 { "" } else { "s" }

@@ -24,7 +24,9 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ("fixtures/bgeigie_with_tinygps_bug.log", 0, 29),
     ("fixtures/malformed_bgeigie.log", 6, 4),
     ("logs/1_028-0521.LOG", 5728, 7),
-    ("logs/204-0920.LOG", 8510, 3),
+    // The flight: 8,510 valid sentences, of which the 7,145 fixes more than 1,000 km from
+    // the first are refused (no local frame spans 9,000 km; see MAX_LOCAL_EXTENT_M).
+    ("logs/204-0920.LOG", 1365, 3 + 7145),
     ("logs/2_028-0523.LOG", 1700, 1),
     ("logs/3_007-0601.LOG", 2971, 2008),
     ("logs/4_007-0608.LOG", 1364, 947),
@@ -59,6 +61,31 @@ fn every_safecast_file_parses_with_the_expected_counts() {
                 .all(|r| r.dwell_s == 5.0 && r.x.is_finite() && r.y.is_finite())
         );
     }
+}
+
+#[test]
+fn the_flight_across_a_continent_is_refused_beyond_the_local_frame_and_says_how_to_split_it() {
+    let bytes = std::fs::read(data().join("logs/204-0920.LOG")).unwrap();
+    let defaults = ReadingDefaults {
+        height_m: 1.0,
+        dwell_s: 5.0,
+    };
+    let got = parse_lines(&bytes[..], &mut LineDecoder::new(defaults, None)).unwrap();
+    let (kind, n) = got
+        .by_reason
+        .iter()
+        .max_by_key(|(_, n)| **n)
+        .map(|(k, n)| (k.clone(), *n))
+        .unwrap();
+    assert_eq!(n, 7145, "{:?}", got.by_reason);
+    assert!(kind.contains("km from the survey's origin"), "{kind}");
+    assert!(
+        got.first_rejections
+            .iter()
+            .any(|r| r.reason.contains("split the log")),
+        "{:?}",
+        got.first_rejections
+    );
 }
 
 #[test]

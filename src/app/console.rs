@@ -119,7 +119,11 @@ pub fn replay(
     let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
     report.warnings.extend(finished.notes);
     let why = end.cut_short(finished.completed, false);
-    ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)
+    let run = ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)?;
+    if let Some(path) = &opts.geojson {
+        crate::app::geojson::write(path, &run.report, &finished.engine, prep.geo.as_ref())?;
+    }
+    Ok(run)
 }
 
 /// `radloc stream` in the console: the same screen as a replay, status LIVE.
@@ -166,8 +170,14 @@ pub fn stream(
         &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
+        finished.tally.as_ref().and_then(|t| t.geo.as_ref()),
     );
     report.warnings.extend(finished.notes);
     let why = end.cut_short(finished.completed, true);
-    ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)
+    let run = ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)?;
+    if let Some(path) = &opts.geojson {
+        let geo = finished.tally.as_ref().and_then(|t| t.geo.as_ref());
+        crate::app::geojson::write(path, &run.report, &finished.engine, geo)?;
+    }
+    Ok(run)
 }

@@ -333,7 +333,9 @@ impl ReadingFeed for LiveFeed {
         if self.live.merged_steps > 0 {
             notes.push(super::live::merged_steps_warning(self.live.merged_steps));
         }
-        let tally = Some(std::mem::take(&mut self.live.tally));
+        let mut tally = std::mem::take(&mut self.live.tally);
+        tally.geo = self.live.decoder.geo.clone();
+        let tally = Some(tally);
         Closed {
             engine: self.live.engine,
             log_error,

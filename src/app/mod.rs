@@ -3,6 +3,7 @@ pub mod command;
 pub mod console;
 pub mod drive;
 pub mod feed;
+pub mod geojson;
 pub mod inputs;
 pub mod live;
 pub mod net;

@@ -32,6 +32,8 @@ pub struct ReplayOptions {
     /// Readings: NDJSON, CSV, or an MCAP log's `/rad/reading`.
     pub readings: Option<PathBuf>,
     pub report: Option<PathBuf>,
+    /// `--geojson`: the survey and result as GeoJSON.
+    pub geojson: Option<PathBuf>,
     pub seed: Option<u64>,
     pub sets: Vec<(String, String)>,
     pub log: LogTarget,
@@ -176,6 +178,31 @@ pub struct Prepared {
     pub first_rejections: Vec<crate::readings::file::Rejection>,
     /// What the report must say about the input besides rejected lines (a truncated log).
     pub input_warnings: Vec<String>,
+    /// The frame geographic readings were projected into (lat/lon in the report).
+    pub geo: Option<crate::readings::bgeigie::GeoFrame>,
+}
+
+/// Geographic readings must fall inside a metric `[area]` when the mission has one: the
+/// area is metres about `geo.origin` (or the first fix), and one written for another site
+/// (or in degrees) would leave the particles where no reading is.
+fn check_geographic_area(mission: &Mission, loaded: &LoadedReadings) -> anyhow::Result<()> {
+    let (Some(frame), Some((min, max))) = (&loaded.geo, &mission.area) else {
+        return Ok(());
+    };
+    let outside = loaded
+        .readings
+        .iter()
+        .filter(|r| !(min[0]..=max[0]).contains(&r.x) || !(min[1]..=max[1]).contains(&r.y))
+        .count();
+    if outside == 0 {
+        return Ok(());
+    }
+    Err(bad_input(format!(
+        "{}: `area` does not contain {outside} of the {} geographic readings: it is in metres east and north of {:?} (`geo.origin`, else the first fix), not degrees; widen it, or remove [area] to take the readings' extent",
+        mission.path.display(),
+        loaded.readings.len(),
+        frame.origin
+    )))
 }
 
 /// Load the mission and readings, derive the parameters, warn about rejected lines.
@@ -246,6 +273,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| mission.path.display().to_string());
     warn_rejections(&loaded, &name);
+    check_geographic_area(&mission, &loaded)?;
     let input = InputCounts {
         lines: loaded.lines,
         readings: loaded.readings.len() as u64,
@@ -256,6 +284,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     };
     let (area_min, area_max) = mission.area_for(&loaded.readings);
     let first_rejections = loaded.first_rejections.clone();
+    let geo = loaded.geo.clone();
     let passes = group_into_passes(loaded.readings);
     let all: Vec<_> = passes.iter().flatten().cloned().collect();
     let shape = mission.survey_shape(&all, passes.len());
@@ -286,6 +315,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         truth,
         first_rejections,
         input_warnings,
+        geo,
     })
 }
 
@@ -297,7 +327,7 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
         .truth
         .as_ref()
         .map(|t| score(&found, t, prep.mission.match_radius_m));
-    Report::new(RunFacts {
+    let mut report = Report::new(RunFacts {
         mission: &prep.mission.name,
         seed: prep.seed,
         params: engine.params(),
@@ -313,7 +343,9 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
             .cloned()
             .chain(engine.warnings())
             .collect(),
-    })
+    });
+    report.locate(prep.geo.as_ref(), prep.mission.detector.preset);
+    report
 }
 
 /// Open the run's log (unless `--no-log`), and record the input's rejected lines.
@@ -410,6 +442,9 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     }
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
+    }
+    if let Some(path) = &opts.geojson {
+        crate::app::geojson::write(path, &report, &finished.engine, prep.geo.as_ref())?;
     }
     Ok(HeadlessRun {
         report,

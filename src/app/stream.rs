@@ -24,6 +24,8 @@ pub struct StreamOptions {
     pub mission: PathBuf,
     pub listen: String,
     pub report: Option<PathBuf>,
+    /// `--geojson`: the survey and result as GeoJSON.
+    pub geojson: Option<PathBuf>,
     pub seed: Option<u64>,
     pub sets: Vec<(String, String)>,
     pub log: LogTarget,
@@ -185,11 +187,12 @@ pub fn stream_report(
     engine: &Localizer,
     input: InputCounts,
     runtime_s: f64,
+    geo: Option<&crate::readings::bgeigie::GeoFrame>,
 ) -> Report {
     let outcome = engine.outcome();
     let truth = mission.truth(seed);
     let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
-    Report::new(RunFacts {
+    let mut report = Report::new(RunFacts {
         mission: &mission.name,
         seed,
         params: engine.params(),
@@ -202,7 +205,9 @@ pub fn stream_report(
             .map(|t| score(&found, t, mission.match_radius_m)),
         truth,
         warnings: engine.warnings(),
-    })
+    });
+    report.locate(geo, mission.detector.preset);
+    report
 }
 
 /// Run a live stream headless until its input ends, it idles, or a signal arrives: the
@@ -242,6 +247,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
+        finished.tally.as_ref().and_then(|t| t.geo.as_ref()),
     );
     report.warnings.extend(log_warning);
     report.warnings.extend(finished.notes);
@@ -250,6 +256,10 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     }
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
+    }
+    if let Some(path) = &opts.geojson {
+        let geo = finished.tally.as_ref().and_then(|t| t.geo.as_ref());
+        crate::app::geojson::write(path, &report, &finished.engine, geo)?;
     }
     Ok(StreamRun {
         report,

@@ -33,7 +33,7 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                for r in self.kept_evidence() {
+                for r in self.evidence_readings() {
                     let p = r.position();
                     let d2: f64 = c
                         .source

@@ -282,6 +282,17 @@ impl Localizer {
         self.evidence.outliers()
     }
 
+    /// The evidence as readings: folded sites (one pooled reading each), then the recent
+    /// readings, outliers left out.
+    pub fn evidence_readings(&self) -> impl Iterator<Item = std::borrow::Cow<'_, Reading>> {
+        self.evidence.kept()
+    }
+
+    /// The latest readings as read, in order (`evidence::RECENT_READINGS` at most).
+    pub fn recent_readings(&self) -> &[Reading] {
+        self.evidence.recent_all()
+    }
+
     /// How the evidence is held, when it is not every reading as read.
     pub fn evidence_note(&self) -> Option<String> {
         self.evidence.note()
@@ -394,16 +405,10 @@ impl Localizer {
     /// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
     /// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
     /// Outliers are left out of both.
-    /// The evidence the estimate uses: every distinct reading but the screened outliers
-    /// (folded sites as one reading each, `evidence`).
-    fn kept_evidence(&self) -> impl Iterator<Item = std::borrow::Cow<'_, Reading>> {
-        self.evidence.kept()
-    }
-
     fn update_checksum(&mut self) {
         let det = self.detector();
         let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
-        for r in self.kept_evidence() {
+        for r in self.evidence_readings() {
             let e = r.efficiency.unwrap_or(det.efficiency);
             let i =
                 r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));

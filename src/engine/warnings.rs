@@ -81,6 +81,37 @@ impl Localizer {
                 ));
             }
         }
+        // Confident candidates under source_thresh: the default threshold is what one
+        // reading detects, and many readings together see weaker sources.
+        let under: Vec<String> = self
+            .candidates()
+            .iter()
+            .filter(|c| {
+                c.status == Status::Candidate
+                    && !c.at_boundary
+                    && c.confidence >= p.confidence_thresh
+                    && c.source.strength_uci < p.source_thresh_uci
+            })
+            .map(|c| {
+                format!(
+                    "#{} {:.1} uCi, c_k {:.2}",
+                    c.id, c.source.strength_uci, c.confidence
+                )
+            })
+            .collect();
+        if !under.is_empty() {
+            out.push(format!(
+                "{} candidate{} fit the readings (c_k over {}) but {} under estimate.source_thresh_uci {:.1} uCi, so not reported as sources ({}): if {} real, lower estimate.source_thresh_uci below {}",
+                under.len(),
+                if under.len() == 1 { "" } else { "s" },
+                p.confidence_thresh,
+                if under.len() == 1 { "is" } else { "are" },
+                p.source_thresh_uci,
+                under.join("; "),
+                if under.len() == 1 { "it is" } else { "they are" },
+                if under.len() == 1 { "its strength" } else { "their strengths" },
+            ));
+        }
         let cap = 10.0 * p.strength_max_uci;
         if self
             .candidates()

@@ -157,26 +157,87 @@ pub fn parse(line: &str) -> Result<Sentence, String> {
     })
 }
 
-/// Local east-north metres about an origin (equirectangular: plenty at survey scale).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Local east-north metres about an origin: a transverse Mercator projection of the WGS84
+/// ellipsoid centred on the origin (proj4rs, PROJ's exact Poder/Engsager algorithm). Its
+/// scale error grows as (d / 6,371 km)^2 / 2 with the distance d east or west of the
+/// origin: 0.3 % at 500 km, so a drive across a prefecture keeps distances over a fusion
+/// range right to well under 1 %. (A plain equirectangular frame drifts to 6 % there.)
+#[derive(Debug, Clone)]
 pub struct GeoFrame {
     pub origin: [f64; 2],
+    projection: std::sync::Arc<(proj4rs::Proj, proj4rs::Proj)>,
 }
 
-const EARTH_RADIUS_M: f64 = 6_371_000.0;
+impl PartialEq for GeoFrame {
+    fn eq(&self, other: &Self) -> bool {
+        self.origin == other.origin
+    }
+}
+
+/// Farthest a geographic reading may be from the frame's origin (metres): past 1,000 km the
+/// projection's scale is off by more than 1.2 %, and a survey that long (a flight across a
+/// continent) is many surveys; split it.
+pub const MAX_LOCAL_EXTENT_M: f64 = 1_000_000.0;
 
 impl GeoFrame {
+    /// The frame about `origin` ([lat, lon] degrees); `Err` when proj4rs refuses it.
+    pub fn new(origin: [f64; 2]) -> Result<GeoFrame, String> {
+        let tm = format!(
+            "+proj=tmerc +lat_0={} +lon_0={} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m",
+            origin[0], origin[1]
+        );
+        let parse = |s: &str| {
+            proj4rs::Proj::from_proj_string(s)
+                .map_err(|e| format!("no local frame about {origin:?}: {e}"))
+        };
+        let projection = (parse(&tm)?, parse("+proj=longlat +ellps=WGS84")?);
+        Ok(GeoFrame {
+            origin,
+            projection: std::sync::Arc::new(projection),
+        })
+    }
+
+    /// Metres east and north of the origin (NaN where the projection has no answer, which
+    /// callers reject as out of range).
     pub fn to_local(&self, lat: f64, lon: f64) -> (f64, f64) {
-        let (lat0, lon0) = (self.origin[0].to_radians(), self.origin[1].to_radians());
-        let x = EARTH_RADIUS_M * (lon.to_radians() - lon0) * lat0.cos();
-        let y = EARTH_RADIUS_M * (lat.to_radians() - lat0);
-        (x, y)
+        let (tm, geographic) = &*self.projection;
+        let mut p = (lon.to_radians(), lat.to_radians());
+        match proj4rs::transform::transform(geographic, tm, &mut p) {
+            Ok(()) => p,
+            Err(_) => (f64::NAN, f64::NAN),
+        }
+    }
+
+    /// The inverse of `to_local`: [latitude, longitude] in degrees.
+    pub fn to_geo(&self, x: f64, y: f64) -> [f64; 2] {
+        let (tm, geographic) = &*self.projection;
+        let mut p = (x, y);
+        match proj4rs::transform::transform(tm, geographic, &mut p) {
+            Ok(()) => [p.1.to_degrees(), p.0.to_degrees()],
+            Err(_) => [f64::NAN, f64::NAN],
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_local_frame_round_trips_and_has_the_ellipsoid_scale() {
+        let f = GeoFrame::new([37.42, 141.03]).unwrap();
+        let (x, y) = f.to_local(37.43, 141.04);
+        let back = f.to_geo(x, y);
+        assert!((back[0] - 37.43).abs() < 1e-12 && (back[1] - 141.04).abs() < 1e-12);
+        // 0.01 degree of latitude at 37.4 N is 1,110 m on WGS84 (1,112 m on a sphere).
+        assert!((y - 1_109.9).abs() < 1.0, "{y}");
+        assert!((x - 884.8).abs() < 1.0, "{x}");
+        // Across the antimeridian.
+        let g = GeoFrame::new([0.0, 179.999]).unwrap();
+        let (x, _) = g.to_local(0.0, -179.999);
+        assert!((x - 222.6).abs() < 1.0, "{x}");
+        assert!((g.to_geo(x, 0.0)[1] + 179.999).abs() < 1e-9);
+    }
 
     #[test]
     fn a_valid_sentence_parses_to_cpb_over_five_seconds() {
@@ -230,16 +291,6 @@ mod tests {
             let err = parse(line).unwrap_err();
             assert!(err.contains(why), "{line}: {err}");
         }
-    }
-
-    #[test]
-    fn the_local_frame_is_metres_east_and_north() {
-        let g = GeoFrame {
-            origin: [37.0, 140.0],
-        };
-        let (x, y) = g.to_local(37.001, 140.001);
-        assert!((y - 111.19).abs() < 0.1, "{y}");
-        assert!((x - 88.80).abs() < 0.1, "{x}");
     }
 
     #[test]

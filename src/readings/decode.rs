@@ -20,6 +20,8 @@ pub enum Decoded {
 pub struct LineDecoder {
     pub defaults: ReadingDefaults,
     pub geo: Option<GeoFrame>,
+    /// `[geo] origin`, for the frame built at the first geographic reading.
+    origin: Option<[f64; 2]>,
     readings: u64,
 }
 
@@ -27,7 +29,8 @@ impl LineDecoder {
     pub fn new(defaults: ReadingDefaults, geo_origin: Option<[f64; 2]>) -> Self {
         LineDecoder {
             defaults,
-            geo: geo_origin.map(|origin| GeoFrame { origin }),
+            geo: None,
+            origin: geo_origin,
             readings: 0,
         }
     }
@@ -60,10 +63,21 @@ impl LineDecoder {
     }
 
     fn bgeigie_reading(&mut self, s: bgeigie::Sentence) -> Result<Record, String> {
-        let frame = *self.geo.get_or_insert(GeoFrame {
-            origin: [s.lat, s.lon],
-        });
+        let frame = match &self.geo {
+            Some(f) => f,
+            None => self
+                .geo
+                .insert(GeoFrame::new(self.origin.unwrap_or([s.lat, s.lon]))?),
+        };
         let (x, y) = frame.to_local(s.lat, s.lon);
+        let distance = x.hypot(y);
+        if distance.is_nan() || distance > bgeigie::MAX_LOCAL_EXTENT_M {
+            return Err(format!(
+                "fix more than {} km from the survey's origin (the first fix or `geo.origin`): a local frame cannot span it; split the log into surveys of at most {} km",
+                bgeigie::MAX_LOCAL_EXTENT_M / 1e3,
+                bgeigie::MAX_LOCAL_EXTENT_M / 1e3
+            ));
+        }
         let reading = Reading {
             t: s.t,
             x,

@@ -46,6 +46,8 @@ pub struct LoadedReadings {
     pub first_rejections: Vec<Rejection>,
     /// Rejections counted by kind of reason.
     pub by_reason: BTreeMap<String, u64>,
+    /// The geographic frame positions were projected into, when readings were geographic.
+    pub geo: Option<super::bgeigie::GeoFrame>,
 }
 
 impl LoadedReadings {
@@ -215,6 +217,7 @@ pub fn parse_lines<R: Read>(
             }
         }
     }
+    out.geo = decoder.geo.clone();
     Ok(out)
 }
 

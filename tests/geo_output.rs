@@ -1,0 +1,212 @@
+//! Results on a map: a real bGeigie drive replayed with a detector preset gives the report's
+//! `geo.origin` and `detector`, and `--geojson` writes the path and readings in WGS84 at the
+//! log's own coordinates; a simulated bGeigie survey puts its sources' `lat`/`lon` where
+//! they are; geographic readings outside a metric `[area]` are exit 2 naming `area`.
+
+mod common;
+
+use std::path::Path;
+
+use common::{mission, radloc, read_json, stderr, warned};
+
+fn fukushima_log() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/safecast/logs/8_safecast-20120701-094111.log")
+}
+
+/// Degrees of a bGeigie `DDMM.MMMM` field, parsed here independently of radloc.
+fn degrees(field: &str, hemisphere: &str) -> f64 {
+    let v: f64 = field.parse().unwrap();
+    let d = (v.abs() / 100.0).trunc();
+    let x = d + (v.abs() - 100.0 * d) / 60.0;
+    if hemisphere == "S" || hemisphere == "W" || v < 0.0 {
+        -x
+    } else {
+        x
+    }
+}
+
+#[test]
+fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (report, geojson) = (dir.path().join("r.json"), dir.path().join("d.geojson"));
+    let out = radloc(&[
+        "replay",
+        mission("safecast-fukushima.toml").to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        report.to_str().unwrap(),
+        "--geojson",
+        geojson.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let first = std::fs::read_to_string(fukushima_log())
+        .unwrap()
+        .lines()
+        .find(|l| l.starts_with("$B") && l.split(',').nth(12) == Some("A"))
+        .unwrap()
+        .to_string();
+    let f: Vec<&str> = first.split(',').collect();
+    let (lat, lon) = (degrees(f[7], f[8]), degrees(f[9], f[10]));
+    let r = read_json(&report);
+    let origin = &r["geo"]["origin"];
+    assert!((origin[0].as_f64().unwrap() - lat).abs() < 1e-9, "{origin}");
+    assert!((origin[1].as_f64().unwrap() - lon).abs() < 1e-9, "{origin}");
+    assert_eq!(r["detector"]["preset"], "bgeigie-nano");
+    assert!(r["detector"]["background_usv_h"].as_f64().unwrap() > 0.0);
+    let g = read_json(&geojson);
+    assert_eq!(g["type"], "FeatureCollection");
+    let features = g["features"].as_array().unwrap();
+    let points: Vec<&serde_json::Value> = features
+        .iter()
+        .filter(|f| f["properties"]["kind"] == "reading")
+        .collect();
+    assert_eq!(
+        points.len() as u64,
+        r["input"]["readings"].as_u64().unwrap()
+    );
+    // The first reading is drawn where the log says it was, to 1 cm.
+    let c = &points[0]["geometry"]["coordinates"];
+    assert!((c[0].as_f64().unwrap() - lon).abs() < 1e-7, "{c}");
+    assert!((c[1].as_f64().unwrap() - lat).abs() < 1e-7, "{c}");
+    let counts: u64 = f[4].parse().unwrap();
+    assert_eq!(points[0]["properties"]["counts"], counts);
+    assert_eq!(points[0]["properties"]["cpm"], counts as f64 * 12.0);
+    assert!(points[0]["properties"]["usv_h"].as_f64().is_some());
+    let path = features
+        .iter()
+        .find(|f| f["properties"]["kind"] == "path")
+        .unwrap();
+    assert_eq!(path["geometry"]["type"], "LineString");
+}
+
+/// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.
+fn sentence(i: u32, lat: f64, lon: f64, cpb: u64) -> String {
+    let dm = |v: f64| {
+        let d = v.abs().trunc();
+        format!("{:.4}", d * 100.0 + (v.abs() - d) * 60.0)
+    };
+    let (h, m, s) = (i / 3600, (i / 60) % 60, i % 60);
+    let body = format!(
+        "BNRDD,300,2012-07-01T{:02}:{:02}:{:02}Z,{},{cpb},100,A,{},N,{},E,10.0,A,9,100",
+        10 + h,
+        m,
+        s,
+        cpb * 12,
+        dm(lat),
+        dm(lon)
+    );
+    let sum = body.bytes().fold(0u8, |a, b| a ^ b);
+    format!("${body}*{sum:02X}")
+}
+
+#[test]
+fn a_source_found_in_geographic_readings_is_reported_at_its_latitude_and_longitude() {
+    // A 40 m square walked on a 2 m grid four times about 37.40 N 140.90 E; a source at
+    // 20 m east and 10 m north of the south-west corner (the first fix).
+    let (lat0, lon0) = (37.40, 140.90);
+    let m_per_deg_lat = 110_989.0;
+    let m_per_deg_lon = 88_527.0;
+    let (sx, sy, strength) = (20.0, 10.0, 200.0);
+    let efficiency = 5.16e-7;
+    let mut lines = Vec::new();
+    let mut i = 0;
+    for _pass in 0..4 {
+        for gy in 0..=20 {
+            for gx in 0..=20 {
+                let (x, y) = (2.0 * gx as f64, 2.0 * gy as f64);
+                let r2 = (x - sx).powi(2) + (y - sy).powi(2) + 1.0;
+                let mean = 5.0 * (0.557 + 3.7e4 * efficiency * strength / r2);
+                // Deterministic counts at the expected value keep the test exact.
+                let cpb = mean.round() as u64;
+                lines.push(sentence(
+                    i,
+                    lat0 + y / m_per_deg_lat,
+                    lon0 + x / m_per_deg_lon,
+                    cpb,
+                ));
+                i += 5;
+            }
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let dir = dir.path();
+    let log = dir.join("walk.log");
+    std::fs::write(&log, lines.join("\n") + "\n").unwrap();
+    let mission_file = dir.join("walk.toml");
+    std::fs::write(
+        &mission_file,
+        "name = \"walk\"\n[detector]\npreset = \"bgeigie-nano\"\n[readings]\nfile = \"walk.log\"\n",
+    )
+    .unwrap();
+    let report = dir.join("r.json");
+    let run = || {
+        radloc(&[
+            "replay",
+            mission_file.to_str().unwrap(),
+            "--no-tui",
+            "--no-log",
+            "--report",
+            report.to_str().unwrap(),
+        ])
+    };
+    // One reading's detection limit (the default source_thresh) is over this source: the
+    // report says so instead of leaving it silently a candidate.
+    let out = run();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = read_json(&report);
+    assert_eq!(r["sources"].as_array().map(Vec::len), Some(0));
+    assert!(
+        warned(&r, "lower estimate.source_thresh_uci"),
+        "{}",
+        r["warnings"]
+    );
+    std::fs::write(
+        &mission_file,
+        "name = \"walk\"\n[detector]\npreset = \"bgeigie-nano\"\n[estimate]\nsource_thresh_uci = 50.0\n[readings]\nfile = \"walk.log\"\n",
+    )
+    .unwrap();
+    let out = run();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = read_json(&report);
+    let sources = r["sources"].as_array().unwrap();
+    assert_eq!(sources.len(), 1, "{}", r["sources"]);
+    let (lat, lon) = (
+        sources[0]["lat"].as_f64().unwrap(),
+        sources[0]["lon"].as_f64().unwrap(),
+    );
+    let north_m = (lat - (lat0 + sy / m_per_deg_lat)) * m_per_deg_lat;
+    let east_m = (lon - (lon0 + sx / m_per_deg_lon)) * m_per_deg_lon;
+    assert!(
+        north_m.hypot(east_m) < 0.5,
+        "{east_m} m east, {north_m} m north"
+    );
+}
+
+#[test]
+fn geographic_readings_outside_a_metric_area_are_exit_2_naming_area() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission_file = dir.path().join("m.toml");
+    std::fs::write(
+        &mission_file,
+        format!(
+            "[area]\nmin = [37.0, 140.0]\nmax = [38.0, 141.0]\n[detector]\npreset = \"bgeigie-nano\"\n[readings]\nfile = \"{}\"\n",
+            fukushima_log().display()
+        ),
+    )
+    .unwrap();
+    let out = radloc(&[
+        "replay",
+        mission_file.to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("`area` does not contain"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(stderr(&out).contains("not degrees"), "{}", stderr(&out));
+}
