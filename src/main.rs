@@ -193,6 +193,23 @@ enum Command {
         which: BenchCommand,
     },
     /// Simulate a mission's survey into a readings file (NDJSON).
+    /// Fit on one readings file, then write the expected counts at the readings of another
+    /// (NDJSON lines), with the Poisson deviance against a nearest-reading baseline.
+    Predict {
+        mission: PathBuf,
+        /// Training readings (default: the mission's).
+        #[arg(long)]
+        readings: Option<PathBuf>,
+        /// Readings to predict (their counts, when present, are scored).
+        #[arg(long)]
+        at: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
     Simulate {
         mission: PathBuf,
         #[arg(long)]
@@ -417,6 +434,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     seed,
                 },
         } => bench_clustering(runs, &sources, &particles, json.as_deref(), seed)?,
+        Command::Predict {
+            mission,
+            readings,
+            at,
+            out,
+            seed,
+            sets,
+        } => {
+            let opts = radloc::app::predict::PredictOptions {
+                mission,
+                readings,
+                at,
+                out: out.clone(),
+                seed,
+                sets: parse_sets(&sets)?,
+            };
+            let p = radloc::app::predict::predict(&opts)?;
+            outln!("{}", radloc::app::predict::summary(&p, &out));
+        }
         Command::Simulate {
             mission,
             out,

@@ -153,10 +153,35 @@ enum InitKind {
 /// prior points for a room (the office scan: 16,729 points at 5 cm -> 5,600 at 10 cm).
 const DEFAULT_VOXEL_M: f64 = 0.1;
 
+/// `estimate.method`: one of the engine's methods, or "map": the refit's point sources
+/// with a contamination map always fitted to what they leave (`estimate::contamination`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(untagged)]
+enum MethodKey {
+    Engine(Method),
+    Map(MapLiteral),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum MapLiteral {
+    Map,
+}
+
+/// When the replay fits a contamination map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MapMode {
+    /// When the point sources leave counts unexplained (checksum over `bg_thresh`).
+    #[default]
+    Auto,
+    /// Always (`method = "map"`).
+    Always,
+}
+
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EstimateSection {
-    method: Option<Method>,
+    method: Option<MethodKey>,
     clustering: Option<crate::estimate::clustering::Clustering>,
     source_models: Option<Vec<crate::engine::params::SourceModel>>,
     bandwidth_m: Option<f64>,
@@ -286,6 +311,8 @@ pub struct Mission {
     pub match_radius_m: f64,
     /// `[geo] origin`, `[lat, lon]` degrees.
     pub geo_origin: Option<[f64; 2]>,
+    /// When a contamination map is fitted (`estimate.method = "map"`: always).
+    pub map: MapMode,
     simulate: Option<SimulateSection>,
     /// Guided initialization: the point cloud's file and its voxel-sampled points.
     cloud: Option<PriorCloud>,
@@ -606,6 +633,10 @@ impl Mission {
             readings,
             match_radius_m: f.score.match_radius_m,
             geo_origin: f.geo.map(|g| g.origin),
+            map: match f.estimate.method {
+                Some(MethodKey::Map(_)) => MapMode::Always,
+                _ => MapMode::Auto,
+            },
             simulate: f.simulate,
             cloud,
             filter: f.filter,
@@ -809,7 +840,11 @@ impl Mission {
         set!(f.model_error => p.filter_model_error);
         set!(f.strength_min_uci => p.strength_min_uci);
         set!(f.strength_max_uci => p.strength_max_uci);
-        set!(e.method => p.method);
+        match e.method {
+            Some(MethodKey::Engine(m)) => p.method = m,
+            Some(MethodKey::Map(_)) => p.method = Method::Refit,
+            None => {}
+        }
         set!(e.clustering => p.clustering);
         set!(e.source_models => p.source_models);
         set!(e.bandwidth_m => p.bandwidth_m);

@@ -53,6 +53,35 @@ pub struct CandidateEntry {
     pub lon: Option<f64>,
 }
 
+/// One cell of the contamination map.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapCellEntry {
+    pub x: f64,
+    pub y: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lat: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lon: Option<f64>,
+    pub intensity_uci_m2: f64,
+    /// One standard deviation, from the cell's own Fisher information (a lower bound).
+    pub sd_uci_m2: f64,
+    pub hotspot: bool,
+}
+
+/// The contamination map (`estimate::contamination`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapEntry {
+    /// "method" (asked for with `estimate.method = "map"`) or "unexplained counts".
+    pub why: String,
+    pub cell_m: f64,
+    pub kernel_radius_m: f64,
+    /// Background fitted with the map: natural background plus the far field.
+    pub background_cps: f64,
+    pub peak_uci_m2: f64,
+    pub hotspots: usize,
+    pub cells: Vec<MapCellEntry>,
+}
+
 /// Where the local frame is on the Earth: `{"origin": [lat, lon]}`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GeoEntry {
@@ -122,6 +151,8 @@ pub struct Report {
     pub warnings: Vec<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub geo: Option<GeoEntry>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub map: Option<MapEntry>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detector: Option<DetectorEntry>,
     pub input: InputCounts,
@@ -244,12 +275,60 @@ impl Report {
             background_sd_cps: o.stats.background_sd_cps.map(|v| round(v, 4)),
             warnings,
             geo: None,
+            map: None,
             detector: None,
             input,
             score: f.score,
             truth: f.truth,
             params: f.params.clone(),
         }
+    }
+
+    /// Add the contamination map, with the warnings it calls for.
+    pub fn set_map(&mut self, map: &crate::estimate::contamination::ContaminationMap, asked: bool) {
+        let hotspots = map.hotspots().count();
+        if !asked {
+            self.warnings.push(format!(
+                "the point sources leave counts unexplained: a contamination map ({} cells of {:.1} m, peak {:.3e} uCi/m^2) was fitted to the remainder (report `map`); for wide-area deposition read the map, not the sources, or set estimate.method = \"map\"",
+                map.cells.len(),
+                map.cell_m,
+                map.peak()
+            ));
+        }
+        if hotspots > 0 {
+            self.warnings.push(format!(
+                "{hotspots} map cell{} stand{} out of {} neighbourhood as a point source would (`hotspot` in the map): survey there closely",
+                if hotspots == 1 { "" } else { "s" },
+                if hotspots == 1 { "s" } else { "" },
+                if hotspots == 1 { "its" } else { "their" },
+            ));
+        }
+        self.map = Some(MapEntry {
+            why: if asked {
+                "method"
+            } else {
+                "unexplained counts"
+            }
+            .into(),
+            cell_m: round(map.cell_m, 3),
+            kernel_radius_m: round(map.kernel_radius_m, 3),
+            background_cps: round(map.background_cps, 4),
+            peak_uci_m2: map.peak(),
+            hotspots,
+            cells: map
+                .cells
+                .iter()
+                .map(|c| MapCellEntry {
+                    x: round(c.x, 3),
+                    y: round(c.y, 3),
+                    lat: None,
+                    lon: None,
+                    intensity_uci_m2: c.intensity,
+                    sd_uci_m2: c.sd,
+                    hotspot: c.hotspot,
+                })
+                .collect(),
+        });
     }
 
     /// Place the result on the Earth (`geo`, each entry's `lat` and `lon`) when the readings
@@ -270,6 +349,9 @@ impl Report {
             }
             for c in &mut self.candidates {
                 (c.lat, c.lon) = at(&c.position);
+            }
+            for c in self.map.iter_mut().flat_map(|m| m.cells.iter_mut()) {
+                (c.lat, c.lon) = at(&[c.x, c.y]);
             }
         }
         self.detector = preset.map(|p| DetectorEntry {
@@ -318,6 +400,18 @@ impl Report {
             self.input.outliers,
             if self.input.outliers == 1 { "" } else { "s" }
         );
+        if let Some(m) = &self.map {
+            let _ = writeln!(
+                s,
+                "contamination map: {} cells of {:.1} m, background {:.3} cps, peak {:.3e} uCi/m^2, {} hotspot{}",
+                m.cells.len(),
+                m.cell_m,
+                m.background_cps,
+                m.peak_uci_m2,
+                m.hotspots,
+                if m.hotspots == 1 { "" } else { "s" }
+            );
+        }
         // 3-D results get a z column; 2-D ones keep the contract's table.
         let volume = self.candidates.iter().any(|c| c.position.len() > 2);
         let z_head = if volume {

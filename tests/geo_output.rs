@@ -79,6 +79,16 @@ fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
         .find(|f| f["properties"]["kind"] == "path")
         .unwrap();
     assert_eq!(path["geometry"]["type"], "LineString");
+    // The drive leaves counts the point model cannot explain: the map is drawn too.
+    let cells: Vec<&serde_json::Value> = features
+        .iter()
+        .filter(|f| f["properties"]["kind"] == "map_cell")
+        .collect();
+    assert!(!cells.is_empty());
+    assert_eq!(cells[0]["geometry"]["type"], "Polygon");
+    assert!(cells[0]["properties"]["intensity_uci_m2"].as_f64().unwrap() > 0.0);
+    assert!(r["map"]["cells"].as_array().is_some_and(|c| !c.is_empty()));
+    assert!(warned(&r, "contamination map"), "{}", r["warnings"]);
 }
 
 /// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.

@@ -1,6 +1,7 @@
 //! `--geojson FILE`: the survey and its result as a GeoJSON FeatureCollection that opens in
 //! QGIS or geojson.io: the path (a LineString), every reading (Points with counts, CPM and
-//! cps), the sources and the candidates (Points, or LineStrings for line sources).
+//! cps), the sources and the candidates (Points, or LineStrings for line sources), and the
+//! contamination map's strongest cells (Polygons with intensity and uncertainty).
 //!
 //! Coordinates are WGS84 `[lon, lat]` when the readings were geographic (RFC 7946). Local
 //! metres otherwise, said in the collection's `radloc_frame` member, since GeoJSON has no
@@ -17,6 +18,9 @@ use crate::report::Report;
 /// Readings written as Points at most: beyond it a map shows nothing more but the file grows
 /// past what a browser opens. The path keeps every reading.
 pub const MAX_READING_POINTS: usize = 100_000;
+
+/// Contamination-map cells written at most (the strongest): a map panel draws no more.
+pub const MAX_MAP_CELLS: usize = 20_000;
 
 /// Write the collection to `path` (a FIFO or device in place, as the report is).
 pub fn write(
@@ -98,6 +102,27 @@ pub fn collection(report: &Report, engine: &Localizer, geo: Option<&GeoFrame>) -
                    "confidence": c.confidence, "status": c.status, "support": c.support,
                    "source_kind": c.kind}),
         ));
+    }
+    if let Some(map) = &report.map {
+        // The strongest cells, as squares, at most MAX_MAP_CELLS of them.
+        let mut cells: Vec<&crate::report::MapCellEntry> = map.cells.iter().collect();
+        cells.sort_by(|a, b| b.intensity_uci_m2.total_cmp(&a.intensity_uci_m2));
+        let half = 0.5 * map.cell_m;
+        for c in cells.into_iter().take(MAX_MAP_CELLS) {
+            let corner = |dx: f64, dy: f64| coordinates(&[c.x + dx, c.y + dy], geo);
+            let ring = vec![
+                corner(-half, -half),
+                corner(half, -half),
+                corner(half, half),
+                corner(-half, half),
+                corner(-half, -half),
+            ];
+            features.push(feature(
+                json!({"type": "Polygon", "coordinates": [ring]}),
+                json!({"kind": "map_cell", "intensity_uci_m2": c.intensity_uci_m2,
+                       "sd_uci_m2": c.sd_uci_m2, "hotspot": c.hotspot}),
+            ));
+        }
     }
     let mut out = json!({"type": "FeatureCollection", "features": features});
     match geo {

@@ -7,6 +7,7 @@ pub mod geojson;
 pub mod inputs;
 pub mod live;
 pub mod net;
+pub mod predict;
 pub mod replay;
 pub mod session;
 pub mod signals;

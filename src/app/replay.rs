@@ -319,6 +319,30 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     })
 }
 
+/// The contamination map for a finished run: always with `estimate.method = "map"`, and
+/// on its own when the point sources leave counts unexplained (ground surveys only). It is
+/// fitted to the evidence with the resolved sources' counts as a known part of the mean.
+pub fn contamination_map(
+    prep: &Prepared,
+    engine: &Localizer,
+) -> Option<crate::estimate::contamination::ContaminationMap> {
+    use crate::mission::MapMode;
+    let stats = engine.stats();
+    let unexplained = stats.estimates > 0 && stats.checksum > stats.bg_thresh;
+    if (prep.mission.map != MapMode::Always && !unexplained)
+        || prep.mission.geometry != crate::model::Geometry::Ground
+    {
+        return None;
+    }
+    let evidence: Vec<_> = engine.evidence_readings().collect();
+    let refs: Vec<&crate::readings::Reading> = evidence.iter().map(|r| r.as_ref()).collect();
+    let det = engine.config().detector;
+    crate::estimate::contamination::fit(&refs, det, prep.mission.detector.height_m, |r| {
+        let e = r.efficiency.unwrap_or(det.efficiency);
+        r.dwell_s * crate::model::physics::sources_rate(e, engine.resolved(), r.position())
+    })
+}
+
 /// The report of a run, from the engine's final state.
 pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report {
     let outcome = engine.outcome();
@@ -344,6 +368,9 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
             .chain(engine.warnings())
             .collect(),
     });
+    if let Some(map) = contamination_map(prep, engine) {
+        report.set_map(&map, prep.mission.map == crate::mission::MapMode::Always);
+    }
     report.locate(prep.geo.as_ref(), prep.mission.detector.preset);
     report
 }

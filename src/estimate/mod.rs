@@ -3,6 +3,7 @@
 pub mod bulk;
 pub mod clustering;
 pub mod confidence;
+pub mod contamination;
 pub mod detectability;
 pub mod identity;
 pub mod labeling;

@@ -131,6 +131,14 @@ pub fn ln_pstar_fast(m: f64, ln_m_factorial: f64, mean: f64, ln_fact: &LnFactori
     ((m - mode) * mean.ln() - ln_m_factorial + ln_fact.get(mode)).min(0.0)
 }
 
+/// Poisson deviance of a count `y` against its mean `mu`: `2 (y ln(y / mu) - (y - mu))`,
+/// 0 for a perfect prediction; the held-out score of `radloc predict`.
+pub fn deviance(y: f64, mu: f64) -> f64 {
+    let mu = mu.max(1e-9);
+    let term = if y > 0.0 { y * (y / mu).ln() } else { 0.0 };
+    2.0 * (term - (y - mu))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
