@@ -30,11 +30,13 @@ fn degrees(field: &str, hemisphere: &str) -> f64 {
 fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
     let dir = tempfile::tempdir().unwrap();
     let (report, geojson) = (dir.path().join("r.json"), dir.path().join("d.geojson"));
+    let log = dir.path().join("drive.mcap");
     let out = radloc(&[
         "replay",
         mission("safecast-fukushima.toml").to_str().unwrap(),
         "--no-tui",
-        "--no-log",
+        "--log",
+        log.to_str().unwrap(),
         "--report",
         report.to_str().unwrap(),
         "--geojson",
@@ -89,6 +91,19 @@ fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
     assert!(cells[0]["properties"]["intensity_uci_m2"].as_f64().unwrap() > 0.0);
     assert!(r["map"]["cells"].as_array().is_some_and(|c| !c.is_empty()));
     assert!(warned(&r, "contamination map"), "{}", r["warnings"]);
+    // The log carries the origin and one fix per reading for Foxglove's Map panel.
+    let inspect = radloc(&["inspect", log.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&inspect.stdout);
+    assert!(
+        text.contains(&format!("metadata geo: origin_lat {lat}")),
+        "{text}"
+    );
+    let fixes = text
+        .lines()
+        .find(|l| l.starts_with("/robot/fix"))
+        .and_then(|l| l.split_whitespace().nth(2))
+        .and_then(|n| n.parse::<u64>().ok());
+    assert_eq!(fixes, r["input"]["readings"].as_u64(), "{text}");
 }
 
 /// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.

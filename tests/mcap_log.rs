@@ -83,7 +83,11 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
 
     let log = read_log(&log_path, &|_| false).unwrap();
     assert!(log.complete, "{:?}", log.stopped);
-    for (topic, _) in radloc::log::schemas::CHANNELS {
+    // `/robot/fix` is for geographic readings only (tests/geo_output.rs checks it).
+    for (topic, _) in radloc::log::schemas::CHANNELS
+        .iter()
+        .filter(|(t, _)| *t != "/robot/fix")
+    {
         assert!(
             log.channels.get(*topic).is_some_and(|c| c.count > 0),
             "no messages on {topic}"

@@ -85,6 +85,9 @@ impl Live {
                 self.in_pass += 1;
                 self.since_estimate += 1;
                 if let Some(rec) = self.recorder.as_mut() {
+                    if let Some(frame) = &self.decoder.geo {
+                        rec.set_geo(frame);
+                    }
                     rec.on_reading(&r, true, &self.engine);
                 }
                 if self.estimate_every > 0 && self.since_estimate >= self.estimate_every {

@@ -392,6 +392,9 @@ pub fn open_recorder(
     for r in &prep.first_rejections {
         rec.rejected(&prep.mission.name, r.line, &r.reason);
     }
+    if let Some(frame) = &prep.geo {
+        rec.set_geo(frame);
+    }
     Ok(Some(rec))
 }
 

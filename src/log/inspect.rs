@@ -19,7 +19,13 @@ pub fn summary(path: &Path) -> anyhow::Result<String> {
     };
     let _ = writeln!(s, "{}: {} bytes, {state}", path.display(), log.bytes);
     for (name, meta) in &log.metadata {
-        let keys = ["mission", "seed", "radloc_version"];
+        // The run's record names its headline keys (the rest are every parameter); the
+        // others, such as `geo`, are short and shown whole.
+        let keys: Vec<&str> = if name == "radloc" {
+            vec!["mission", "seed", "radloc_version"]
+        } else {
+            meta.keys().map(String::as_str).collect()
+        };
         let shown: Vec<String> = keys
             .iter()
             .filter_map(|k| meta.get(*k).map(|v| format!("{k} {v}")))

@@ -44,6 +44,18 @@ pub fn robot_pose(r: &Reading) -> Value {
     json!({"timestamp": time(r.t), "frame_id": FRAME, "pose": pose(r.x, r.y, r.z)})
 }
 
+/// The detector's fix (`foxglove.LocationFix`): the reading's position back in WGS84, its
+/// z as the altitude above the ground, no covariance known (type 0).
+pub fn location_fix(r: &Reading, frame: &crate::readings::bgeigie::GeoFrame) -> Value {
+    let [lat, lon] = frame.to_geo(r.x, r.y);
+    let no_covariance = [0.0f64; 9];
+    json!({
+        "timestamp": time(r.t), "frame_id": "wgs84",
+        "latitude": lat, "longitude": lon, "altitude": r.z,
+        "position_covariance": no_covariance, "position_covariance_type": 0
+    })
+}
+
 pub fn robot_path<'a>(t: f64, path: impl Iterator<Item = &'a Reading>) -> Value {
     let poses: Vec<Value> = path.map(|r| pose(r.x, r.y, r.z)).collect();
     json!({"timestamp": time(t), "frame_id": FRAME, "poses": poses})

@@ -37,6 +37,8 @@ pub struct Recorder {
     pub error: Option<String>,
     /// The error has not been reported yet (`take_new_error`).
     unreported: bool,
+    /// The frame of geographic readings, once known: `/robot/fix` and the `geo` metadata.
+    geo: Option<crate::readings::bgeigie::GeoFrame>,
 }
 
 impl Recorder {
@@ -50,6 +52,27 @@ impl Recorder {
             path: VecDeque::new(),
             error: None,
             unreported: false,
+            geo: None,
+        }
+    }
+
+    /// The readings are geographic, in `frame`: record its origin (metadata `geo`) and log
+    /// each reading's fix from now on. Later calls change nothing.
+    pub fn set_geo(&mut self, frame: &crate::readings::bgeigie::GeoFrame) {
+        if self.geo.is_some() || self.error.is_some() {
+            return;
+        }
+        self.geo = Some(frame.clone());
+        let values = std::collections::BTreeMap::from([
+            ("origin_lat".to_string(), frame.origin[0].to_string()),
+            ("origin_lon".to_string(), frame.origin[1].to_string()),
+            (
+                "projection".to_string(),
+                "transverse Mercator on WGS84 about the origin, metres east and north".to_string(),
+            ),
+        ]);
+        if let Err(e) = self.logger.metadata("geo", values) {
+            self.fail(format!("{e:#}"));
         }
     }
 
@@ -137,6 +160,9 @@ impl Recorder {
             self.put("/rad/reading", &msg::reading(r));
         }
         self.put("/robot/pose", &msg::robot_pose(r));
+        if new && let Some(fix) = self.geo.as_ref().map(|g| msg::location_fix(r, g)) {
+            self.put("/robot/fix", &fix);
+        }
         self.path.push_back(r.clone());
         while self.path.len() > PATH_POSES {
             self.path.pop_front();

@@ -51,6 +51,10 @@ pub const SCHEMAS: &[(&str, &str)] = &[
         "foxglove.Log",
         include_str!("../../schemas/foxglove/Log.json"),
     ),
+    (
+        "foxglove.LocationFix",
+        include_str!("../../schemas/foxglove/LocationFix.json"),
+    ),
 ];
 
 /// Every channel: topic and message type.
@@ -58,6 +62,8 @@ pub const CHANNELS: &[(&str, &str)] = &[
     ("/rad/reading", "rad.Reading"),
     ("/rad/rejected", "rad.RejectedInput"),
     ("/robot/pose", "foxglove.PoseInFrame"),
+    // Geographic readings only: the detector's fix, for Foxglove's Map panel.
+    ("/robot/fix", "foxglove.LocationFix"),
     ("/robot/path", "foxglove.PosesInFrame"),
     ("/estimator/particles", "foxglove.PointCloud"),
     ("/estimator/heatmap", "foxglove.Grid"),

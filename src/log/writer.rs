@@ -151,6 +151,16 @@ impl Logger {
         Ok(())
     }
 
+    /// A metadata record (e.g. the geographic origin, known at the first fix).
+    pub fn metadata(&mut self, name: &str, values: BTreeMap<String, String>) -> anyhow::Result<()> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: name.into(),
+                metadata: values,
+            })
+            .context("writing metadata")
+    }
+
     /// Close the current chunk and push it to the file.
     pub fn flush(&mut self) -> anyhow::Result<()> {
         self.writer.flush().context("flushing the log")?;
