@@ -151,6 +151,20 @@ fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
         "{}",
         r["input"]
     );
+    // A stream places its result on the Earth and, asked for a map, fits one too.
+    assert!(r["geo"]["origin"].is_array(), "{}", r["geo"]);
+    std::fs::write(&mission_file, "[area]\nmin = [-500.0, -500.0]\nmax = [500.0, 500.0]\n[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 2000\n[estimate]\nmethod = \"map\"\n").unwrap();
+    let r = stream_stdin(&mission_file, &log);
+    assert!(
+        r["map"]["cells"].as_array().is_some_and(|c| !c.is_empty()),
+        "{}",
+        r["map"]
+    );
+    assert!(
+        r["map"]["cells"][0]["lat"].is_number(),
+        "{}",
+        r["map"]["cells"][0]
+    );
 }
 
 #[test]

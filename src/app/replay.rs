@@ -323,24 +323,34 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
 /// on its own when the point sources leave counts unexplained (ground surveys only). It is
 /// fitted to the evidence with the resolved sources' counts as a known part of the mean.
 pub fn contamination_map(
-    prep: &Prepared,
+    mission: &Mission,
     engine: &Localizer,
 ) -> Option<crate::estimate::contamination::ContaminationMap> {
     use crate::mission::MapMode;
     let stats = engine.stats();
     let unexplained = stats.estimates > 0 && stats.checksum > stats.bg_thresh;
-    if (prep.mission.map != MapMode::Always && !unexplained)
-        || prep.mission.geometry != crate::model::Geometry::Ground
+    if (mission.map != MapMode::Always && !unexplained)
+        || mission.geometry != crate::model::Geometry::Ground
     {
         return None;
     }
     let evidence: Vec<_> = engine.evidence_readings().collect();
     let refs: Vec<&crate::readings::Reading> = evidence.iter().map(|r| r.as_ref()).collect();
     let det = engine.config().detector;
-    crate::estimate::contamination::fit(&refs, det, prep.mission.detector.height_m, |r| {
+    crate::estimate::contamination::fit(&refs, det, mission.detector.height_m, |r| {
         let e = r.efficiency.unwrap_or(det.efficiency);
         r.dwell_s * crate::model::physics::sources_rate(e, engine.resolved(), r.position())
     })
+}
+
+/// Fit the contamination map when it is due (`contamination_map`) and add it to the report;
+/// the report's runtime includes the fit.
+pub fn add_map(report: &mut Report, mission: &Mission, engine: &Localizer) {
+    let started = Instant::now();
+    if let Some(map) = contamination_map(mission, engine) {
+        report.set_map(&map, mission.map == crate::mission::MapMode::Always);
+        report.runtime_s += started.elapsed().as_secs_f64();
+    }
 }
 
 /// The report of a run, from the engine's final state.
@@ -368,9 +378,7 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
             .chain(engine.warnings())
             .collect(),
     });
-    if let Some(map) = contamination_map(prep, engine) {
-        report.set_map(&map, prep.mission.map == crate::mission::MapMode::Always);
-    }
+    add_map(&mut report, &prep.mission, engine);
     report.locate(prep.geo.as_ref(), prep.mission.detector.preset);
     report
 }

@@ -206,6 +206,7 @@ pub fn stream_report(
         truth,
         warnings: engine.warnings(),
     });
+    crate::app::replay::add_map(&mut report, mission, engine);
     report.locate(geo, mission.detector.preset);
     report
 }
