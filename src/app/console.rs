@@ -120,9 +120,8 @@ pub fn replay(
     report.warnings.extend(finished.notes);
     let why = end.cut_short(finished.completed, false);
     let run = ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)?;
-    if let Some(path) = &opts.geojson {
-        crate::app::geojson::write(path, &run.report, &finished.engine, prep.geo.as_ref())?;
-    }
+    let geojson = opts.geojson.as_deref();
+    crate::app::geojson::write(geojson, &run.report, &finished.engine, prep.geo.as_ref())?;
     Ok(run)
 }
 
@@ -163,21 +162,19 @@ pub fn stream(
         ending: crate::app::session::Ending::Console,
     });
     let (finished, end) = show(session, console)?;
-    let input = finished.input.unwrap_or_default();
+    let input = finished.input.clone().unwrap_or_default();
     let mut report = crate::app::stream::stream_report(
         &mission,
         seed,
         &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
-        finished.tally.as_ref().and_then(|t| t.geo.as_ref()),
+        finished.geo(),
     );
-    report.warnings.extend(finished.notes);
+    report.warnings.extend(finished.notes.iter().cloned());
     let why = end.cut_short(finished.completed, true);
     let run = ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)?;
-    if let Some(path) = &opts.geojson {
-        let geo = finished.tally.as_ref().and_then(|t| t.geo.as_ref());
-        crate::app::geojson::write(path, &run.report, &finished.engine, geo)?;
-    }
+    let geojson = opts.geojson.as_deref();
+    crate::app::geojson::write(geojson, &run.report, &finished.engine, finished.geo())?;
     Ok(run)
 }

@@ -22,14 +22,18 @@ pub const MAX_READING_POINTS: usize = 100_000;
 /// Contamination-map cells written at most (the strongest): a map panel draws no more.
 pub const MAX_MAP_CELLS: usize = 20_000;
 
-/// Write the collection to `path` (a FIFO or device in place, as the report is).
+/// Write the collection to `path` when one was asked for (`--geojson`; a FIFO or device in
+/// place, as the report is).
 pub fn write(
-    path: &Path,
+    path: Option<&Path>,
     report: &Report,
     engine: &Localizer,
     geo: Option<&GeoFrame>,
 ) -> anyhow::Result<()> {
-    crate::app::replay::write_json(path, &collection(report, engine, geo))
+    match path {
+        Some(path) => crate::app::replay::write_json(path, &collection(report, engine, geo)),
+        None => Ok(()),
+    }
 }
 
 /// Position `[x, y(, z)]` in the file's coordinates.

@@ -481,9 +481,8 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     if let Some(path) = &opts.report {
         write_json(path, &report)?;
     }
-    if let Some(path) = &opts.geojson {
-        crate::app::geojson::write(path, &report, &finished.engine, prep.geo.as_ref())?;
-    }
+    let geojson = opts.geojson.as_deref();
+    crate::app::geojson::write(geojson, &report, &finished.engine, prep.geo.as_ref())?;
     Ok(HeadlessRun {
         report,
         log_path,

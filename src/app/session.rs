@@ -79,6 +79,13 @@ pub struct Finished {
     pub tally: Option<crate::readings::file::LoadedReadings>,
 }
 
+impl Finished {
+    /// The frame geographic readings of a live session were projected into.
+    pub fn geo(&self) -> Option<&crate::readings::bgeigie::GeoFrame> {
+        self.tally.as_ref().and_then(|t| t.geo.as_ref())
+    }
+}
+
 /// How a session ends: `Console` when the operator quits (the view stays after the survey
 /// is done), `Headless` as soon as the survey is done.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

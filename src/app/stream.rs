@@ -248,20 +248,18 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         &finished.engine,
         input,
         started.elapsed().as_secs_f64(),
-        finished.tally.as_ref().and_then(|t| t.geo.as_ref()),
+        finished.geo(),
     );
     report.warnings.extend(log_warning);
-    report.warnings.extend(finished.notes);
+    report.warnings.extend(finished.notes.iter().cloned());
     if interrupted {
         report.note_cut_short("stopped by a signal");
     }
     if let Some(path) = &opts.report {
         crate::app::replay::write_json(path, &report)?;
     }
-    if let Some(path) = &opts.geojson {
-        let geo = finished.tally.as_ref().and_then(|t| t.geo.as_ref());
-        crate::app::geojson::write(path, &report, &finished.engine, geo)?;
-    }
+    let geojson = opts.geojson.as_deref();
+    crate::app::geojson::write(geojson, &report, &finished.engine, finished.geo())?;
     Ok(StreamRun {
         report,
         log_path,

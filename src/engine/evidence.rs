@@ -114,7 +114,8 @@ impl Evidence {
         self.total += 1;
     }
 
-    /// The recent readings, for the outlier screen.
+    /// The recent readings as read, in order, outliers too (the outlier screen, a re-filter,
+    /// the GeoJSON path).
     pub fn recent(&self) -> &[Reading] {
         &self.recent
     }
@@ -153,18 +154,17 @@ impl Evidence {
         self.folded.iter().map(|f| &f.site)
     }
 
-    /// Everything the estimate uses, as readings: each folded site as one reading of its
-    /// summed counts over its summed dwell, then the recent readings but the outliers.
-    pub fn kept(&self) -> impl Iterator<Item = Cow<'_, Reading>> {
-        self.folded
-            .iter()
-            .map(|f| Cow::Owned(site_reading(&f.site)))
-            .chain(self.kept_recent().map(Cow::Borrowed))
+    /// Each folded site as one reading of its summed counts over its summed dwell.
+    pub fn folded_readings(&self) -> impl Iterator<Item = Reading> + '_ {
+        self.folded.iter().map(|f| site_reading(&f.site))
     }
 
-    /// The recent readings, for a re-filter (outliers too: the filter never saw flags).
-    pub fn recent_all(&self) -> &[Reading] {
-        &self.recent
+    /// Everything the estimate uses, as readings: the folded sites, then the recent
+    /// readings but the outliers.
+    pub fn kept(&self) -> impl Iterator<Item = Cow<'_, Reading>> {
+        self.folded_readings()
+            .map(Cow::Owned)
+            .chain(self.kept_recent().map(Cow::Borrowed))
     }
 
     /// Why the evidence is not every reading as read, when it is not.

@@ -290,7 +290,7 @@ impl Localizer {
 
     /// The latest readings as read, in order (`evidence::RECENT_READINGS` at most).
     pub fn recent_readings(&self) -> &[Reading] {
-        self.evidence.recent_all()
+        self.evidence.recent()
     }
 
     /// How the evidence is held, when it is not every reading as read.
@@ -637,15 +637,10 @@ impl Localizer {
         let evidence = std::mem::take(&mut self.evidence);
         // Folded sites first, each once (their readings' passes are gone), then the recent
         // readings pass by pass.
-        let folded: Vec<Reading> = evidence
-            .kept()
-            .take(evidence.folded_sites().count())
-            .map(std::borrow::Cow::into_owned)
-            .collect();
-        for r in &folded {
-            self.assimilate(r);
+        for r in evidence.folded_readings() {
+            self.assimilate(&r);
         }
-        let recent = evidence.recent_all();
+        let recent = evidence.recent();
         let mut pass = recent.first().and_then(|r| r.pass);
         for r in recent {
             if r.pass != pass {
