@@ -104,6 +104,42 @@ fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
         .and_then(|l| l.split_whitespace().nth(2))
         .and_then(|n| n.parse::<u64>().ok());
     assert_eq!(fixes, r["input"]["readings"].as_u64(), "{text}");
+    // And the map as a foxglove.Grid of intensity and sd: every reported cell's intensity
+    // is in it, the strongest one at the peak.
+    let log = radloc::log::reader::read_log(&log, &|t| t == "/estimator/contamination").unwrap();
+    assert_eq!(log.channels["/estimator/contamination"].count, 1);
+    let grid: serde_json::Value = serde_json::from_slice(&log.messages[0].data).unwrap();
+    use base64::Engine as _;
+    let data = base64::engine::general_purpose::STANDARD
+        .decode(grid["data"].as_str().unwrap())
+        .unwrap();
+    let columns = grid["column_count"].as_u64().unwrap() as usize;
+    assert_eq!(grid["cell_stride"], 8);
+    assert_eq!(data.len() % (columns * 8), 0);
+    let intensities: Vec<f32> = data
+        .chunks_exact(8)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let peak = intensities
+        .iter()
+        .copied()
+        .filter(|q| !q.is_nan())
+        .fold(0f32, f32::max);
+    assert_eq!(peak, r["map"]["peak_uci_m2"].as_f64().unwrap() as f32);
+    let cell = grid["cell_size"]["x"].as_f64().unwrap();
+    let (x0, y0) = (
+        grid["pose"]["position"]["x"].as_f64().unwrap(),
+        grid["pose"]["position"]["y"].as_f64().unwrap(),
+    );
+    for c in r["map"]["cells"].as_array().unwrap().iter().step_by(501) {
+        let (x, y) = (c["x"].as_f64().unwrap(), c["y"].as_f64().unwrap());
+        let at = ((y - y0) / cell) as usize * columns + ((x - x0) / cell) as usize;
+        assert_eq!(
+            intensities[at],
+            c["intensity_uci_m2"].as_f64().unwrap() as f32,
+            "{c}"
+        );
+    }
 }
 
 /// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.

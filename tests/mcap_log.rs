@@ -57,6 +57,8 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
         passes: prep.passes.clone(),
         mission: prep.mission.name.clone(),
         truth: prep.truth.clone(),
+        map_plan: radloc::app::map_fit::MapPlan::of(&prep.mission),
+        cps_per_usv_h: prep.mission.detector.preset.map(|p| p.cps_per_usv_h),
         speed: 1000.0,
         rejected: prep.input.rejected,
         events: Vec::new(),
@@ -83,10 +85,11 @@ fn a_session_log_has_every_channel_and_replays_to_the_same_sources_with_its_comm
 
     let log = read_log(&log_path, &|_| false).unwrap();
     assert!(log.complete, "{:?}", log.stopped);
-    // `/robot/fix` is for geographic readings only (tests/geo_output.rs checks it).
+    // `/robot/fix` is for geographic readings only, `/estimator/contamination` for surveys
+    // whose map was fitted (tests/geo_output.rs checks both).
     for (topic, _) in radloc::log::schemas::CHANNELS
         .iter()
-        .filter(|(t, _)| *t != "/robot/fix")
+        .filter(|(t, _)| !["/robot/fix", "/estimator/contamination"].contains(t))
     {
         assert!(
             log.channels.get(*topic).is_some_and(|c| c.count > 0),

@@ -112,3 +112,23 @@ fn the_fukushima_drive_is_kilometres_long_in_local_metres() {
     let max_cpb = got.readings.iter().map(|r| r.counts).max().unwrap();
     assert!(max_cpb > 20, "{max_cpb}");
 }
+
+#[test]
+fn an_hour_without_a_fix_on_the_move_is_said_by_line_and_a_continuous_drive_is_not() {
+    let parse = |file: &str| {
+        let bytes = std::fs::read(data().join(file)).unwrap();
+        let defaults = ReadingDefaults {
+            height_m: 1.0,
+            dwell_s: 5.0,
+        };
+        parse_lines(&bytes[..], &mut LineDecoder::new(defaults, None)).unwrap()
+    };
+    let drive = parse("logs/8_safecast-20120701-094111.log");
+    assert_eq!(drive.track.warning(), None);
+    // Before line 768 of this log the GPS had no valid fix for an hour while the drive went
+    // on: the readings either side are 62 minutes and hundreds of metres apart.
+    let gappy = parse("logs/4_007-0608.LOG");
+    let w = gappy.track.warning().unwrap();
+    assert!(w.contains("longest 3748 s, before line 768"), "{w}");
+    assert!(w.contains("resurvey"), "{w}");
+}

@@ -18,6 +18,8 @@ pub enum Command {
     EndTimeStep,
     /// Save the state as it stands (report JSON and map SVG) next to the log.
     Snapshot,
+    /// Fit the contamination map to the evidence now (the operator's `m`).
+    FitMap,
     Quit,
 }
 
@@ -34,13 +36,14 @@ impl Command {
             Command::Refilter => "refilter",
             Command::EndTimeStep => "end_time_step",
             Command::Snapshot => "snapshot",
+            Command::FitMap => "fit_map",
             Command::Quit => "quit",
         }
     }
 
     /// A recorded command that changes the engine, as `--with-commands` re-applies it
     /// (`params`: the recorded parameters of a `set_params`). Console-only ones (pause,
-    /// speed, snapshot, quit) give `None`: they change nothing a replay reproduces.
+    /// speed, snapshot, fit_map, quit) give `None`: they change nothing a replay reproduces.
     pub fn replayable(name: &str, params: Option<Params>) -> Option<Command> {
         if let Some(p) = params {
             let set = Command::SetParams(Box::new(p));

@@ -107,6 +107,8 @@ pub fn replay(
         passes: prep.passes.clone(),
         mission: prep.mission.name.clone(),
         truth: prep.truth.clone(),
+        map_plan: crate::app::map_fit::MapPlan::of(&prep.mission),
+        cps_per_usv_h: prep.mission.detector.preset.map(|p| p.cps_per_usv_h),
         speed: if speed == 0.0 { f64::INFINITY } else { speed },
         rejected: prep.input.rejected,
         events,
@@ -116,7 +118,12 @@ pub fn replay(
         ending: crate::app::session::Ending::Console,
     });
     let (finished, end) = show(session, console)?;
-    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let mut report = report_for(
+        &prep,
+        &finished.engine,
+        started.elapsed().as_secs_f64(),
+        finished.map.as_ref(),
+    );
     report.warnings.extend(finished.notes);
     let why = end.cut_short(finished.completed, false);
     let run = ConsoleRun::finish(report, why, opts.report.as_deref(), log_path)?;
@@ -157,6 +164,8 @@ pub fn stream(
         until_idle: opts.until_idle,
         mission: mission.name.clone(),
         truth: mission.truth(seed),
+        map_plan: crate::app::map_fit::MapPlan::of(&mission),
+        cps_per_usv_h: mission.detector.preset.map(|p| p.cps_per_usv_h),
         events,
         publish_every: frame_time(console),
         ending: crate::app::session::Ending::Console,
@@ -170,6 +179,7 @@ pub fn stream(
         input,
         started.elapsed().as_secs_f64(),
         finished.geo(),
+        finished.map.as_ref(),
     );
     report.warnings.extend(finished.notes.iter().cloned());
     let why = end.cut_short(finished.completed, true);

@@ -208,7 +208,11 @@ pub fn apply_engine_command(
                 rec.on_command(cmd.name(), at, "", None);
             }
         }
-        Command::SetPaused(_) | Command::SetSpeed(_) | Command::Snapshot | Command::Quit => {}
+        Command::SetPaused(_)
+        | Command::SetSpeed(_)
+        | Command::Snapshot
+        | Command::FitMap
+        | Command::Quit => {}
     }
     (lines, end_step)
 }

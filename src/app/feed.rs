@@ -71,7 +71,10 @@ pub trait ReadingFeed: Send {
     fn work(&mut self, wait: Duration) -> Work;
     /// Apply what is still due before the run ends (a replay's scheduled commands).
     fn settle(&mut self) {}
-    /// The run is over: estimate on what was taken if it was cut short, finish the log.
+    /// The run is over: end the last time step and estimate on what was taken if it was cut
+    /// short. Called once, before `close`.
+    fn wind_up(&mut self);
+    /// Finish the log and hand the engine back.
     fn close(self: Box<Self>) -> Closed;
 }
 
@@ -137,8 +140,11 @@ impl ReadingFeed for Drive {
         self.apply_due();
     }
 
-    fn close(mut self: Box<Self>) -> Closed {
+    fn wind_up(&mut self) {
         self.estimate_cut_short();
+    }
+
+    fn close(mut self: Box<Self>) -> Closed {
         let log_error = self.finish_log();
         Closed {
             engine: self.engine,
@@ -307,10 +313,14 @@ impl ReadingFeed for LiveFeed {
         work
     }
 
-    fn close(mut self: Box<Self>) -> Closed {
+    fn wind_up(&mut self) {
         if !self.ended {
             self.live.finish();
+            self.ended = true;
         }
+    }
+
+    fn close(mut self: Box<Self>) -> Closed {
         // The sockets close first: their descriptors are free for the log and the report.
         drop(self.inputs.net.take());
         let log_error = self.live.finish_log();
@@ -335,6 +345,7 @@ impl ReadingFeed for LiveFeed {
         }
         let mut tally = std::mem::take(&mut self.live.tally);
         tally.geo = self.live.decoder.geo.clone();
+        notes.extend(tally.track_warning());
         let tally = Some(tally);
         Closed {
             engine: self.live.engine,

@@ -81,6 +81,7 @@ impl Live {
                     self.current_pass = r.pass;
                 }
                 self.engine.observe(&r);
+                self.tally.track.observe(&r);
                 self.readings += 1;
                 self.in_pass += 1;
                 self.since_estimate += 1;

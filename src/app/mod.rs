@@ -6,6 +6,7 @@ pub mod feed;
 pub mod geojson;
 pub mod inputs;
 pub mod live;
+pub mod map_fit;
 pub mod net;
 pub mod predict;
 pub mod replay;

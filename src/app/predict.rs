@@ -85,7 +85,7 @@ pub fn predict(opts: &PredictOptions) -> anyhow::Result<Prediction> {
     let mut engine = Localizer::new(prep.config.clone());
     engine.solve(&prep.passes);
     let train: Vec<&Reading> = prep.passes.iter().flatten().collect();
-    let map = super::replay::contamination_map(&prep.mission, &engine);
+    let map = super::map_fit::MapPlan::of(&prep.mission).fit_if_due(&engine);
     let model = Model {
         engine: &engine,
         map: map.as_ref(),

@@ -274,6 +274,10 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         .unwrap_or_else(|| mission.path.display().to_string());
     warn_rejections(&loaded, &name);
     check_geographic_area(&mission, &loaded)?;
+    if let Some(w) = loaded.track_warning() {
+        crate::error::warn(&format!("warning: {name}: {w}"));
+        input_warnings.push(w);
+    }
     let input = InputCounts {
         lines: loaded.lines,
         readings: loaded.readings.len() as u64,
@@ -319,42 +323,13 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     })
 }
 
-/// The contamination map for a finished run: always with `estimate.method = "map"`, and
-/// on its own when the point sources leave counts unexplained (ground surveys only). It is
-/// fitted to the evidence with the resolved sources' counts as a known part of the mean.
-pub fn contamination_map(
-    mission: &Mission,
+/// `map`: the contamination map the session fitted, if it did (`Finished::map`).
+pub fn report_for(
+    prep: &Prepared,
     engine: &Localizer,
-) -> Option<crate::estimate::contamination::ContaminationMap> {
-    use crate::mission::MapMode;
-    let stats = engine.stats();
-    let unexplained = stats.estimates > 0 && stats.checksum > stats.bg_thresh;
-    if (mission.map != MapMode::Always && !unexplained)
-        || mission.geometry != crate::model::Geometry::Ground
-    {
-        return None;
-    }
-    let evidence: Vec<_> = engine.evidence_readings().collect();
-    let refs: Vec<&crate::readings::Reading> = evidence.iter().map(|r| r.as_ref()).collect();
-    let det = engine.config().detector;
-    crate::estimate::contamination::fit(&refs, det, mission.detector.height_m, |r| {
-        let e = r.efficiency.unwrap_or(det.efficiency);
-        r.dwell_s * crate::model::physics::sources_rate(e, engine.resolved(), r.position())
-    })
-}
-
-/// Fit the contamination map when it is due (`contamination_map`) and add it to the report;
-/// the report's runtime includes the fit.
-pub fn add_map(report: &mut Report, mission: &Mission, engine: &Localizer) {
-    let started = Instant::now();
-    if let Some(map) = contamination_map(mission, engine) {
-        report.set_map(&map, mission.map == crate::mission::MapMode::Always);
-        report.runtime_s += started.elapsed().as_secs_f64();
-    }
-}
-
-/// The report of a run, from the engine's final state.
-pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report {
+    runtime_s: f64,
+    map: Option<&crate::estimate::contamination::ContaminationMap>,
+) -> Report {
     let outcome = engine.outcome();
     let found: Vec<_> = outcome.resolved.iter().map(|c| c.source.clone()).collect();
     let score = prep
@@ -378,7 +353,9 @@ pub fn report_for(prep: &Prepared, engine: &Localizer, runtime_s: f64) -> Report
             .chain(engine.warnings())
             .collect(),
     });
-    add_map(&mut report, &prep.mission, engine);
+    if let Some(map) = map {
+        report.set_map(map, prep.mission.map == crate::mission::MapMode::Always);
+    }
     report.locate(prep.geo.as_ref(), prep.mission.detector.preset);
     report
 }
@@ -462,6 +439,8 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
         passes: prep.passes.clone(),
         mission: prep.mission.name.clone(),
         truth: prep.truth.clone(),
+        map_plan: crate::app::map_fit::MapPlan::of(&prep.mission),
+        cps_per_usv_h: prep.mission.detector.preset.map(|p| p.cps_per_usv_h),
         speed: f64::INFINITY,
         rejected: prep.input.rejected,
         events: Vec::new(),
@@ -472,7 +451,12 @@ pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     });
     let (finished, interrupted) = session.wait_headless(&stop);
     let finished = finished.ok_or_else(|| anyhow::anyhow!("the engine thread failed"))?;
-    let mut report = report_for(&prep, &finished.engine, started.elapsed().as_secs_f64());
+    let mut report = report_for(
+        &prep,
+        &finished.engine,
+        started.elapsed().as_secs_f64(),
+        finished.map.as_ref(),
+    );
     report.warnings.extend(log_warning);
     report.warnings.extend(finished.notes);
     if interrupted {

@@ -19,8 +19,10 @@ use super::drive::Drive;
 use super::feed::{LiveFeed, ReadingFeed};
 use super::inputs::Inputs;
 use super::live::Live;
+use super::map_fit::{MapPlan, describe};
 use super::view::{Arrival, EngineView, Event, Feed, MAX_PATH, ViewContext};
 use crate::engine::Localizer;
+use crate::estimate::contamination::{ContaminationMap, Raster};
 use crate::estimate::labeling::Status;
 use crate::log::recorder::Recorder;
 use crate::model::Source;
@@ -77,6 +79,8 @@ pub struct Finished {
     pub notes: Vec<String>,
     /// A live session's lines and rejections (the first few named).
     pub tally: Option<crate::readings::file::LoadedReadings>,
+    /// The contamination map fitted to the final state, when the mission's plan made it due.
+    pub map: Option<ContaminationMap>,
 }
 
 impl Finished {
@@ -103,6 +107,10 @@ pub struct ReplaySetup {
     pub passes: Vec<Vec<Reading>>,
     pub mission: String,
     pub truth: Option<Vec<Source>>,
+    /// When the contamination map is fitted, and what it needs of the mission.
+    pub map_plan: MapPlan,
+    /// The detector's dose-rate calibration, when its preset gives one (the status line).
+    pub cps_per_usv_h: Option<f64>,
     pub speed: f64,
     pub rejected: u64,
     pub events: Vec<Event>,
@@ -121,6 +129,8 @@ pub struct LiveSetup {
     pub until_idle: Option<f64>,
     pub mission: String,
     pub truth: Option<Vec<Source>>,
+    pub map_plan: MapPlan,
+    pub cps_per_usv_h: Option<f64>,
     pub events: Vec<Event>,
     pub publish_every: Duration,
     pub ending: Ending,
@@ -132,6 +142,8 @@ struct Start {
     log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
+    map_plan: MapPlan,
+    cps_per_usv_h: Option<f64>,
     speed: f64,
     rejected: u64,
     events: Vec<Event>,
@@ -147,6 +159,8 @@ const LIVE_WAIT: Duration = Duration::from_millis(5);
 const ARRIVAL_WINDOW: Duration = Duration::from_secs(10);
 /// Events kept for the log panel.
 const MAX_EVENTS: usize = 200;
+/// Cells of the contamination map as the console gets it: finer than any terminal.
+const VIEW_RASTER_CELLS: usize = 250_000;
 
 /// The engine thread's state besides the feed (which owns the engine).
 struct Runner {
@@ -154,6 +168,13 @@ struct Runner {
     log_path: Option<String>,
     mission: String,
     truth: Option<Vec<Source>>,
+    map_plan: MapPlan,
+    cps_per_usv_h: Option<f64>,
+    /// The contamination map last fitted, and whether the engine is as it was then.
+    map: Option<Arc<ContaminationMap>>,
+    map_fresh: bool,
+    /// The map as the console draws it.
+    map_raster: Option<Arc<Raster>>,
     speed: f64,
     paused: bool,
     /// Input lines rejected before the run (a replay's file).
@@ -278,6 +299,8 @@ impl Runner {
             log_path: self.log_path.as_deref(),
             time_s: self.time_s,
             arrival: self.arrival(),
+            contamination: self.map_raster.clone(),
+            cps_per_usv_h: self.cps_per_usv_h,
         };
         EngineView::capture(self.engine(), &ctx)
     }
@@ -359,6 +382,28 @@ impl Runner {
         self.log(text);
     }
 
+    /// Fit the contamination map to the engine as it stands: said in the event log, written
+    /// to the log (`/estimator/contamination`), and drawn by the console.
+    fn fit_map(&mut self) {
+        let started = Instant::now();
+        let map = self.map_plan.fit(self.engine());
+        let line = describe(map.as_ref(), &self.map_plan, started);
+        if let (Some(m), Some(rec)) = (&map, self.feed.recorder()) {
+            rec.on_contamination(m);
+        }
+        self.log(line);
+        self.map_raster = map.as_ref().map(|m| Arc::new(m.raster(VIEW_RASTER_CELLS)));
+        self.map = map.map(Arc::new);
+        self.map_fresh = true;
+    }
+
+    /// Refit the map when the plan makes it due and the engine changed since the last fit.
+    fn refresh_map(&mut self) {
+        if !self.map_fresh && self.map_plan.due(self.engine()) {
+            self.fit_map();
+        }
+    }
+
     /// Apply a command; returns false on Quit.
     fn apply(&mut self, cmd: Command) -> bool {
         match cmd {
@@ -381,9 +426,19 @@ impl Runner {
                 self.log(format!("replay speed {}", speed_label(s)));
             }
             Command::Snapshot => self.snapshot(),
+            Command::FitMap => {
+                self.record(Command::FitMap.name(), "");
+                self.fit_map();
+            }
             other => {
                 for line in self.feed.apply(&other) {
                     self.event(line);
+                }
+                self.map_fresh = false;
+                // A finished survey's map follows what the operator changes.
+                if self.feed.finished() && (self.map.is_some() || self.map_plan.due(self.engine()))
+                {
+                    self.fit_map();
                 }
                 if matches!(
                     other,
@@ -407,6 +462,9 @@ impl Runner {
             self.busy += started.elapsed();
         }
         self.busy_readings += work.readings.len();
+        if !work.readings.is_empty() || work.estimated {
+            self.map_fresh = false;
+        }
         let mut pause = Duration::ZERO;
         for (r, at) in work.readings {
             match at {
@@ -479,6 +537,9 @@ impl Runner {
             // and by the clock in the status line: once a second is enough (measured at 1e5
             // particles: republishing every frame cost 3 % of a core idle).
             let finished = self.feed.finished();
+            if finished && !shown_done {
+                self.refresh_map();
+            }
             let every = if finished && shown_done {
                 IDLE_PUBLISH
             } else {
@@ -495,6 +556,16 @@ impl Runner {
                 self.busy_readings.saturating_sub(1) as f64 / (*b - a).as_secs_f64()
             }
             _ => 0.0,
+        };
+        // The survey's last estimate (a cut-short one too), then its map, then the log closes.
+        self.feed.wind_up();
+        self.refresh_map();
+        let map = if self.map_plan.due(self.engine()) {
+            self.map
+                .take()
+                .map(|m| Arc::try_unwrap(m).unwrap_or_else(|shared| (*shared).clone()))
+        } else {
+            None
         };
         self.report_log_failure();
         let closed = self.feed.close();
@@ -516,6 +587,7 @@ impl Runner {
             sustained_rate,
             notes,
             tally: closed.tally,
+            map,
         }
     }
 }
@@ -559,6 +631,11 @@ impl Session {
             log_path: start.log_path,
             mission: start.mission,
             truth: start.truth,
+            map_plan: start.map_plan,
+            cps_per_usv_h: start.cps_per_usv_h,
+            map: None,
+            map_fresh: false,
+            map_raster: None,
             speed: start.speed,
             paused: false,
             rejected: start.rejected,
@@ -599,6 +676,8 @@ impl Session {
             log_path,
             mission: setup.mission,
             truth: setup.truth,
+            map_plan: setup.map_plan,
+            cps_per_usv_h: setup.cps_per_usv_h,
             speed: setup.speed,
             rejected: setup.rejected,
             events: setup.events,
@@ -616,6 +695,8 @@ impl Session {
             log_path,
             mission: setup.mission,
             truth: setup.truth,
+            map_plan: setup.map_plan,
+            cps_per_usv_h: setup.cps_per_usv_h,
             speed: 1.0,
             rejected: 0,
             events: setup.events,
@@ -713,6 +794,8 @@ mod tests {
             passes: group_into_passes(readings),
             mission: "test".into(),
             truth: Some(truth),
+            map_plan: MapPlan::automatic(0.0),
+            cps_per_usv_h: None,
             speed,
             rejected: 0,
             events: Vec::new(),

@@ -188,6 +188,7 @@ pub fn stream_report(
     input: InputCounts,
     runtime_s: f64,
     geo: Option<&crate::readings::bgeigie::GeoFrame>,
+    map: Option<&crate::estimate::contamination::ContaminationMap>,
 ) -> Report {
     let outcome = engine.outcome();
     let truth = mission.truth(seed);
@@ -206,7 +207,9 @@ pub fn stream_report(
         truth,
         warnings: engine.warnings(),
     });
-    crate::app::replay::add_map(&mut report, mission, engine);
+    if let Some(map) = map {
+        report.set_map(map, mission.map == crate::mission::MapMode::Always);
+    }
     report.locate(geo, mission.detector.preset);
     report
 }
@@ -232,6 +235,8 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         until_idle: opts.until_idle,
         mission: mission.name.clone(),
         truth: mission.truth(seed),
+        map_plan: crate::app::map_fit::MapPlan::of(&mission),
+        cps_per_usv_h: mission.detector.preset.map(|p| p.cps_per_usv_h),
         events: Vec::new(),
         publish_every: HEADLESS_PUBLISH,
         ending: Ending::Headless,
@@ -249,6 +254,7 @@ pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
         input,
         started.elapsed().as_secs_f64(),
         finished.geo(),
+        finished.map.as_ref(),
     );
     report.warnings.extend(log_warning);
     report.warnings.extend(finished.notes.iter().cloned());

@@ -169,6 +169,10 @@ pub struct EngineView {
     pub warnings: Vec<String>,
     /// A 3-D run seen from the side: x across, z up.
     pub side: Option<SideView>,
+    /// The contamination map last fitted (`m` draws it in place of the particle density).
+    pub contamination: Option<std::sync::Arc<crate::estimate::contamination::Raster>>,
+    /// Counts per second per uSv/h, when the detector's preset gives it.
+    pub cps_per_usv_h: Option<f64>,
 }
 
 /// The x-z projection of a 3-D run, for the map's side view.
@@ -207,6 +211,8 @@ pub struct ViewContext<'a> {
     pub time_s: f64,
     /// A live feed's arrivals.
     pub arrival: Option<Arrival>,
+    pub contamination: Option<std::sync::Arc<crate::estimate::contamination::Raster>>,
+    pub cps_per_usv_h: Option<f64>,
 }
 
 /// How a live feed is arriving.
@@ -240,6 +246,8 @@ impl<'a> ViewContext<'a> {
             log_path: None,
             time_s: path.iter().map(|r| r.t).fold(0.0, f64::max),
             arrival: None,
+            contamination: None,
+            cps_per_usv_h: None,
         }
     }
 }
@@ -316,6 +324,8 @@ impl EngineView {
             log_path: ctx.log_path.map(str::to_string),
             warnings: engine.warnings(),
             side,
+            contamination: ctx.contamination.clone(),
+            cps_per_usv_h: ctx.cps_per_usv_h,
         }
     }
 }

@@ -5,8 +5,8 @@
 //!
 //! Choices, where the issue and the literature leave room:
 //! - **Model.** A cell of area `c^2` holding `q` uCi/m^2 adds `3.7e4 E q c^2 / r^2` cps at
-//!   a detector `r` away (eq. 2 with the cell as a point; near cells are averaged over
-//!   4 x 4 sub-points, since `r` changes across them). Cells farther than `kernel_radius`
+//!   a detector `r` away (eq. 2 with the cell as a point; within two cells the `1/r^2` is
+//!   integrated over the cell exactly, `cell_kernel`). Cells farther than `kernel_radius`
 //!   are left out: their sum is nearly constant along a survey and the fitted background
 //!   takes it, so `background_cps` is "natural background plus far field".
 //! - **Fit.** EMS (Silverman et al. 1990): an MLEM step, which keeps every cell
@@ -120,6 +120,80 @@ impl ContaminationMap {
     /// The strongest cell's intensity.
     pub fn peak(&self) -> f64 {
         self.cells.iter().map(|c| c.intensity).fold(0.0, f64::max)
+    }
+}
+
+/// The map on a regular grid (row 0 at `min` y), for the log's `foxglove.Grid` and the
+/// console's heatmap: cells the fit did not hold are NaN ("no estimate", not zero).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Raster {
+    pub min: [f64; 2],
+    /// Side of a raster cell: the map's cell, or a whole multiple of it when the map's
+    /// extent would need more than the cap (each raster cell then holds the strongest map
+    /// cell inside it, so a hotspot is never averaged away).
+    pub cell_m: f64,
+    pub nx: usize,
+    pub ny: usize,
+    pub intensity: Vec<f32>,
+    pub sd: Vec<f32>,
+    pub peak: f64,
+}
+
+impl Raster {
+    /// The value at `(x, y)`, `None` outside the raster or where the map has no cell.
+    pub fn at(&self, x: f64, y: f64) -> Option<f32> {
+        let cx = ((x - self.min[0]) / self.cell_m).floor();
+        let cy = ((y - self.min[1]) / self.cell_m).floor();
+        if cx < 0.0 || cy < 0.0 || cx >= self.nx as f64 || cy >= self.ny as f64 {
+            return None;
+        }
+        let v = self.intensity[cy as usize * self.nx + cx as usize];
+        (!v.is_nan()).then_some(v)
+    }
+}
+
+impl ContaminationMap {
+    /// The map as a raster of at most `max_cells` cells.
+    pub fn raster(&self, max_cells: usize) -> Raster {
+        let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
+        for &(kx, ky) in self.index.keys() {
+            lo = (lo.0.min(kx), lo.1.min(ky));
+            hi = (hi.0.max(kx), hi.1.max(ky));
+        }
+        if self.index.is_empty() {
+            return Raster {
+                min: [0.0, 0.0],
+                cell_m: self.cell_m,
+                nx: 0,
+                ny: 0,
+                intensity: Vec::new(),
+                sd: Vec::new(),
+                peak: 0.0,
+            };
+        }
+        let (wide, tall) = ((hi.0 - lo.0 + 1) as f64, (hi.1 - lo.1 + 1) as f64);
+        let factor = ((wide * tall / max_cells.max(1) as f64).sqrt().ceil() as i64).max(1);
+        let nx = ((hi.0 - lo.0) / factor + 1) as usize;
+        let ny = ((hi.1 - lo.1) / factor + 1) as usize;
+        let mut intensity = vec![f32::NAN; nx * ny];
+        let mut sd = vec![f32::NAN; nx * ny];
+        for (&(kx, ky), &i) in &self.index {
+            let at = ((ky - lo.1) / factor) as usize * nx + ((kx - lo.0) / factor) as usize;
+            let c = &self.cells[i];
+            if intensity[at].is_nan() || c.intensity as f32 > intensity[at] {
+                intensity[at] = c.intensity as f32;
+                sd[at] = c.sd as f32;
+            }
+        }
+        Raster {
+            min: [lo.0 as f64 * self.cell_m, lo.1 as f64 * self.cell_m],
+            cell_m: self.cell_m * factor as f64,
+            nx,
+            ny,
+            intensity,
+            sd,
+            peak: self.peak(),
+        }
     }
 }
 
@@ -633,6 +707,41 @@ mod tests {
                 r.x
             );
         }
+    }
+
+    #[test]
+    fn the_raster_holds_every_cell_where_it_lies_and_keeps_the_peak_when_pooled() {
+        let readings = road(|x, _| if (x - 150.0).abs() < 4.0 { 0.05 } else { 0.002 });
+        let refs: Vec<&Reading> = readings.iter().collect();
+        let map = fit(&refs, DET, 1.0, |_| 0.0).unwrap();
+        let full = map.raster(usize::MAX);
+        assert_eq!(full.cell_m, map.cell_m);
+        for c in map.cells.iter().step_by(97) {
+            assert_eq!(
+                full.at(c.x, c.y),
+                Some(c.intensity as f32),
+                "cell at {}, {}",
+                c.x,
+                c.y
+            );
+        }
+        // Outside the cells the fit held there is no estimate, not a zero.
+        assert_eq!(full.at(full.min[0] - 1.0, full.min[1]), None);
+        assert!(full.intensity.iter().any(|v| v.is_nan()));
+        // Capped: whole multiples of the cell, and the strongest cell survives the pooling.
+        let small = map.raster(500);
+        assert!(small.nx * small.ny <= 500, "{} x {}", small.nx, small.ny);
+        assert_eq!(
+            small.cell_m / map.cell_m,
+            (small.cell_m / map.cell_m).round()
+        );
+        let top = small
+            .intensity
+            .iter()
+            .copied()
+            .filter(|v| !v.is_nan())
+            .fold(0f32, f32::max);
+        assert_eq!(top, map.peak() as f32);
     }
 
     #[test]

@@ -338,34 +338,32 @@ pub fn mean_shift(
     }
     // Highest intensity first; ties broken by the centre, descending, as scikit-learn does.
     modes.sort_by(|a, b| b.1.total_cmp(&a.1).then_with(|| cmp_desc(&a.0, &b.0)));
-    let mut unique = vec![true; modes.len()];
-    for i in 0..modes.len() {
-        if !unique[i] {
-            continue;
-        }
-        for j in i + 1..modes.len() {
-            if unique[j] && dist2(&modes[i].0, &modes[j].0) <= 1.0 {
-                unique[j] = false;
-            }
+    // Greedy suppression: a mode is kept unless a stronger kept mode lies within one
+    // bandwidth. The kept modes are looked up in a grid: a pairwise scan over the modes, and
+    // labelling each point against every mode, were quadratic, 85 % of a 30 km drive's run
+    // (thousands of modes over a spread-out posterior).
+    let mut index = ModeIndex::default();
+    let mut kept: Vec<(Vec<f64>, f64)> = Vec::new();
+    for mode in modes {
+        if index.nearest_within_one(&kept, &mode.0).is_none() {
+            index.insert(kept.len(), &mode.0);
+            kept.push(mode);
         }
     }
-    let kept: Vec<(Vec<f64>, f64)> = modes
-        .into_iter()
-        .zip(unique)
-        .filter(|(_, u)| *u)
-        .map(|(m, _)| m)
-        .collect();
     let labels: Vec<Option<usize>> = (0..n)
         .into_par_iter()
         .map(|i| {
             let p = &scaled[i * dims..(i + 1) * dims];
-            let (best, d2) = kept
-                .iter()
-                .enumerate()
-                .map(|(c, (center, _))| (c, dist2(center, p)))
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .unwrap_or((0, f64::INFINITY));
-            (params.cluster_all || d2 <= 1.0).then_some(best)
+            match index.nearest_within_one(&kept, p) {
+                Some(c) => Some(c),
+                None if params.cluster_all => kept
+                    .iter()
+                    .enumerate()
+                    .map(|(c, (center, _))| (c, dist2(center, p)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(c, _)| c),
+                None => None,
+            }
         })
         .collect();
     let centers = kept
@@ -379,6 +377,49 @@ pub fn mean_shift(
         labels,
         iterations,
     })
+}
+
+/// Modes by unit cell of their first two scaled coordinates: every mode within distance 1
+/// of a point lies in the point's cell or one of its eight neighbours.
+#[derive(Default)]
+struct ModeIndex {
+    cells: std::collections::HashMap<(i64, i64), Vec<usize>>,
+}
+
+impl ModeIndex {
+    fn cell(p: &[f64]) -> (i64, i64) {
+        let c = |d: usize| p.get(d).map_or(0, |v| v.floor() as i64);
+        (c(0), c(1))
+    }
+
+    fn insert(&mut self, i: usize, p: &[f64]) {
+        self.cells.entry(Self::cell(p)).or_default().push(i);
+    }
+
+    /// The nearest of `modes` within distance 1 of `p` (the first inserted on a tie, as a
+    /// scan in order would give).
+    fn nearest_within_one(&self, modes: &[(Vec<f64>, f64)], p: &[f64]) -> Option<usize> {
+        let (cx, cy) = Self::cell(p);
+        let mut best: Option<(usize, f64)> = None;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                let Some(list) = self.cells.get(&(cx + dx, cy + dy)) else {
+                    continue;
+                };
+                for &i in list {
+                    let d2 = dist2(&modes[i].0, p);
+                    let better = match best {
+                        None => true,
+                        Some((j, b)) => d2 < b || (d2 == b && i < j),
+                    };
+                    if d2 <= 1.0 && better {
+                        best = Some((i, d2));
+                    }
+                }
+            }
+        }
+        best.map(|(i, _)| i)
+    }
 }
 
 fn dist2(a: &[f64], b: &[f64]) -> f64 {

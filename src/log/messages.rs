@@ -5,6 +5,7 @@ use serde_json::{Value, json};
 
 use crate::app::view::DensityGrid;
 use crate::engine::Stats;
+use crate::estimate::contamination::Raster;
 use crate::estimate::labeling::{Candidate, Status};
 use crate::filter::ParticleStore;
 use crate::readings::Reading;
@@ -112,6 +113,26 @@ pub fn heatmap(t: f64, grid: &DensityGrid, min: [f64; 2], max: [f64; 2]) -> Valu
         "timestamp": time(t), "frame_id": FRAME, "pose": pose(min[0], min[1], 0.0), "column_count": grid.nx,
         "cell_size": {"x": cell[0], "y": cell[1]}, "row_stride": grid.nx * 4, "cell_stride": 4,
         "fields": [{"name": "density", "offset": 0, "type": 7}],
+        "data": base64::engine::general_purpose::STANDARD.encode(&data),
+    })
+}
+
+/// The contamination map as a FLOAT32 grid of intensity and its standard deviation
+/// (uCi/m^2; NaN where the map has no cell).
+pub fn contamination(t: f64, raster: &Raster) -> Value {
+    let mut data = Vec::with_capacity(raster.intensity.len() * 8);
+    for (q, sd) in raster.intensity.iter().zip(&raster.sd) {
+        data.extend_from_slice(&q.to_le_bytes());
+        data.extend_from_slice(&sd.to_le_bytes());
+    }
+    json!({
+        "timestamp": time(t), "frame_id": FRAME, "pose": pose(raster.min[0], raster.min[1], 0.0),
+        "column_count": raster.nx, "cell_size": {"x": raster.cell_m, "y": raster.cell_m},
+        "row_stride": raster.nx * 8, "cell_stride": 8,
+        "fields": [
+            {"name": "intensity_uci_m2", "offset": 0, "type": 7},
+            {"name": "sd_uci_m2", "offset": 4, "type": 7},
+        ],
         "data": base64::engine::general_purpose::STANDARD.encode(&data),
     })
 }

@@ -23,6 +23,8 @@ const PATH_EVERY_S: f64 = 5.0;
 const PATH_WALL: Duration = Duration::from_secs(1);
 /// Heatmap cells per side.
 const HEATMAP_CELLS: usize = 64;
+/// Cells of `/estimator/contamination` at most (8 bytes each: 8 MB, base64 11 MB).
+const CONTAMINATION_CELLS: usize = 1_000_000;
 /// Poses kept for `/robot/path`.
 const PATH_POSES: usize = 500;
 
@@ -151,6 +153,12 @@ impl Recorder {
         let v = msg::heatmap(self.now, &grid, min, max);
         self.put("/estimator/heatmap", &v);
         self.last_snapshot = Some((self.now, Instant::now()));
+    }
+
+    /// The contamination map was fitted.
+    pub fn on_contamination(&mut self, map: &crate::estimate::contamination::ContaminationMap) {
+        let v = msg::contamination(self.now, &map.raster(CONTAMINATION_CELLS));
+        self.put("/estimator/contamination", &v);
     }
 
     /// A reading was assimilated (`new`: it is evidence, not a re-filter of one).

@@ -67,6 +67,8 @@ pub const CHANNELS: &[(&str, &str)] = &[
     ("/robot/path", "foxglove.PosesInFrame"),
     ("/estimator/particles", "foxglove.PointCloud"),
     ("/estimator/heatmap", "foxglove.Grid"),
+    // Ground surveys whose map was fitted: intensity and its sd per cell.
+    ("/estimator/contamination", "foxglove.Grid"),
     ("/estimator/candidates", "foxglove.SceneUpdate"),
     ("/estimator/candidates_raw", "rad.Candidates"),
     ("/estimator/resolved", "rad.Sources"),

@@ -48,9 +48,17 @@ pub struct LoadedReadings {
     pub by_reason: BTreeMap<String, u64>,
     /// The geographic frame positions were projected into, when readings were geographic.
     pub geo: Option<super::bgeigie::GeoFrame>,
+    /// Gaps and jumps in the track, in the order the readings came.
+    pub track: super::gaps::TrackGaps,
 }
 
 impl LoadedReadings {
+    /// Gaps and jumps in a geographic track (a GPS's), said as a warning. A simulated or
+    /// local-frame survey's passes start over at will: its jumps are not glitches.
+    pub fn track_warning(&self) -> Option<String> {
+        self.geo.as_ref().and(self.track.warning())
+    }
+
     /// Count a rejected line.
     pub fn reject(&mut self, line: u64, reason: String) {
         self.rejected += 1;
@@ -78,6 +86,7 @@ impl LoadedReadings {
                 if r.pass.is_none() && *end_passes > 0 {
                     r.pass = Some(*end_passes);
                 }
+                self.track.observe(&r);
                 self.readings.push(r);
             }
             Record::EndPass => *end_passes += 1,

@@ -2,6 +2,7 @@
 pub mod bgeigie;
 pub mod decode;
 pub mod file;
+pub mod gaps;
 pub mod record;
 
 use serde::{Deserialize, Serialize};

@@ -303,6 +303,74 @@ mod tests {
     }
 
     #[test]
+    fn a_finished_survey_with_a_map_draws_the_map_and_m_goes_back_to_the_particles() {
+        use crate::app::session::Session;
+        use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+        let mut setup = crate::tui::testing::replay_setup(f64::INFINITY);
+        setup.map_plan.mode = crate::mission::MapMode::Always;
+        let session = Session::start_replay(setup);
+        let started = std::time::Instant::now();
+        let view = loop {
+            let (_, v) = session.latest();
+            if v.finished && v.contamination.is_some() {
+                break v;
+            }
+            assert!(
+                started.elapsed().as_secs() < 60,
+                "no map after the replay: {:?}",
+                v.events
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        assert!(
+            view.events
+                .iter()
+                .any(|e| e.text.starts_with("contamination map: ")),
+            "{:?}",
+            view.events
+        );
+        let colour = Theme::new(ThemeKind::Default, MarkerKind::Braille, false);
+        let draw = |ui: &UiState| {
+            let mut t = Terminal::new(TestBackend::new(160, 40)).unwrap();
+            t.draw(|f| {
+                f.render_widget(
+                    &App {
+                        view: &view,
+                        ui,
+                        theme: &colour,
+                        fps: 25.0,
+                    },
+                    f.area(),
+                )
+            })
+            .unwrap();
+            t.backend().to_string()
+        };
+        let mut ui = UiState::default();
+        let map = draw(&ui);
+        let title = map.lines().next().unwrap_or_default().to_string();
+        assert!(title.contains("contamination map"), "{title}");
+        assert!(title.contains("uCi/m^2"), "{title}");
+        // The map of a finished survey is already fitted: m draws the particles, no command.
+        let m = KeyEvent::new(KeyCode::Char('m'), KeyModifiers::NONE);
+        assert!(ui.handle_key(m, &view).is_empty());
+        let particles = draw(&ui);
+        let title = particles.lines().next().unwrap_or_default().to_string();
+        assert!(!title.contains("contamination map"), "{title}");
+        assert!(title.contains("mass x uniform"), "{title}");
+        assert!(ui.handle_key(m, &view).is_empty());
+        assert_eq!(draw(&ui), map);
+        // On a survey still running, m asks the engine for a map fitted now.
+        let running = crate::tui::testing::sample_view();
+        let mut ui = UiState::default();
+        assert_eq!(
+            ui.handle_key(m, &running),
+            vec![crate::app::command::Command::FitMap]
+        );
+        assert!(session.finish().is_some());
+    }
+
+    #[test]
     fn a_3d_run_is_drawn_from_the_side_on_v() {
         use crate::app::replay::{ReplayOptions, prepare};
         let prep = prepare(&ReplayOptions {

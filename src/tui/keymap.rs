@@ -23,6 +23,7 @@ pub enum Action {
     ToggleTruth,
     ToggleReadings,
     ToggleSideView,
+    ToggleContamination,
     NextCandidate,
     PrevCandidate,
     EventLog,
@@ -184,6 +185,13 @@ pub const KEYMAP: &[Binding] = &[
         "v",
         Action::ToggleSideView,
         "3-D runs: map from above (x-y) / from the side (x-z)",
+    ),
+    bind(
+        KeyCode::Char('m'),
+        NONE,
+        "m",
+        Action::ToggleContamination,
+        "contamination map (fitted now) / particle density",
     ),
     bind(
         KeyCode::Tab,

@@ -66,8 +66,18 @@ impl Widget for MapWidget<'_> {
             None => (&v.particles, &v.path, &v.density),
         };
         let vertical = |s: &crate::model::Source| if side.is_some() { s.z() } else { s.y() };
+        // The contamination map is of the ground: drawn from above only.
+        let contamination = v
+            .contamination
+            .as_deref()
+            .filter(|_| side.is_none() && self.ui.shows_contamination(v));
         let title = format!(
-            " map {}{}x{} m ",
+            " {}map {}{}x{} m ",
+            if contamination.is_some() {
+                "contamination "
+            } else {
+                ""
+            },
             match (v.side.is_some(), side.is_some()) {
                 (false, _) => "",
                 (true, false) => "x-y (v: side) ",
@@ -82,7 +92,11 @@ impl Widget for MapWidget<'_> {
             block = block.title_bottom(Line::styled(scale, self.theme.dim).right_aligned());
         }
         if self.theme.color {
-            block = block.title(self.legend(area.width < 60).right_aligned());
+            let legend = match contamination {
+                Some(r) => self.contamination_legend(r.peak, area.width < 60),
+                None => self.legend(area.width < 60),
+            };
+            block = block.title(legend.right_aligned());
         }
         let inner = block.inner(area);
         block.render(area, buf);
@@ -123,7 +137,7 @@ impl Widget for MapWidget<'_> {
                 // particle and would hide the map under a wall of marks, so with colour those
                 // draw the density alone, and without colour a thinned sample.
                 let braille = self.theme.marker == ratatui::symbols::Marker::Braille;
-                if braille || !self.theme.color {
+                if contamination.is_none() && (braille || !self.theme.color) {
                     let cells = (plot.width as usize * plot.height as usize).max(1);
                     let keep = if braille { particles.len() } else { cells / 6 };
                     let step = particles.len().div_ceil(keep.max(1)).max(1);
@@ -184,9 +198,13 @@ impl Widget for MapWidget<'_> {
                 }
             });
         canvas.render(plot, buf);
-        // Density under everything, pooled per drawn cell (the canvas reset the background).
+        // Density (or the contamination map) under everything, pooled per drawn cell (the
+        // canvas reset the background).
         let (cols, rows) = (plot.width as usize, plot.height as usize);
-        let pooled = density.times_uniform(cols, rows, v.particle_count);
+        let pooled = match contamination {
+            Some(r) => contamination_steps(r, min, max, cols, rows),
+            None => density.times_uniform(cols, rows, v.particle_count),
+        };
         for row in 0..rows {
             for col in 0..cols {
                 if let Some(color) = self.theme.density_color(pooled[row * cols + col])
@@ -220,6 +238,73 @@ impl MapWidget<'_> {
         spans.push(Span::raw(" "));
         Line::from(spans)
     }
+
+    /// ` uCi/m^2 1.2e-4 2.4e-4 ... 1.9e-3 `: the intensity at which each colour starts.
+    fn contamination_legend(&self, peak: f64, narrow: bool) -> Line<'static> {
+        let mut spans = vec![Span::styled(" uCi/m^2", self.theme.dim)];
+        for step in DENSITY_STEPS.iter().skip(usize::from(narrow)) {
+            let Some(color) = self.theme.density_color(*step) else {
+                continue;
+            };
+            spans.push(Span::raw(" "));
+            spans.push(Span::styled(
+                format!("{:.1e}", peak * f64::from(*step) / 32.0),
+                Style::default().bg(color).fg(ratatui::style::Color::Black),
+            ));
+        }
+        spans.push(Span::raw(" "));
+        Line::from(spans)
+    }
+}
+
+/// The contamination map pooled into `cols x rows` drawn cells (row 0 at the top): each
+/// the strongest map cell in it (a hotspot is never averaged away), as a multiple of
+/// 1/32 of the map's peak, so the density ramp's doubling steps read as halvings from the
+/// peak. Cells without an estimate are 0 (not painted).
+pub fn contamination_steps(
+    raster: &crate::estimate::contamination::Raster,
+    min: [f64; 2],
+    max: [f64; 2],
+    cols: usize,
+    rows: usize,
+) -> Vec<f32> {
+    let (cols, rows) = (cols.max(1), rows.max(1));
+    let (w, h) = ((max[0] - min[0]).max(1e-9), (max[1] - min[1]).max(1e-9));
+    let mut top = vec![f32::NAN; cols * rows];
+    // Each drawn cell's centre (map cells wider than a drawn cell), then every map cell into
+    // the drawn cell it falls in (map cells narrower).
+    for row in 0..rows {
+        for col in 0..cols {
+            let x = min[0] + (col as f64 + 0.5) * w / cols as f64;
+            let y = max[1] - (row as f64 + 0.5) * h / rows as f64;
+            if let Some(q) = raster.at(x, y) {
+                top[row * cols + col] = q;
+            }
+        }
+    }
+    for cy in 0..raster.ny {
+        for cx in 0..raster.nx {
+            let q = raster.intensity[cy * raster.nx + cx];
+            let x = raster.min[0] + (cx as f64 + 0.5) * raster.cell_m;
+            let y = raster.min[1] + (cy as f64 + 0.5) * raster.cell_m;
+            let (u, t) = ((x - min[0]) / w, (max[1] - y) / h);
+            if q.is_nan() || !(0.0..1.0).contains(&u) || !(0.0..1.0).contains(&t) {
+                continue;
+            }
+            let at = (t * rows as f64) as usize * cols + (u * cols as f64) as usize;
+            if top[at].is_nan() || q > top[at] {
+                top[at] = q;
+            }
+        }
+    }
+    let scale = if raster.peak > 0.0 {
+        32.0 / raster.peak as f32
+    } else {
+        0.0
+    };
+    top.iter()
+        .map(|q| if q.is_nan() { 0.0 } else { q * scale })
+        .collect()
 }
 
 /// `|--| 2 m`: a bar of a round length (1, 2 or 5 times a power of ten) near a quarter of
@@ -295,6 +380,40 @@ mod tests {
         for c in crate::tui::state::shown(&view) {
             assert!(screen.contains(&format!("{}", c.id)), "#{} not drawn", c.id);
         }
+    }
+
+    #[test]
+    fn the_contamination_map_is_drawn_where_it_lies_as_halvings_from_its_peak() {
+        use crate::estimate::contamination::Raster;
+        // A 100 x 100 raster of 0.1 m over 0..10 m: 1e-3 everywhere but a peak of 4e-3
+        // in one fine cell near (7.5, 2.5), and no estimate left of x = 1 m.
+        let mut intensity = vec![1e-3f32; 100 * 100];
+        for row in 0..100 {
+            for col in 0..10 {
+                intensity[row * 100 + col] = f32::NAN;
+            }
+        }
+        intensity[25 * 100 + 75] = 4e-3;
+        let raster = Raster {
+            min: [0.0, 0.0],
+            cell_m: 0.1,
+            nx: 100,
+            ny: 100,
+            sd: intensity.clone(),
+            intensity,
+            peak: 4e-3,
+        };
+        // Drawn at 10 x 5 cells of 1 x 2 m, row 0 at the top (y 8..10).
+        let steps = contamination_steps(&raster, [0.0, 0.0], [10.0, 10.0], 10, 5);
+        // The peak's drawn cell (column 7, row 3 from the top: y 2..4) holds it whole.
+        assert_eq!(steps[3 * 10 + 7], 32.0);
+        // Elsewhere a quarter of the peak: the density ramp's step 8.
+        assert_eq!(steps[4], 8.0);
+        // Nothing where the map has no cell.
+        assert!((0..5).all(|row| steps[row * 10] == 0.0), "{steps:?}");
+        // Zoomed in past the raster's cells: each drawn cell reads the cell under it.
+        let close = contamination_steps(&raster, [7.4, 2.4], [7.7, 2.7], 6, 6);
+        assert_eq!(close.iter().filter(|&&v| v == 32.0).count(), 4, "{close:?}");
     }
 
     #[test]

@@ -246,6 +246,19 @@ pub fn status_text(view: &EngineView, fps: f64, width: u16) -> String {
         )
     };
     parts.extend([(t, 7), (steps, 6), (reads, 8), (chk, 4), (parts_n, 2)]);
+    // The last reading's rate, and its dose rate when the detector's preset gives one.
+    if let Some(&(_, _, cps)) = view.path.last() {
+        let dose = view.cps_per_usv_h.filter(|k| *k > 0.0).map(|k| cps / k);
+        parts.push((
+            match (dose, wide) {
+                (Some(d), true) => format!("now {cps:.1} cps {d:.3} uSv/h"),
+                (Some(d), false) => format!("{d:.3}uSv/h"),
+                (None, true) => format!("now {cps:.1} cps"),
+                (None, false) => format!("{cps:.0}cps"),
+            },
+            if dose.is_some() { 7 } else { 2 },
+        ));
+    }
     if view.arrival.is_none() {
         // A replay's processing speed (a live feed's pace is the robot's, shown above).
         parts.push((format!("{:.0} r/s", view.engine_rate), 3));
@@ -457,6 +470,22 @@ mod tests {
         let line = status_text(&view, 25.0, 80);
         assert!(line.contains("in 2.0/s last 3s ago"), "{line}");
         assert!(!line.contains("r/s"), "{line}");
+    }
+
+    #[test]
+    fn the_status_line_gives_the_last_readings_dose_rate_when_the_detector_is_calibrated() {
+        let mut view = crate::tui::testing::sample_view();
+        let cps = view.path.last().unwrap().2;
+        let wide = status_text(&view, 25.0, 200);
+        assert!(wide.contains(&format!("now {cps:.1} cps")), "{wide}");
+        assert!(!wide.contains("uSv/h"), "{wide}");
+        // A bGeigie Nano: 334 CPM per uSv/h.
+        view.cps_per_usv_h = Some(334.0 / 60.0);
+        let dose = format!("{:.3}", cps / (334.0 / 60.0));
+        let wide = status_text(&view, 25.0, 200);
+        assert!(wide.contains(&format!("{dose} uSv/h")), "{wide}");
+        let narrow = status_text(&view, 25.0, 80);
+        assert!(narrow.contains(&format!("{dose}uSv/h")), "{narrow}");
     }
 
     #[test]

@@ -139,6 +139,8 @@ pub struct UiState {
     pub detail: bool,
     /// The full event log is open (`e`).
     pub event_log: Option<EventLogState>,
+    /// The map draws the contamination map (`m`); `None`: whenever one has been fitted.
+    pub contamination: Option<bool>,
     pub quit: bool,
 }
 
@@ -182,6 +184,7 @@ impl Default for UiState {
             show_rejected: false,
             detail: false,
             event_log: None,
+            contamination: None,
             quit: false,
         }
     }
@@ -310,6 +313,15 @@ impl UiState {
                 return vec![Command::Snapshot];
             }
             Action::ToggleSideView => self.side_view = !self.side_view,
+            Action::ToggleContamination => {
+                let show = !self.shows_contamination(view);
+                self.contamination = Some(show);
+                // A finished survey's map is kept fitted to it; a running one's is refitted.
+                if show && !(view.finished && view.contamination.is_some()) {
+                    self.message = Some("fitting the contamination map (see the event log)".into());
+                    return vec![Command::FitMap];
+                }
+            }
             Action::NextCandidate | Action::PrevCandidate => {
                 let n = self.shown(view).len();
                 self.selected_candidate = match (n, self.selected_candidate) {
@@ -325,6 +337,11 @@ impl UiState {
             }
         }
         Vec::new()
+    }
+
+    /// The map draws the contamination map rather than the particle density.
+    pub fn shows_contamination(&self, view: &EngineView) -> bool {
+        view.contamination.is_some() && self.contamination.unwrap_or(true)
     }
 
     /// The parameters to change: the ones last sent while the view has not caught up.

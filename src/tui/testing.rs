@@ -63,6 +63,8 @@ pub fn replay_setup(speed: f64) -> ReplaySetup {
         passes: group_into_passes(readings),
         mission: "fig5-three-sources".into(),
         truth: Some(fig5_truth()),
+        map_plan: crate::app::map_fit::MapPlan::automatic(0.0),
+        cps_per_usv_h: None,
         speed,
         rejected: 0,
         events: Vec::new(),
