@@ -149,6 +149,11 @@ enum InitKind {
     PointCloud,
 }
 
+/// A track whose corridor covers less than this share of its bounding box draws particles
+/// along the corridor: a lawnmower over a site covers its box (the paper's scenes keep the
+/// uniform prior), a road across a district does not.
+const CORRIDOR_SHARE: f64 = 0.5;
+
 /// Default voxel for under-sampling a point cloud: surfaces every 10 cm, a few thousand
 /// prior points for a room (the office scan: 16,729 points at 5 cm -> 5,600 at 10 cm).
 const DEFAULT_VOXEL_M: f64 = 0.1;
@@ -758,7 +763,35 @@ impl Mission {
             points: c.points.iter().map(|p| p[..dims].to_vec()).collect(),
             weights: vec![1.0; c.points.len()],
             spread_m: 0.5 * c.voxel_m,
+            area_m2: None,
         }))
+    }
+
+    /// Where particles are drawn from: the point cloud when the mission names one, else for
+    /// a ground survey without an `[area]` whose track is long and thin the corridor within
+    /// a fusion range of its readings (`filter::corridor`), else `None` (uniform over the
+    /// area). `filter.init = "uniform"` keeps the whole box.
+    pub fn particle_prior(
+        &self,
+        readings: &[Reading],
+    ) -> Option<std::sync::Arc<crate::filter::init::PositionPrior>> {
+        if let Some(p) = self.prior() {
+            return Some(p);
+        }
+        if self.area.is_some()
+            || self.filter.init == Some(InitKind::Uniform)
+            || self.geometry != Geometry::Ground
+        {
+            return None;
+        }
+        let reach = self
+            .filter
+            .fusion_range_m
+            .unwrap_or_else(|| 1.5 * typical_spacing(readings));
+        let c = crate::filter::corridor::corridor(readings, reach)?;
+        let (min, max) = self.area_for(readings);
+        let bbox = (max[0] - min[0]) * (max[1] - min[1]);
+        (c.area_m2 < CORRIDOR_SHARE * bbox).then(|| std::sync::Arc::new(c.prior))
     }
 
     /// A cloud in another frame than the readings is a configuration error: no reading lies
@@ -788,9 +821,17 @@ impl Mission {
     }
 
     /// The survey's shape as the defaults see it.
-    pub fn survey_shape(&self, readings: &[Reading], passes: usize) -> SurveyShape {
+    /// `prior`: the particles' prior (`particle_prior`); a corridor's area stands for the box's.
+    pub fn survey_shape(
+        &self,
+        readings: &[Reading],
+        passes: usize,
+        prior: Option<&crate::filter::init::PositionPrior>,
+    ) -> SurveyShape {
         let (min, max) = self.area_for(readings);
-        let area_m2 = (max[0] - min[0]) * (max[1] - min[1]);
+        let area_m2 = prior
+            .and_then(|p| p.area_m2)
+            .unwrap_or((max[0] - min[0]) * (max[1] - min[1]));
         let spacing = self
             .simulate
             .as_ref()
@@ -822,6 +863,7 @@ impl Mission {
 
     /// Engine parameters: derived defaults, then what the mission sets. Errors name the key.
     pub fn params(&self, shape: SurveyShape) -> Result<Params, String> {
+        let area_m2 = shape.area_m2;
         let mut p = Params::derive(shape);
         let (f, e) = (&self.filter, &self.estimate);
         macro_rules! set {
@@ -833,6 +875,9 @@ impl Mission {
         }
         set!(f.particles => p.particles);
         set!(f.fusion_range_m => p.fusion_range_m);
+        // The default support follows the fusion range the mission sets.
+        p.min_support_fraction =
+            crate::engine::params::default_min_support_fraction(p.fusion_range_m, area_m2);
         set!(f.jitter_m => p.jitter_m);
         set!(f.jitter_strength_rel => p.jitter_strength_rel);
         set!(f.reinject_fraction => p.reinject_fraction);

@@ -141,3 +141,69 @@ fn a_source_outside_the_area_is_flagged_at_the_boundary_and_not_reported() {
     assert!(warned(&r, "edge of the area"), "{:?}", r.warnings);
     assert_eq!(r.sources.len(), 1);
 }
+
+/// A 10 km diagonal road, a reading every 10 m (5 s), driven twice; one 100 uCi source 6 m
+/// off it. No `[area]`: the readings' box is 7 x 7 km, of which the road's reach is under 1 %.
+fn diagonal_road(dir: &Path) -> (PathBuf, [f64; 2]) {
+    use rand::SeedableRng;
+    let (e, bg, strength) = (1e-3, 2.0, 100.0);
+    let along = 5000.0 / 2f64.sqrt();
+    let off = 6.0 / 2f64.sqrt();
+    let truth = [along + off, along - off];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+    let mut text = String::new();
+    for pass in 0..2 {
+        for i in 0..=1000 {
+            let d = 10.0 * i as f64 / 2f64.sqrt();
+            let r2 = (d - truth[0]).powi(2) + (d - truth[1]).powi(2) + 1.0;
+            let mean = 5.0 * (bg + e * 3.7e4 * strength / r2);
+            let counts = radloc::sim::poisson_count(mean, &mut rng);
+            let t = pass as f64 * 6000.0 + 5.0 * i as f64;
+            text.push_str(&format!(
+                "{{\"t\":{t},\"x\":{d},\"y\":{d},\"z\":1.0,\"counts\":{counts},\"dwell_s\":5.0,\"pass\":{pass}}}\n"
+            ));
+        }
+    }
+    std::fs::write(dir.join("road.ndjson"), text).unwrap();
+    let mission = dir.join("road.toml");
+    std::fs::write(
+        &mission,
+        "name = \"diagonal-road\"\nseed = 1\n[detector]\nefficiency = 1e-3\nbackground_cps = 2.0\nheight_m = 1.0\n[readings]\nfile = \"road.ndjson\"\n",
+    )
+    .unwrap();
+    (mission, truth)
+}
+
+#[test]
+fn a_source_beside_a_long_road_without_an_area_is_found_by_particles_kept_to_the_road() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mission, truth) = diagonal_road(dir.path());
+    let r = replay(&ReplayOptions {
+        mission,
+        ..ReplayOptions::default()
+    })
+    .unwrap();
+    assert_eq!(r.sources.len(), 1, "{}", r.summary());
+    let s = &r.sources[0];
+    // Readings on a straight line cannot tell the source from its mirror across the road.
+    let mirror = [truth[1], truth[0]];
+    let off = |t: [f64; 2]| (s.position[0] - t[0]).hypot(s.position[1] - t[1]);
+    assert!(off(truth).min(off(mirror)) < 1.0, "{:?}", s.position);
+    assert!(
+        (s.strength_uci / 100.0 - 1.0).abs() < 0.15,
+        "{}",
+        s.strength_uci
+    );
+    // Spread over the whole box, 200,000 particles are 2 per fusion range and the noise
+    // between them makes dozens of candidates; along the road there are none.
+    assert!(
+        !warned(&r, "particles per fusion range"),
+        "{:?}",
+        r.warnings
+    );
+    assert!(
+        r.candidates.iter().all(|c| c.status != "rejected"),
+        "{}",
+        r.summary()
+    );
+}

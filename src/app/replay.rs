@@ -291,7 +291,8 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
     let geo = loaded.geo.clone();
     let passes = group_into_passes(loaded.readings);
     let all: Vec<_> = passes.iter().flatten().cloned().collect();
-    let shape = mission.survey_shape(&all, passes.len());
+    let prior = mission.particle_prior(&all);
+    let shape = mission.survey_shape(&all, passes.len(), prior.as_deref());
     let params = mission
         .params(shape)
         .map_err(|e| bad_input(format!("{}: {e}", mission.path.display())))?;
@@ -305,7 +306,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         detector: mission.detector(),
         params,
         seed,
-        prior: mission.prior(),
+        prior,
     };
     let truth = mission.truth(seed);
     Ok(Prepared {

@@ -119,7 +119,7 @@ fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
             mission.path.display()
         ))
     })?;
-    let shape = mission.survey_shape(&[], 1);
+    let shape = mission.survey_shape(&[], 1, None);
     let params = mission
         .params(shape)
         .map_err(|e| bad_input(format!("{}: {e}", mission.path.display())))?;

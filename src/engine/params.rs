@@ -112,6 +112,21 @@ pub struct SurveyShape {
     pub passes: usize,
 }
 
+/// The share of the particles a cluster needs by default: 1 %, or half the share a fusion
+/// range holds of a uniform prior over `area_m2` when that is less. Particles gather only
+/// within a fusion range of the readings that weigh them, so a cluster holds at most that
+/// share; a fixed 1 % could not be reached once the area passes 100 fusion-range discs (a
+/// diagonal 3 km road: 0.8 %; the 30 km Fukushima drive: 0.1 %), and a source 6 m off the
+/// road with 50x background went unreported.
+pub fn default_min_support_fraction(fusion_range_m: f64, area_m2: f64) -> f64 {
+    let disc = std::f64::consts::PI * fusion_range_m * fusion_range_m;
+    if area_m2.is_finite() && area_m2 > 0.0 && disc.is_finite() {
+        (0.5 * disc / area_m2).clamp(1e-6, 0.01)
+    } else {
+        0.01
+    }
+}
+
 impl Params {
     /// Defaults for a survey of this shape.
     pub fn derive(shape: SurveyShape) -> Params {
@@ -160,7 +175,7 @@ impl Params {
             // Half a grid spacing separates sources that the readings can separate.
             bandwidth_m: 0.5 * spacing,
             bandwidth_uci: 0.2 * strength_max,
-            min_support_fraction: 0.01,
+            min_support_fraction: default_min_support_fraction(1.5 * spacing, shape.area_m2),
             // What one reading detects over background from the worst place between readings
             // (Currie's L_D, see `estimate::detectability`), not a share of the strongest
             // source: a 2 % share dropped a 20 uCi source beside a 500 uCi one, and both

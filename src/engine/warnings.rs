@@ -112,14 +112,17 @@ impl Localizer {
                 if under.len() == 1 { "its strength" } else { "their strengths" },
             ));
         }
-        let cap = 10.0 * p.strength_max_uci;
-        if self
+        let cap = crate::estimate::refit::STRENGTH_CAP_FACTOR * p.strength_max_uci;
+        let capped = self
             .candidates()
             .iter()
-            .any(|c| c.status != Status::Rejected && c.source.strength_uci >= 0.99 * cap)
-        {
+            .filter(|c| c.status != Status::Rejected && c.source.strength_uci >= 0.99 * cap)
+            .count();
+        if capped > 0 {
             out.push(format!(
-                "a source's strength is at the prior's cap ({cap:.1} uCi): the model does not fit it; raise filter.strength_max_uci or suspect a distributed source"
+                "{capped} candidate{} at the strength cap ({cap:.1} uCi), not resolved: the point model does not fit {}; suspect a distributed source (read the contamination map: estimate.method = \"map\"), or raise filter.strength_max_uci if a source that strong is possible",
+                if capped == 1 { " is" } else { "s are" },
+                if capped == 1 { "it" } else { "them" },
             ));
         }
         if stats.estimates > 0 && stats.checksum > stats.bg_thresh {
@@ -129,7 +132,12 @@ impl Localizer {
             ));
         }
         let (min, max) = (&self.config().area_min, &self.config().area_max);
-        let area: f64 = (0..min.len().min(2)).map(|d| max[d] - min[d]).product();
+        let area: f64 = self
+            .config()
+            .prior
+            .as_ref()
+            .and_then(|p| p.area_m2)
+            .unwrap_or_else(|| (0..min.len().min(2)).map(|d| max[d] - min[d]).product());
         let per_range =
             p.particles as f64 * std::f64::consts::PI * p.fusion_range_m.powi(2) / area.max(1e-9);
         if per_range < MIN_PARTICLES_PER_FUSION_RANGE {

@@ -139,9 +139,13 @@ impl LabelParams {
     }
 
     /// Strong enough to report: over `source_thresh`, and detected over what `others`
-    /// explain at its nearest readings (see `detectability`).
+    /// explain at its nearest readings (see `detectability`); and not at the refit's
+    /// strength cap, where the point model has failed to fit (wide-area deposition fitted as
+    /// points: four 46-million-uCi "sources" beside the Fukushima coast road). Such a
+    /// candidate stays a candidate, and the warnings say why.
     fn reportable(&self, s: &Source, others: &[Source], sites: &[Site], det: Detector) -> bool {
         s.strength_uci >= self.source_thresh_uci
+            && s.strength_uci < 0.99 * super::refit::strength_cap(&self.refit.bounds)
             && detectable(s, others, sites, det, self.confidence.k)
     }
 }
@@ -530,5 +534,26 @@ mod tests {
             assert!(resolved.iter().any(|r| r.distance(t) < 0.1));
         }
         assert!(cands.iter().any(|c| c.status == Status::Rejected));
+    }
+
+    #[test]
+    fn a_source_the_refit_takes_to_its_strength_cap_is_not_resolved() {
+        // A source far stronger than the prior allows: the refit can only reach its cap, and
+        // a source at the cap is the model failing, not a measurement.
+        let truth = [Source::ground(10.0, 10.0, 400.0)];
+        let s = sites(&truth);
+        // Confidence is not what stops it (a capped fit also scores low there).
+        let mut p = LabelParams {
+            confidence_thresh: 0.0,
+            ..params(Method::Refit)
+        };
+        let fits = label(&[cluster(10.0, 10.0, 40.0, 80)], &[], &s, DET, &p);
+        assert_eq!(fits.model.len(), 1, "{:?}", fits.candidates);
+        p.refit.bounds.strength_max = 400.0 / super::super::refit::STRENGTH_CAP_FACTOR / 2.0;
+        let capped = label(&[cluster(10.0, 10.0, 40.0, 80)], &[], &s, DET, &p);
+        assert!(capped.model.is_empty(), "{:?}", capped.candidates);
+        assert_eq!(capped.candidates[0].status, Status::Candidate);
+        let cap = super::super::refit::strength_cap(&p.refit.bounds);
+        assert!(capped.candidates[0].source.strength_uci >= 0.99 * cap);
     }
 }

@@ -154,11 +154,20 @@ fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
         .collect()
 }
 
+/// The refit may take a strength this many times the prior's top (a source stronger than
+/// the readings implied); one that reaches it is the model failing, not a measurement.
+pub const STRENGTH_CAP_FACTOR: f64 = 10.0;
+
+/// The strongest source the refit returns (uCi).
+pub fn strength_cap(bounds: &crate::filter::ParamBounds) -> f64 {
+    bounds.strength_max * STRENGTH_CAP_FACTOR
+}
+
 /// Keep parameters in their box. `sources` is how many of `theta` are source parameters;
 /// a background parameter, when fitted, follows them.
 fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
     let d = params.geometry.param_dims();
-    let strength_cap = params.bounds.strength_max * 10.0;
+    let strength_cap = strength_cap(&params.bounds);
     let (source_params, background) = theta.split_at_mut(sources);
     for b in background {
         *b = b.clamp(0.0, MAX_BACKGROUND_CPS);

@@ -82,6 +82,9 @@ pub struct PositionPrior {
     pub points: Vec<Vec<f64>>,
     pub weights: Vec<f64>,
     pub spread_m: f64,
+    /// The horizontal area the prior covers, when known (a survey corridor): particles per
+    /// fusion range are counted over it, not over the bounding box.
+    pub area_m2: Option<f64>,
 }
 
 /// `n` particles drawn from a prior: a point is picked with probability proportional to its
@@ -195,6 +198,7 @@ mod tests {
             points: vec![vec![2.0, 11.0], vec![18.0, 14.0]],
             weights: vec![1.0, 3.0],
             spread_m: 0.1,
+            area_m2: None,
         };
         let s = guided(4000, Geometry::Ground, &bounds(), &prior, &mut rng).unwrap();
         let near_second = s
@@ -207,6 +211,7 @@ mod tests {
             points: vec![vec![1.0, 1.0]],
             weights: vec![0.0],
             spread_m: 0.1,
+            area_m2: None,
         };
         assert!(guided(10, Geometry::Ground, &bounds(), &empty, &mut rng).is_none());
     }
