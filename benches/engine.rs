@@ -238,41 +238,43 @@ fn console_frame(c: &mut Criterion) {
     use ratatui::buffer::Buffer;
     use ratatui::layout::Rect;
     use ratatui::widgets::Widget;
-    let mut g = c.benchmark_group("console_1e5_particles");
+    let mut g = c.benchmark_group("console_frame");
     g.sample_size(20);
-    let view = radloc::tui::testing::view_with(100_000);
     let ui = UiState::default();
     let theme = Theme::new(ThemeKind::Default, MarkerKind::Braille, false);
     let area = Rect::new(0, 0, 120, 40);
-    // What the engine thread does per published frame: snapshot the engine into a view
-    // (density grid over every particle, a 4,000-particle sample, candidates, events).
-    let (engine, readings) = radloc::tui::testing::solved_fig5_with(100_000);
-    let path: std::collections::VecDeque<_> = readings.into_iter().collect();
-    let events = std::collections::VecDeque::new();
-    g.bench_function("capture_view", |b| {
-        b.iter(|| {
-            let ctx = radloc::app::view::ViewContext::plain(
-                "fig5",
-                &path,
-                &events,
-                radloc::app::view::Feed::Replay { speed: 1.0 },
-            );
-            black_box(radloc::app::view::EngineView::capture(&engine, &ctx))
-        })
-    });
-    g.bench_function("render_120x40", |b| {
-        b.iter(|| {
-            let mut buf = Buffer::empty(area);
-            (&App {
-                view: &view,
-                ui: &ui,
-                theme: &theme,
-                fps: 25.0,
+    for n in [100_000, 1_000_000] {
+        let view = radloc::tui::testing::view_with(n);
+        // What the engine thread does per published frame: snapshot the engine into a view
+        // (density grid over every particle, a 4,000-particle sample, candidates, events).
+        let (engine, readings) = radloc::tui::testing::solved_fig5_with(n);
+        let path: std::collections::VecDeque<_> = readings.into_iter().collect();
+        let events = std::collections::VecDeque::new();
+        g.bench_function(BenchmarkId::new("capture_view", n), |b| {
+            b.iter(|| {
+                let ctx = radloc::app::view::ViewContext::plain(
+                    "fig5",
+                    &path,
+                    &events,
+                    radloc::app::view::Feed::Replay { speed: 1.0 },
+                );
+                black_box(radloc::app::view::EngineView::capture(&engine, &ctx))
             })
-                .render(area, &mut buf);
-            black_box(buf)
-        })
-    });
+        });
+        g.bench_function(BenchmarkId::new("render_120x40", n), |b| {
+            b.iter(|| {
+                let mut buf = Buffer::empty(area);
+                (&App {
+                    view: &view,
+                    ui: &ui,
+                    theme: &theme,
+                    fps: 25.0,
+                })
+                    .render(area, &mut buf);
+                black_box(buf)
+            })
+        });
+    }
     g.finish();
 }
 

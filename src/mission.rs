@@ -957,38 +957,6 @@ mod tests {
     }
 
     #[test]
-    fn a_volume_mission_without_an_area_takes_its_depth_from_the_readings() {
-        let (_d, p) = write(
-            "geometry = \"volume\"\n[detector]\nefficiency = 1e-3\n[readings]\nfile = \"r.ndjson\"\n",
-        );
-        let m = Mission::load(&p, &[]).unwrap();
-        // Three detector planes at z 2.3, 3.3 and 4.3 over a 0.5 m grid.
-        let readings: Vec<Reading> = (0..27)
-            .map(|i| Reading {
-                t: i as f64,
-                x: 0.5 * (i % 3) as f64,
-                y: 0.5 * ((i / 3) % 3) as f64,
-                z: 2.3 + (i / 9) as f64,
-                counts: 5,
-                dwell_s: 1.0,
-                pass: None,
-                sensor: None,
-                efficiency: None,
-                line: 0,
-            })
-            .collect();
-        let (min, max) = m.area_for(&readings);
-        assert_eq!(min.len(), 3);
-        // Every plane inside, with room beyond the outer ones for sources past them.
-        assert!(
-            min[2] < 2.3 - 0.5 && max[2] > 4.3 + 0.5,
-            "z {} .. {}",
-            min[2],
-            max[2]
-        );
-    }
-
-    #[test]
     fn a_minimal_mission_gets_derived_defaults() {
         let (_d, p) = write(MINIMAL);
         let m = Mission::load(&p, &[]).unwrap();

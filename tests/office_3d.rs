@@ -7,8 +7,16 @@ use common::{mission, radloc, stderr};
 use radloc::app::replay::{ReplayOptions, replay};
 
 fn run(sets: &[(&str, &str)], seed: u64) -> radloc::report::Report {
+    run_mission(mission("office-3d.toml"), sets, seed)
+}
+
+fn run_mission(
+    mission: std::path::PathBuf,
+    sets: &[(&str, &str)],
+    seed: u64,
+) -> radloc::report::Report {
     replay(&ReplayOptions {
-        mission: mission("office-3d.toml"),
+        mission,
         seed: Some(seed),
         sets: sets
             .iter()
@@ -40,12 +48,34 @@ fn guided_2000_particles_find_both_sources_within_30_cm_in_3d() {
 }
 
 #[test]
+fn more_particles_never_merge_the_two_office_sources() {
+    // #14: 2e5 particles once merged the two into one 207 uCi source between them, where
+    // 2e4 separated them. Past the clustering's sampling thresholds (a 20k sample, binned
+    // mean shift above 4k points) accuracy must hold, from the cloud and uniformly.
+    for particles in ["20000", "200000"] {
+        for uniform in [false, true] {
+            let (r, init) = (
+                run_maybe_uniform(&[("filter.particles", particles)], 3, uniform),
+                if uniform { "uniform" } else { "cloud" },
+            );
+            let score = r.score.as_ref().expect("truth");
+            assert_eq!(score.f1, 1.0, "{particles} {init}: {}", r.summary());
+            let rmse = score.position_rmse_m.expect("matched");
+            assert!(rmse < 0.05, "{particles} {init}: {}", r.summary());
+        }
+    }
+}
+
+#[test]
 fn the_cloud_prior_helps_the_filter_where_no_refit_covers_for_it() {
     // Paper mode (no refit): mean F1 over 8 seeds with 2,000 particles from the cloud's
     // surfaces against 2,000 uniform ones (measured 0.71 against 0.42).
     let mean = |uniform: bool| {
         (1..=8)
-            .map(|seed| run_maybe_uniform(&[("estimate.method", "\"paper\"")], seed, uniform))
+            .map(|seed| {
+                let r = run_maybe_uniform(&[("estimate.method", "\"paper\"")], seed, uniform);
+                r.score.expect("truth").f1
+            })
             .sum::<f64>()
             / 8.0
     };
@@ -57,9 +87,9 @@ fn the_cloud_prior_helps_the_filter_where_no_refit_covers_for_it() {
 }
 
 /// The office mission, or a copy of it without the cloud (uniform initialization).
-fn run_maybe_uniform(sets: &[(&str, &str)], seed: u64, uniform: bool) -> f64 {
+fn run_maybe_uniform(sets: &[(&str, &str)], seed: u64, uniform: bool) -> radloc::report::Report {
     if !uniform {
-        return run(sets, seed).score.expect("truth").f1;
+        return run(sets, seed);
     }
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(mission("office-3d.toml")).unwrap();
@@ -70,14 +100,7 @@ fn run_maybe_uniform(sets: &[(&str, &str)], seed: u64, uniform: bool) -> f64 {
         .collect();
     let path = dir.path().join("uniform.toml");
     std::fs::write(&path, text).unwrap();
-    let r = replay(&ReplayOptions {
-        mission: path,
-        seed: Some(seed),
-        sets: vec![("estimate.method".into(), "\"paper\"".into())],
-        ..ReplayOptions::default()
-    })
-    .expect("runs");
-    r.score.expect("truth").f1
+    run_mission(path, sets, seed)
 }
 
 /// The office mission with its `[filter]` cloud lines replaced by `filter`.

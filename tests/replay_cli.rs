@@ -96,6 +96,37 @@ fn the_same_mission_and_seed_give_identical_reports_but_for_the_runtime() {
 }
 
 #[test]
+fn reports_are_identical_for_any_thread_count_but_for_the_runtime() {
+    // 1e5 particles: past the clustering's sample and binning thresholds, where the work is
+    // split across threads.
+    let dir = tempfile::tempdir().unwrap();
+    let mut reports = Vec::new();
+    for threads in ["1", "2", "4"] {
+        let path = dir.path().join(format!("r{threads}.json"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_radloc"))
+            .args([
+                "replay",
+                mission("table1-4src.toml").to_str().unwrap(),
+                "--no-log",
+                "--report",
+                path.to_str().unwrap(),
+                "--set",
+                "filter.particles=100000",
+            ])
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        let mut r = read_json(&path);
+        r.as_object_mut().unwrap().remove("runtime_s");
+        reports.push((threads, serde_json::to_string(&r).unwrap()));
+    }
+    for (threads, r) in &reports[1..] {
+        assert_eq!(r, &reports[0].1, "{threads} threads against 1");
+    }
+}
+
+#[test]
 fn simulate_then_replay_from_the_file_matches_the_in_memory_run() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("fig5.ndjson");

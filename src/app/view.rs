@@ -22,6 +22,8 @@ pub struct DensityGrid {
     pub values: Vec<f32>,
     /// The densest cell's share of the whole posterior mass (to turn `values` into shares).
     pub peak_share: f32,
+    /// The particles it was binned from (a sample of a large set: `sampled`).
+    pub points: usize,
 }
 
 impl DensityGrid {
@@ -35,16 +37,46 @@ impl DensityGrid {
         nx: usize,
         ny: usize,
     ) -> DensityGrid {
+        Self::build_every(xs, ys, ws, (min, max), (nx, ny), 1)
+    }
+
+    /// `build` over an even sample of at most `MAX_DENSITY_POINTS` particles: what the console
+    /// draws, `DENSITY_CELLS` square.
+    pub fn sampled(
+        xs: &[f64],
+        ys: &[f64],
+        ws: &[f64],
+        min: [f64; 2],
+        max: [f64; 2],
+    ) -> DensityGrid {
+        let step = ws.len().div_ceil(MAX_DENSITY_POINTS).max(1);
+        Self::build_every(xs, ys, ws, (min, max), (DENSITY_CELLS, DENSITY_CELLS), step)
+    }
+
+    /// Bin every `step`-th particle.
+    fn build_every(
+        xs: &[f64],
+        ys: &[f64],
+        ws: &[f64],
+        (min, max): ([f64; 2], [f64; 2]),
+        (nx, ny): (usize, usize),
+        step: usize,
+    ) -> DensityGrid {
         let (nx, ny) = (nx.max(1), ny.max(1));
         let mut values = vec![0f32; nx * ny];
         let (sx, sy) = (
             nx as f64 / (max[0] - min[0]).max(1e-9),
             ny as f64 / (max[1] - min[1]).max(1e-9),
         );
-        for ((&x, &y), &w) in xs.iter().zip(ys).zip(ws) {
+        let mut points = 0;
+        let n = xs.len().min(ys.len()).min(ws.len());
+        let (xs, ys, ws) = (&xs[..n], &ys[..n], &ws[..n]);
+        for i in (0..n).step_by(step.max(1)) {
+            let (x, y, w) = (xs[i], ys[i], ws[i]);
             let cx = (((x - min[0]) * sx) as usize).min(nx - 1);
             let cy = (((y - min[1]) * sy) as usize).min(ny - 1);
             values[cy * nx + cx] += w as f32;
+            points += 1;
         }
         let peak = values.iter().copied().fold(0f32, f32::max);
         let total: f32 = values.iter().sum();
@@ -56,6 +88,7 @@ impl DensityGrid {
             ny,
             values,
             peak_share: if total > 0.0 { peak / total } else { 0.0 },
+            points,
         }
     }
 
@@ -194,6 +227,10 @@ pub const MAX_DRAWN_PARTICLES: usize = 4000;
 pub const MAX_PATH: usize = 5000;
 /// Density grid resolution: finer than any terminal cell grid the map gets.
 pub const DENSITY_CELLS: usize = 160;
+/// Particles the console's density is binned from at most: 62 a fine cell, 50 a drawn
+/// cell of a 120x40 screen, were the mass spread evenly. Binning all of 1e6 took 7 ms of a
+/// 5 ms frame budget (criterion, `console_frame/capture_view`).
+pub const MAX_DENSITY_POINTS: usize = 160_000;
 
 /// What the engine thread knows besides the engine.
 pub struct ViewContext<'a> {
@@ -262,7 +299,7 @@ impl EngineView {
             [config.area_max[0], config.area_max[1]],
         );
         let (xs, ys, ws) = (store.column(0), store.column(1), store.weights());
-        let density = DensityGrid::build(xs, ys, ws, min, max, DENSITY_CELLS, DENSITY_CELLS);
+        let density = DensityGrid::sampled(xs, ys, ws, min, max);
         let step = (store.len() / MAX_DRAWN_PARTICLES).max(1);
         let particles = (0..store.len())
             .step_by(step)
@@ -279,15 +316,7 @@ impl EngineView {
             SideView {
                 z_min,
                 z_max,
-                density: DensityGrid::build(
-                    xs,
-                    zs,
-                    ws,
-                    [min[0], z_min],
-                    [max[0], z_max],
-                    DENSITY_CELLS,
-                    DENSITY_CELLS,
-                ),
+                density: DensityGrid::sampled(xs, zs, ws, [min[0], z_min], [max[0], z_max]),
                 particles: (0..store.len())
                     .step_by(step)
                     .map(|i| (xs[i], zs[i]))
@@ -371,5 +400,42 @@ mod tests {
         let g = DensityGrid::build(&[0.5], &[0.5], &[1.0], [0.0, 0.0], [1.0, 1.0], 5, 5);
         let smoothed = g.times_uniform(5, 5, 50);
         assert!((smoothed[12] - 25.0 / 9.0).abs() < 1e-4, "{smoothed:?}");
+    }
+
+    #[test]
+    fn a_sampled_density_of_a_million_particles_matches_the_full_one() {
+        // 1e6 particles: 30 % of the mass in a blob at (2, 7), the rest spread evenly.
+        let n = 1_000_000;
+        let (mut xs, mut ys) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for i in 0..n {
+            let u = (i as f64 * 0.618_033_988_75).fract();
+            let v = (i as f64 * 0.754_877_666_2).fract();
+            if i % 10 < 3 {
+                xs.push(2.0 + 0.3 * (u - 0.5));
+                ys.push(7.0 + 0.3 * (v - 0.5));
+            } else {
+                xs.push(10.0 * u);
+                ys.push(10.0 * v);
+            }
+        }
+        let ws = vec![1.0 / n as f64; n];
+        let (min, max) = ([0.0, 0.0], [10.0, 10.0]);
+        let full = DensityGrid::build(&xs, &ys, &ws, min, max, DENSITY_CELLS, DENSITY_CELLS);
+        let sampled = DensityGrid::sampled(&xs, &ys, &ws, min, max);
+        assert!(sampled.points <= MAX_DENSITY_POINTS && sampled.points * 8 >= MAX_DENSITY_POINTS);
+        let (a, b) = (
+            full.times_uniform(120, 40, full.points),
+            sampled.times_uniform(120, 40, sampled.points),
+        );
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs() / p.max(1.0))
+            .fold(0f32, f32::max);
+        assert!(worst < 0.25, "worst relative difference {worst}");
+        // The blob's hottest cell is as hot in the sample (the blob spans a few drawn cells
+        // of nearly equal mass, so which one is hottest is noise).
+        let top = (0..a.len()).max_by(|&i, &j| a[i].total_cmp(&a[j])).unwrap();
+        assert!(b[top] > 0.8 * a[top], "{} against {}", b[top], a[top]);
     }
 }

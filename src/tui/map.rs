@@ -203,7 +203,7 @@ impl Widget for MapWidget<'_> {
         let (cols, rows) = (plot.width as usize, plot.height as usize);
         let pooled = match contamination {
             Some(r) => contamination_steps(r, min, max, cols, rows),
-            None => density.times_uniform(cols, rows, v.particle_count),
+            None => density.times_uniform(cols, rows, density.points),
         };
         for row in 0..rows {
             for col in 0..cols {
