@@ -832,6 +832,29 @@ mod tests {
     }
 
     #[test]
+    fn a_map_asked_for_mid_survey_is_fitted_now_and_only_a_due_one_reaches_the_result() {
+        // Paused part-way: the survey is not over, and the plan (automatic) does not make a
+        // map due on these well-explained readings.
+        let session = Session::start_replay(setup(50.0));
+        wait_for(&session, |v| v.stats.readings >= 30);
+        session.send(Command::SetPaused(true));
+        wait_for(&session, |v| v.paused);
+        session.send(Command::FitMap);
+        let v = wait_for(&session, |v| v.contamination.is_some());
+        assert!(!v.finished);
+        assert!(
+            v.events
+                .iter()
+                .any(|e| e.text.starts_with("contamination map: ")),
+            "{:?}",
+            v.events
+        );
+        // The operator's map is drawn, but the report's map is the plan's: none here.
+        let done = session.finish_all().unwrap();
+        assert!(done.map.is_none());
+    }
+
+    #[test]
     fn pausing_stops_the_replay_and_commands_still_apply() {
         let session = Session::start_replay(setup(50.0));
         session.send(Command::SetPaused(true));
