@@ -171,7 +171,7 @@ struct Runner {
     map_plan: MapPlan,
     cps_per_usv_h: Option<f64>,
     /// The contamination map last fitted, and whether the engine is as it was then.
-    map: Option<Arc<ContaminationMap>>,
+    map: Option<ContaminationMap>,
     map_fresh: bool,
     /// The map as the console draws it.
     map_raster: Option<Arc<Raster>>,
@@ -393,7 +393,7 @@ impl Runner {
         }
         self.log(line);
         self.map_raster = map.as_ref().map(|m| Arc::new(m.raster(VIEW_RASTER_CELLS)));
-        self.map = map.map(Arc::new);
+        self.map = map;
         self.map_fresh = true;
     }
 
@@ -561,9 +561,7 @@ impl Runner {
         self.feed.wind_up();
         self.refresh_map();
         let map = if self.map_plan.due(self.engine()) {
-            self.map
-                .take()
-                .map(|m| Arc::try_unwrap(m).unwrap_or_else(|shared| (*shared).clone()))
+            self.map.take()
         } else {
             None
         };

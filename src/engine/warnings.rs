@@ -112,11 +112,15 @@ impl Localizer {
                 if under.len() == 1 { "its strength" } else { "their strengths" },
             ));
         }
-        let cap = crate::estimate::refit::STRENGTH_CAP_FACTOR * p.strength_max_uci;
+        use crate::estimate::refit::{at_strength_cap, strength_cap};
+        let cap = strength_cap(p.strength_max_uci);
         let capped = self
             .candidates()
             .iter()
-            .filter(|c| c.status != Status::Rejected && c.source.strength_uci >= 0.99 * cap)
+            .filter(|c| {
+                c.status != Status::Rejected
+                    && at_strength_cap(c.source.strength_uci, p.strength_max_uci)
+            })
             .count();
         if capped > 0 {
             out.push(format!(

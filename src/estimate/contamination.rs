@@ -666,18 +666,12 @@ mod tests {
                     }
                     gx += step;
                 }
-                Reading {
-                    t: i as f64 * 5.0,
-                    x,
-                    y: 0.0,
-                    z: 1.0,
-                    counts: (rate * 5.0).round() as u64,
-                    dwell_s: 5.0,
-                    pass: None,
-                    sensor: None,
-                    efficiency: None,
-                    line: 0,
-                }
+                Reading::new(
+                    i as f64 * 5.0,
+                    [x, 0.0, 1.0],
+                    (rate * 5.0).round() as u64,
+                    5.0,
+                )
             })
             .collect()
     }

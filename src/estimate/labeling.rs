@@ -145,7 +145,7 @@ impl LabelParams {
     /// candidate stays a candidate, and the warnings say why.
     fn reportable(&self, s: &Source, others: &[Source], sites: &[Site], det: Detector) -> bool {
         s.strength_uci >= self.source_thresh_uci
-            && s.strength_uci < 0.99 * super::refit::strength_cap(&self.refit.bounds)
+            && !super::refit::at_strength_cap(s.strength_uci, self.refit.bounds.strength_max)
             && detectable(s, others, sites, det, self.confidence.k)
     }
 }
@@ -553,7 +553,10 @@ mod tests {
         let capped = label(&[cluster(10.0, 10.0, 40.0, 80)], &[], &s, DET, &p);
         assert!(capped.model.is_empty(), "{:?}", capped.candidates);
         assert_eq!(capped.candidates[0].status, Status::Candidate);
-        let cap = super::super::refit::strength_cap(&p.refit.bounds);
-        assert!(capped.candidates[0].source.strength_uci >= 0.99 * cap);
+        let strength = capped.candidates[0].source.strength_uci;
+        assert!(super::super::refit::at_strength_cap(
+            strength,
+            p.refit.bounds.strength_max
+        ));
     }
 }

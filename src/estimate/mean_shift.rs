@@ -711,4 +711,26 @@ mod tests {
             Err(MeanShiftError::NoPoints)
         ));
     }
+
+    #[test]
+    fn the_mode_index_finds_the_nearest_mode_across_cell_boundaries_and_nothing_beyond_one() {
+        let modes = vec![(vec![0.95, 0.95, 3.0], 1.0), (vec![1.6, 1.2, 3.0], 1.0)];
+        let mut index = ModeIndex::default();
+        for (i, m) in modes.iter().enumerate() {
+            index.insert(i, &m.0);
+        }
+        // In the diagonal neighbour cell, 0.14 away: found, and the nearer of the two.
+        assert_eq!(
+            index.nearest_within_one(&modes, &[1.05, 1.05, 3.0]),
+            Some(0)
+        );
+        assert_eq!(index.nearest_within_one(&modes, &[1.5, 1.1, 3.0]), Some(1));
+        // Near in x-y but 2 bandwidths away in strength, or 1.2 away in x: none.
+        assert_eq!(index.nearest_within_one(&modes, &[0.95, 0.95, 5.0]), None);
+        assert_eq!(index.nearest_within_one(&modes, &[-0.25, 0.95, 3.0]), None);
+        assert_eq!(
+            index.nearest_within_one(&modes, &[-0.04, 0.95, 3.0]),
+            Some(0)
+        );
+    }
 }

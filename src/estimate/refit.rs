@@ -158,16 +158,22 @@ fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
 /// the readings implied); one that reaches it is the model failing, not a measurement.
 pub const STRENGTH_CAP_FACTOR: f64 = 10.0;
 
-/// The strongest source the refit returns (uCi).
-pub fn strength_cap(bounds: &crate::filter::ParamBounds) -> f64 {
-    bounds.strength_max * STRENGTH_CAP_FACTOR
+/// The strongest source the refit returns (uCi), for a prior topping out at
+/// `prior_max_uci`.
+pub fn strength_cap(prior_max_uci: f64) -> f64 {
+    prior_max_uci * STRENGTH_CAP_FACTOR
+}
+
+/// A fitted strength at the cap (within 1 %): the point model failed to fit there.
+pub fn at_strength_cap(strength_uci: f64, prior_max_uci: f64) -> bool {
+    strength_uci >= 0.99 * strength_cap(prior_max_uci)
 }
 
 /// Keep parameters in their box. `sources` is how many of `theta` are source parameters;
 /// a background parameter, when fitted, follows them.
 fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
     let d = params.geometry.param_dims();
-    let strength_cap = strength_cap(&params.bounds);
+    let strength_cap = strength_cap(params.bounds.strength_max);
     let (source_params, background) = theta.split_at_mut(sources);
     for b in background {
         *b = b.clamp(0.0, MAX_BACKGROUND_CPS);

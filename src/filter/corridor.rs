@@ -89,18 +89,7 @@ mod tests {
 
     fn along(n: usize, step: f64) -> Vec<Reading> {
         (0..n)
-            .map(|i| Reading {
-                t: i as f64,
-                x: step * i as f64,
-                y: 0.0,
-                z: 1.0,
-                counts: 1,
-                dwell_s: 1.0,
-                pass: None,
-                sensor: None,
-                efficiency: None,
-                line: 0,
-            })
+            .map(|i| Reading::new(i as f64, [step * i as f64, 0.0, 1.0], 1, 1.0))
             .collect()
     }
 

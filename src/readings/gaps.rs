@@ -80,16 +80,8 @@ mod tests {
 
     fn at(t: f64, x: f64, line: u64) -> Reading {
         Reading {
-            t,
-            x,
-            y: 0.0,
-            z: 1.0,
-            counts: 10,
-            dwell_s: 5.0,
-            pass: None,
-            sensor: None,
-            efficiency: None,
             line,
+            ..Reading::new(t, [x, 0.0, 1.0], 10, 5.0)
         }
     }
 

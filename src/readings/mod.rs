@@ -33,6 +33,22 @@ pub struct Reading {
 }
 
 impl Reading {
+    /// A reading with no pass, sensor, efficiency override or input line.
+    pub fn new(t: f64, [x, y, z]: [f64; 3], counts: u64, dwell_s: f64) -> Reading {
+        Reading {
+            t,
+            x,
+            y,
+            z,
+            counts,
+            dwell_s,
+            pass: None,
+            sensor: None,
+            efficiency: None,
+            line: 0,
+        }
+    }
+
     pub fn position(&self) -> [f64; 3] {
         [self.x, self.y, self.z]
     }

@@ -223,32 +223,35 @@ impl MapWidget<'_> {
     /// colour: the posterior mass a cell holds against the uniform prior's.
     fn legend(&self, narrow: bool) -> Line<'static> {
         let name = if narrow { " x unif" } else { " mass x uniform" };
-        let mut spans = vec![Span::styled(name, self.theme.dim)];
-        for (i, step) in DENSITY_STEPS.iter().enumerate() {
-            let Some(color) = self.theme.density_color(*step) else {
-                continue;
-            };
-            let last = i + 1 == DENSITY_STEPS.len();
-            spans.push(Span::raw(" "));
-            spans.push(Span::styled(
-                format!("{step:.0}{}", if last { "+" } else { "" }),
-                Style::default().bg(color).fg(ratatui::style::Color::Black),
-            ));
-        }
-        spans.push(Span::raw(" "));
-        Line::from(spans)
+        let last = DENSITY_STEPS.len() - 1;
+        self.ramp_legend(name, 0, |i, step| {
+            format!("{step:.0}{}", if i == last { "+" } else { "" })
+        })
     }
 
     /// ` uCi/m^2 1.2e-4 2.4e-4 ... 1.9e-3 `: the intensity at which each colour starts.
     fn contamination_legend(&self, peak: f64, narrow: bool) -> Line<'static> {
-        let mut spans = vec![Span::styled(" uCi/m^2", self.theme.dim)];
-        for step in DENSITY_STEPS.iter().skip(usize::from(narrow)) {
+        self.ramp_legend(" uCi/m^2", usize::from(narrow), |_, step| {
+            format!("{:.1e}", peak * f64::from(step / TOP_STEP))
+        })
+    }
+
+    /// `name` then each density step from `skip` on, labelled by `label(index, step)` on
+    /// its colour.
+    fn ramp_legend(
+        &self,
+        name: &'static str,
+        skip: usize,
+        label: impl Fn(usize, f32) -> String,
+    ) -> Line<'static> {
+        let mut spans = vec![Span::styled(name, self.theme.dim)];
+        for (i, step) in DENSITY_STEPS.iter().enumerate().skip(skip) {
             let Some(color) = self.theme.density_color(*step) else {
                 continue;
             };
             spans.push(Span::raw(" "));
             spans.push(Span::styled(
-                format!("{:.1e}", peak * f64::from(*step) / 32.0),
+                label(i, *step),
                 Style::default().bg(color).fg(ratatui::style::Color::Black),
             ));
         }
@@ -257,9 +260,12 @@ impl MapWidget<'_> {
     }
 }
 
+/// The density ramp's top step: the contamination map's peak is drawn there.
+const TOP_STEP: f32 = DENSITY_STEPS[DENSITY_STEPS.len() - 1];
+
 /// The contamination map pooled into `cols x rows` drawn cells (row 0 at the top): each
 /// the strongest map cell in it (a hotspot is never averaged away), as a multiple of
-/// 1/32 of the map's peak, so the density ramp's doubling steps read as halvings from the
+/// 1/`TOP_STEP` of the map's peak, so the density ramp's doubling steps read as halvings from the
 /// peak. Cells without an estimate are 0 (not painted).
 pub fn contamination_steps(
     raster: &crate::estimate::contamination::Raster,
@@ -298,7 +304,7 @@ pub fn contamination_steps(
         }
     }
     let scale = if raster.peak > 0.0 {
-        32.0 / raster.peak as f32
+        TOP_STEP / raster.peak as f32
     } else {
         0.0
     };
