@@ -3,7 +3,7 @@
 
 use std::hint::black_box;
 
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -61,6 +61,47 @@ fn reweight(c: &mut Criterion) {
         };
         g.bench_function(BenchmarkId::from_parameter(n), |b| {
             b.iter(|| f.assimilate(black_box(&obs), &settings(), &mut rng))
+        });
+    }
+    g.finish();
+}
+
+/// The filter update as a survey sees it, resampling every reading: 200 readings on a grid
+/// over a 40 m square with Poisson-like counts, at 1e5 and 1e6 particles (1.8 % of them in
+/// each 3 m fusion range). Readings per second.
+fn filter_update(c: &mut Criterion) {
+    let mut g = c.benchmark_group("filter_update_40m");
+    g.sample_size(10);
+    for n in [100_000usize, 1_000_000] {
+        let f = filter(n, 40.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let readings: Vec<Observation> = (0..200)
+            .map(|k| Observation {
+                position: [
+                    3.0 + (k % 20) as f64 * 1.7,
+                    3.0 + (k / 20) as f64 * 3.4,
+                    1.0,
+                ],
+                counts: rng.random_range(2.0..60.0f64).round(),
+                dwell_s: 1.0,
+                efficiency: 1e-3,
+                known_rate_cps: 2.0,
+            })
+            .collect();
+        g.throughput(Throughput::Elements(readings.len() as u64));
+        // From the same start every time: repeated on one filter, the readings would
+        // drain their ranges (jitter carries particles out to where nothing reads).
+        g.bench_function(BenchmarkId::from_parameter(n), |b| {
+            b.iter_batched(
+                || (f.clone(), rng.clone()),
+                |(mut f, mut rng)| {
+                    for obs in &readings {
+                        f.assimilate(black_box(obs), &settings(), &mut rng);
+                    }
+                    f
+                },
+                BatchSize::LargeInput,
+            )
         });
     }
     g.finish();
@@ -194,6 +235,7 @@ fn paper_timing(c: &mut Criterion) {
 fn streaming(c: &mut Criterion) {
     let mut g = c.benchmark_group("stream_1e6_particles");
     g.sample_size(10);
+    g.sampling_mode(criterion::SamplingMode::Flat);
     for side in [20.0, 100.0] {
         let p = Protocol {
             side_m: side,
@@ -217,14 +259,20 @@ fn streaming(c: &mut Criterion) {
         );
         let batch: Vec<Reading> = readings.into_iter().take(200).collect();
         let (config, _) = engine_for(&p, &batch, 1, Method::Refit, 1_000_000, side);
-        let mut engine = Localizer::new(config);
         g.throughput(Throughput::Elements(batch.len() as u64));
+        // A fresh engine per batch: the same batch again on one engine finds its ranges
+        // drained (jitter carries particles out to where nothing reads) and times nothing.
         g.bench_function(BenchmarkId::new("side_m", side as u64), |b| {
-            b.iter(|| {
-                for r in &batch {
-                    engine.refilter(black_box(r));
-                }
-            })
+            b.iter_batched(
+                || Localizer::new(config.clone()),
+                |mut engine| {
+                    for r in &batch {
+                        engine.refilter(black_box(r));
+                    }
+                    engine
+                },
+                BatchSize::PerIteration,
+            )
         });
     }
     g.finish();
@@ -281,6 +329,7 @@ fn console_frame(c: &mut Criterion) {
 criterion_group!(
     benches,
     reweight,
+    filter_update,
     weighted_mean_shift,
     table1_run,
     paper_timing,

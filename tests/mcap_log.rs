@@ -177,7 +177,8 @@ fn inspect_lists_channels_resolved_sources_and_parameter_changes() {
     assert!(stderr(&out).contains("not an MCAP"));
 }
 
-/// A headless run long enough to be interrupted: 1e6 particles on the Table I square.
+/// A headless run long enough to be interrupted: 1e6 particles on the Table I square, 40
+/// passes (tens of seconds; 4 passes now end in about a second).
 fn long_run(log: &Path) -> std::process::Child {
     Process::new(env!("CARGO_BIN_EXE_radloc"))
         .args([
@@ -186,6 +187,8 @@ fn long_run(log: &Path) -> std::process::Child {
             "--no-tui",
             "--set",
             "filter.particles=1000000",
+            "--set",
+            "simulate.passes=40",
             "--log",
             log.to_str().unwrap(),
         ])

@@ -1,9 +1,9 @@
 //! Spatial index of particle positions for fusion-range queries.
 //!
 //! A uniform grid over the area (cells of half the fusion range). Chosen over a k-d tree
-//! (kiddo) because every reading moves the particles it touches: the grid re-files them by
-//! rewriting only the cells that the reading's query scanned, where a tree would need a
-//! rebuild or a remove-and-insert with rebalancing per particle.
+//! (kiddo) because every reading moves the particles it touches: the grid takes them out of
+//! the cells the reading's query scanned and files them again where they land, where a tree
+//! would need a rebuild or a remove-and-insert with rebalancing per particle.
 
 /// Particle index by horizontal position.
 #[derive(Debug, Clone)]
@@ -52,14 +52,11 @@ impl GridIndex {
 
     #[inline]
     fn cell_coords(&self, x: f64, y: f64) -> (usize, usize) {
-        let cx = ((x - self.origin[0]) / self.cell).floor();
-        let cy = ((y - self.origin[1]) / self.cell).floor();
+        let cx = (x - self.origin[0]) / self.cell;
+        let cy = (y - self.origin[1]) / self.cell;
+        // Truncation is floor here (negatives and NaN go to 0), without libm's floor call.
         let clamp = |v: f64, n: usize| {
-            if v.is_nan() || v < 0.0 {
-                0
-            } else {
-                (v as usize).min(n - 1)
-            }
+            if v >= 0.0 { (v as usize).min(n - 1) } else { 0 }
         };
         (clamp(cx, self.nx), clamp(cy, self.ny))
     }
@@ -71,32 +68,64 @@ impl GridIndex {
         cy * self.nx + cx
     }
 
-    /// The particles `moved` (all found by `within` around `center` and `radius`) have new
-    /// positions: re-file them. `mark` is scratch of one flag per particle, all false.
-    pub fn refile(
+    /// Take the particles within `radius` of `(x, y)` out of the index, into `out`: the
+    /// subset a reading moves. `file` puts them back at their new positions. (Re-filing by
+    /// scanning the cells for the moved ones again cost 14 % of an update at 1e6 particles.)
+    pub fn take_within(
         &mut self,
         xs: &[f64],
         ys: &[f64],
-        (center, radius): ([f64; 2], f64),
-        moved: &[u32],
-        mark: &mut [bool],
+        [x, y]: [f64; 2],
+        radius: f64,
+        out: &mut Vec<u32>,
     ) {
-        for &i in moved {
-            mark[i as usize] = true;
-        }
-        let [x, y] = center;
+        out.clear();
+        let r2 = radius * radius;
         let (x0, y0) = self.cell_coords(x - radius, y - radius);
         let (x1, y1) = self.cell_coords(x + radius, y + radius);
         for cy in y0..=y1 {
             for cx in x0..=x1 {
-                self.cells[cy * self.nx + cx].retain(|&i| !mark[i as usize]);
+                let inside = self.inside(cx, cy, [x, y], radius);
+                let members = &mut self.cells[cy * self.nx + cx];
+                if inside {
+                    out.append(members);
+                    continue;
+                }
+                members.retain(|&i| {
+                    let (dx, dy) = (xs[i as usize] - x, ys[i as usize] - y);
+                    let taken = dx * dx + dy * dy <= r2;
+                    if taken {
+                        out.push(i);
+                    }
+                    !taken
+                });
             }
         }
-        for &i in moved {
-            mark[i as usize] = false;
+    }
+
+    /// File `slots` in the cells of their positions.
+    pub fn file(&mut self, xs: &[f64], ys: &[f64], slots: &[u32]) {
+        for &i in slots {
             let c = self.cell_of(xs[i as usize], ys[i as usize]);
             self.cells[c].push(i);
         }
+    }
+
+    /// Whether cell `(cx, cy)` lies wholly within `radius` of `center`, so that every member
+    /// is in range without a distance test. Border cells never do: they may hold particles
+    /// clamped into them from outside.
+    #[inline]
+    fn inside(&self, cx: usize, cy: usize, [x, y]: [f64; 2], radius: f64) -> bool {
+        let interior = cx > 0 && cy > 0 && cx + 1 < self.nx && cy + 1 < self.ny;
+        let far = |v: f64, origin: f64, c: usize| {
+            let (lo, hi) = (
+                origin + c as f64 * self.cell,
+                origin + (c + 1) as f64 * self.cell,
+            );
+            (v - lo).abs().max((v - hi).abs())
+        };
+        let (dx, dy) = (far(x, self.origin[0], cx), far(y, self.origin[1], cy));
+        interior && dx * dx + dy * dy <= radius * radius
     }
 
     /// Indices of particles within horizontal distance `radius` of `(x, y)`, into `out`.
@@ -107,21 +136,9 @@ impl GridIndex {
         let (x0, y0) = self.cell_coords(x - radius, y - radius);
         let (x1, y1) = self.cell_coords(x + radius, y + radius);
         for cy in y0..=y1 {
-            let (ylo, yhi) = (
-                self.origin[1] + cy as f64 * self.cell,
-                self.origin[1] + (cy + 1) as f64 * self.cell,
-            );
-            let dy_far = (y - ylo).abs().max((y - yhi).abs());
             for cx in x0..=x1 {
                 let members = &self.cells[cy * self.nx + cx];
-                let (xlo, xhi) = (
-                    self.origin[0] + cx as f64 * self.cell,
-                    self.origin[0] + (cx + 1) as f64 * self.cell,
-                );
-                let dx_far = (x - xlo).abs().max((x - xhi).abs());
-                // Border cells may hold particles clamped into them from outside; test those.
-                let interior = cx > 0 && cy > 0 && cx + 1 < self.nx && cy + 1 < self.ny;
-                if interior && dx_far * dx_far + dy_far * dy_far <= r2 {
+                if self.inside(cx, cy, [x, y], radius) {
                     out.extend_from_slice(members);
                     continue;
                 }
@@ -133,6 +150,41 @@ impl GridIndex {
                 }
             }
         }
+    }
+}
+
+/// Sort particle slots below `bound` ascending: a least-significant-digit radix sort, two
+/// or three passes of 11 bits, 3x faster than `sort_unstable` on a 17k-particle subset
+/// (measured); `spare` is scratch.
+pub fn sort_slots(slots: &mut Vec<u32>, spare: &mut Vec<u32>, bound: usize) {
+    const BITS: u32 = 11;
+    if slots.len() < 256 {
+        slots.sort_unstable();
+        return;
+    }
+    let key_bits = usize::BITS - bound.max(1).leading_zeros();
+    spare.clear();
+    spare.resize(slots.len(), 0);
+    let mut shift = 0;
+    while shift < key_bits {
+        let mut counts = [0u32; 1 << BITS];
+        let digit = |v: u32| ((v >> shift) & ((1 << BITS) - 1)) as usize;
+        for &v in slots.iter() {
+            counts[digit(v)] += 1;
+        }
+        let mut at = 0;
+        for c in counts.iter_mut() {
+            let n = *c;
+            *c = at;
+            at += n;
+        }
+        for &v in slots.iter() {
+            let d = digit(v);
+            spare[counts[d] as usize] = v;
+            counts[d] += 1;
+        }
+        std::mem::swap(slots, spare);
+        shift += BITS;
     }
 }
 
@@ -149,23 +201,45 @@ mod tests {
     }
 
     #[test]
-    fn radius_queries_match_brute_force_after_refiling() {
+    fn slots_are_sorted_whatever_their_range() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut spare = Vec::new();
+        for (n, bound) in [
+            (10, 50),
+            (300, 1 << 11),
+            (5_000, 1 << 20),
+            (20_000, 3_000_000),
+        ] {
+            let mut slots: Vec<u32> = (0..n).map(|_| rng.random_range(0..bound as u32)).collect();
+            let mut want = slots.clone();
+            want.sort_unstable();
+            sort_slots(&mut slots, &mut spare, bound);
+            assert_eq!(slots, want, "{n} slots below {bound}");
+        }
+    }
+
+    #[test]
+    fn radius_queries_match_brute_force_after_taking_and_filing() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut xs: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
         let mut ys: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
         let mut index = GridIndex::build(&xs, &ys, [0.0, 0.0], [20.0, 20.0], 1.5);
-        let mut mark = vec![false; 2000];
         let mut moved = Vec::new();
         for &(cx, cy) in &[(5.0, 5.0), (10.0, 12.0), (0.5, 19.0)] {
-            index.within(&xs, &ys, cx, cy, 3.0, &mut moved);
+            let mut seen = Vec::new();
+            index.within(&xs, &ys, cx, cy, 3.0, &mut seen);
+            index.take_within(&xs, &ys, [cx, cy], 3.0, &mut moved);
+            let mut taken = moved.clone();
+            seen.sort_unstable();
+            taken.sort_unstable();
+            assert_eq!(taken, seen, "what is taken is what is in range");
             for &i in &moved {
                 // Anywhere near the circle, some outside the scanned block.
                 xs[i as usize] = (cx + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
                 ys[i as usize] = (cy + rng.random_range(-4.0..4.0f64)).clamp(0.0, 20.0);
             }
-            index.refile(&xs, &ys, ([cx, cy], 3.0), &moved, &mut mark);
+            index.file(&xs, &ys, &moved);
         }
-        assert!(mark.iter().all(|m| !m));
         let mut out = Vec::new();
         for &(x, y) in &[(0.0, 0.0), (10.0, 10.0), (19.9, 3.0), (25.0, 25.0)] {
             index.within(&xs, &ys, x, y, 3.0, &mut out);

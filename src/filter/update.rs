@@ -2,19 +2,14 @@
 //! within the same subset with Gaussian jitter, and, once per time step, random re-injection.
 
 use rand::{Rng, RngExt};
-use rand_distr::StandardNormal;
-use rayon::prelude::*;
 
+use super::chunks::{Jitter as ChunkJitter, Likelihood, Scratch};
 use super::index::GridIndex;
 use super::init::ParamBounds;
 use super::init::PriorSampler;
 use super::store::ParticleStore;
 use crate::model::Geometry;
-use crate::model::physics::{distance_sq, source_rate};
-use crate::model::poisson::{LnFactorial, ln_pstar_fast};
-
-/// Subsets larger than this are weighed on all cores.
-const PARALLEL_SUBSET: usize = 16_384;
+use crate::model::poisson::LnFactorial;
 
 /// What one reading tells the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,11 +51,8 @@ pub struct ParticleFilter {
     index: GridIndex,
     ln_fact: LnFactorial,
     subset: Vec<u32>,
-    log_weights: Vec<f64>,
-    parents: Vec<f64>,
-    parent_ids: Vec<u32>,
-    /// Scratch for `GridIndex::refile`: one flag per particle.
-    mark: Vec<bool>,
+    spare_slots: Vec<u32>,
+    scratch: Scratch,
     /// Where re-injected particles are drawn from: the same prior as the initial ones (guided
     /// initialization), or uniformly over the bounds.
     prior: Option<std::sync::Arc<super::init::PositionPrior>>,
@@ -86,10 +78,8 @@ impl ParticleFilter {
             index,
             ln_fact: LnFactorial::new(1 << 16),
             subset: Vec::new(),
-            log_weights: Vec::new(),
-            parents: Vec::new(),
-            parent_ids: Vec::new(),
-            mark: Vec::new(),
+            spare_slots: Vec::new(),
+            scratch: Scratch::default(),
             prior: None,
             next_id,
         };
@@ -190,151 +180,78 @@ impl ParticleFilter {
         rng: &mut R,
     ) -> usize {
         let mut subset = std::mem::take(&mut self.subset);
-        self.in_range(obs.position, settings.fusion_range_m, &mut subset);
+        let (xs, ys) = (self.store.column(0), self.store.column(1));
+        let center = [obs.position[0], obs.position[1]];
+        self.index
+            .take_within(xs, ys, center, settings.fusion_range_m, &mut subset);
         // Ascending slots turn the column reads and writes below into forward scans.
-        subset.sort_unstable();
+        super::index::sort_slots(&mut subset, &mut self.spare_slots, self.store.len());
         let n = subset.len();
         if n > 0 {
-            self.weigh(&subset, obs, settings.model_error);
-            let max = self
-                .log_weights
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max);
-            if max.is_finite() {
-                // log_weights becomes the posterior weights w_i p*_i / exp(max), linear.
-                let weights = self.store.weights();
-                let (mut mass, mut sum, mut sum2) = (0.0, 0.0, 0.0);
-                for (lw, &i) in self.log_weights.iter_mut().zip(&subset) {
-                    let prior = weights[i as usize];
-                    mass += prior;
-                    *lw = prior * (*lw - max).exp();
-                    sum += *lw;
-                    sum2 += *lw * *lw;
-                }
-                if sum > 0.0 {
-                    // The subset keeps its total weight: the particle density carries the
-                    // posterior. (Multiplying it by the likelihood instead let the mass flow
-                    // to background ghosts; measured worse.)
-                    let new_mass = mass;
-                    let ess = sum * sum / sum2;
-                    if ess < settings.resample_below_ess * n as f64 {
-                        self.resample(
-                            &subset,
-                            (obs.position, settings.fusion_range_m),
-                            settings.jitter,
-                            new_mass,
-                            sum,
-                            rng,
-                        );
-                    } else {
-                        let weights = self.store.weights_mut();
-                        for (&i, &w) in subset.iter().zip(&self.log_weights) {
-                            weights[i as usize] = new_mass * w / sum;
-                        }
-                    }
-                }
-            }
+            self.update_subset(&subset, obs, settings, rng);
+            // Back in the index where the update put them (where they were, if it did not).
+            let (xs, ys) = (self.store.column(0), self.store.column(1));
+            self.index.file(xs, ys, &subset);
         }
         self.subset = subset;
         n
     }
 
-    /// `log_weights[j] = ln p*(m | I)` for each particle of the subset (the prior weight is
-    /// multiplied in after exponentiation, which saves a logarithm per particle).
-    fn weigh(&mut self, subset: &[u32], obs: &Observation, model_error: f64) {
-        let alpha2 = model_error * model_error;
-        let store = &self.store;
-        let ln_fact = &self.ln_fact;
-        let strength = self.geometry.strength_index();
-        let volume = self.geometry == Geometry::Volume;
-        let (xs, ys, a) = (store.column(0), store.column(1), store.column(strength));
-        let zs = if volume { Some(store.column(2)) } else { None };
-        let [px, py, pz] = obs.position;
-        let ln_m_fact = ln_fact.get(obs.counts);
-        let known = obs.known_rate_cps;
-        let one = |&i: &u32| {
-            let i = i as usize;
-            let sz = zs.map_or(0.0, |z| z[i]);
-            let r2 = distance_sq(px, py, pz, xs[i], ys[i], sz);
-            let mean = obs.dwell_s * (known + source_rate(obs.efficiency, a[i], r2));
-            ln_pstar_fast(obs.counts, ln_m_fact, mean, ln_fact) / (1.0 + alpha2 * mean)
-        };
-        self.log_weights.clear();
-        if subset.len() >= PARALLEL_SUBSET {
-            subset
-                .par_iter()
-                .map(one)
-                .collect_into_vec(&mut self.log_weights);
-        } else {
-            self.log_weights.extend(subset.iter().map(one));
-        }
-    }
-
-    /// Systematic resampling of the subset by the linear weights in `log_weights` (summing
-    /// to `total`), with jitter; `mass` is shared equally by the new particles.
-    fn resample<R: Rng + ?Sized>(
+    fn update_subset<R: Rng + ?Sized>(
         &mut self,
         subset: &[u32],
-        (center, radius): ([f64; 3], f64),
-        jitter: Jitter,
-        mass: f64,
-        total: f64,
+        obs: &Observation,
+        settings: &UpdateSettings,
         rng: &mut R,
     ) {
-        let n = subset.len();
-        let mut running = 0.0;
-        for w in &mut self.log_weights {
-            running += *w;
-            *w = running; // now the running sum
-        }
-        let dims = self.store.dims();
-        self.parents.clear();
-        self.parents.resize(n * dims, 0.0);
-        for (j, &i) in subset.iter().enumerate() {
-            self.store
-                .params_into(i as usize, &mut self.parents[j * dims..(j + 1) * dims]);
-        }
-        self.parent_ids.clear();
-        self.parent_ids
-            .extend(subset.iter().map(|&i| self.store.ids()[i as usize]));
-        let step = total / n as f64;
-        let mut target = rng.random_range(0.0..step);
-        let mut k = 0usize;
-        let new_weight = mass / n as f64;
-        let positions = self.geometry.position_dims();
         let strength = self.geometry.strength_index();
-        for &slot in subset {
-            while k + 1 < n && self.log_weights[k] < target {
-                k += 1;
+        let likelihood = Likelihood {
+            position: obs.position,
+            counts: obs.counts,
+            ln_m_factorial: self.ln_fact.get(obs.counts),
+            dwell_s: obs.dwell_s,
+            efficiency: obs.efficiency,
+            known_rate_cps: obs.known_rate_cps,
+            alpha2: settings.model_error * settings.model_error,
+            ln_fact: &self.ln_fact,
+            strength,
+            height: (self.geometry == Geometry::Volume).then_some(2),
+        };
+        let Some(totals) = self.scratch.weigh(&self.store, subset, &likelihood) else {
+            return;
+        };
+        // The subset keeps its total weight: the particle density carries the posterior.
+        // (Multiplying it by the likelihood instead let the mass flow to background ghosts;
+        // measured worse.)
+        let n = subset.len();
+        let ess = totals.sum * totals.sum / totals.sum2;
+        if ess >= settings.resample_below_ess * n as f64 {
+            let weights = self.store.weights_mut();
+            for (j, &i) in subset.iter().enumerate() {
+                weights[i as usize] = totals.mass * self.scratch.weight(j) / totals.sum;
             }
-            target += step;
+            return;
+        }
+        let jitter = ChunkJitter {
+            bounds: &self.bounds,
+            positions: self.geometry.position_dims(),
+            strength,
+            position_m: settings.jitter.position_m,
+            strength_rel: settings.jitter.strength_rel,
+        };
+        let u = rng.random_range(0.0..1.0);
+        let seed = rng.next_u64();
+        self.scratch.resample(totals.sum, u, seed, &jitter);
+        let dims = self.store.dims();
+        let new_weight = totals.mass / n as f64;
+        for (j, &slot) in subset.iter().enumerate() {
             let slot = slot as usize;
-            let parent = &self.parents[k * dims..(k + 1) * dims];
-            for (d, &value) in parent.iter().enumerate().take(positions) {
-                let noise: f64 = rng.sample(StandardNormal);
-                let v = reflect(
-                    value + jitter.position_m * noise,
-                    self.bounds.min[d],
-                    self.bounds.max[d],
-                );
-                self.store.set(d, slot, v);
+            for d in 0..dims {
+                self.store.set(d, slot, self.scratch.drawn[j * dims + d]);
             }
-            let noise: f64 = rng.sample(StandardNormal);
-            let a = self
-                .bounds
-                .clamp_strength(parent[strength] * (jitter.strength_rel * noise).exp());
-            self.store.set(strength, slot, a);
-            for (d, &value) in parent.iter().enumerate().skip(strength + 1) {
-                self.store.set(d, slot, value);
-            }
-            self.store.set_id(slot, self.parent_ids[k]);
+            self.store.set_id(slot, self.scratch.drawn_ids[j]);
             self.store.weights_mut()[slot] = new_weight;
         }
-        self.mark.resize(self.store.len(), false);
-        let (xs, ys) = (self.store.column(0), self.store.column(1));
-        let region = ([center[0], center[1]], radius);
-        self.index.refile(xs, ys, region, subset, &mut self.mark);
     }
 
     /// Replace `fraction` of the particles, picked at random, by uniform draws with the mean
@@ -369,19 +286,6 @@ impl ParticleFilter {
     }
 }
 
-/// Mirror a coordinate that jitter pushed outside `lo..hi` back inside (clamping would pile
-/// particles up on the border).
-fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
-    let v = if v < lo {
-        2.0 * lo - v
-    } else if v > hi {
-        2.0 * hi - v
-    } else {
-        v
-    };
-    v.clamp(lo, hi)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -390,10 +294,15 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn setup(n: usize) -> (ParticleFilter, ChaCha8Rng) {
+        setup_on(n, 20.0)
+    }
+
+    /// `n` uniform particles on a square of `side` metres, fusion range 3 m.
+    fn setup_on(n: usize, side: f64) -> (ParticleFilter, ChaCha8Rng) {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let bounds = ParamBounds {
             min: vec![0.0, 0.0],
-            max: vec![20.0, 20.0],
+            max: vec![side, side],
             strength_min: 1.0,
             strength_max: 200.0,
         };
@@ -487,6 +396,33 @@ mod tests {
     }
 
     #[test]
+    fn a_dense_update_gives_the_same_bits_on_any_number_of_threads() {
+        // 300,000 particles on a 10 m square: ~85,000 in each 3 m range, past the size at
+        // which the chunks run on all cores.
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a thread pool");
+            pool.install(|| {
+                let (mut f, mut rng) = setup_on(300_000, 10.0);
+                let mut sizes = Vec::new();
+                for (x, y, counts) in [(5.0, 5.0, 300.0), (5.5, 5.0, 280.0), (6.0, 5.5, 150.0)] {
+                    sizes.push(f.assimilate(&obs(x, y, counts), &SETTINGS, &mut rng));
+                }
+                (f.store().clone(), sizes)
+            })
+        };
+        let (one, sizes) = run(1);
+        assert!(
+            sizes.iter().all(|&n| n > 65_536),
+            "{sizes:?}: not the parallel path"
+        );
+        let (three, _) = run(3);
+        assert!(one == three, "1 and 3 threads differ");
+    }
+
+    #[test]
     fn reinjection_replaces_the_requested_share() {
         let (mut f, mut rng) = setup(1000);
         let before: Vec<u32> = f.store().ids().to_vec();
@@ -511,12 +447,5 @@ mod tests {
         assert!(ids.iter().any(|&id| id >= 1050), "{ids:?}");
         assert!((f.store().total_weight() - 1.0).abs() < 1e-9);
         assert_eq!(f.reinject(0.0, &mut rng), 0);
-    }
-
-    #[test]
-    fn reflect_keeps_values_inside() {
-        assert_eq!(reflect(-0.5, 0.0, 10.0), 0.5);
-        assert_eq!(reflect(10.5, 0.0, 10.0), 9.5);
-        assert_eq!(reflect(-50.0, 0.0, 10.0), 10.0);
     }
 }

@@ -69,7 +69,7 @@ pub fn ln_poisson(m: f64, mean: f64) -> f64 {
 /// `ln p*(m | I) = ln Pois(m; I) - ln Pois(floor(I); I)` (eq. 10): 0 at the mode, never above 0.
 pub fn ln_pstar(m: f64, mean: f64) -> f64 {
     let mean = mean.max(MIN_EXPECTED);
-    let mode = mean.floor();
+    let mode = floor_positive(mean);
     if m == mode {
         return 0.0;
     }
@@ -127,8 +127,28 @@ impl LnFactorial {
 #[inline]
 pub fn ln_pstar_fast(m: f64, ln_m_factorial: f64, mean: f64, ln_fact: &LnFactorial) -> f64 {
     let mean = mean.max(MIN_EXPECTED);
-    let mode = mean.floor();
-    ((m - mode) * mean.ln() - ln_m_factorial + ln_fact.get(mode)).min(0.0)
+    ln_pstar_given_ln_mean(m, ln_m_factorial, mean, mean.ln(), ln_fact)
+}
+
+/// `ln_pstar_fast` with `ln I` given, so a caller can take the logarithms of a whole block
+/// of means at once (vectorised). `mean` must be at least `MIN_EXPECTED`.
+#[inline]
+pub fn ln_pstar_given_ln_mean(
+    m: f64,
+    ln_m_factorial: f64,
+    mean: f64,
+    ln_mean: f64,
+    ln_fact: &LnFactorial,
+) -> f64 {
+    let mode = floor_positive(mean);
+    ((m - mode) * ln_mean - ln_m_factorial + ln_fact.get(mode)).min(0.0)
+}
+
+/// `x.floor()` for `x > 0` as a truncating cast: on baseline x86-64 (no SSE4.1) `floor` is
+/// a libm call, 4 % of the filter's time at 1e6 particles. Above 2^52 every f64 is whole.
+#[inline]
+pub fn floor_positive(x: f64) -> f64 {
+    if x < 4.5e15 { (x as u64) as f64 } else { x }
 }
 
 /// Poisson deviance of a count `y` against its mean `mu`: `2 (y ln(y / mu) - (y - mu))`,

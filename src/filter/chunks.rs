@@ -1,0 +1,467 @@
+//! The per-particle work of one reading, cut into fixed chunks: gathering and weighing the
+//! fusion-range subset, the posterior weights with their running sums, and systematic
+//! resampling with jitter.
+//!
+//! Chunks are the unit of parallel work and of random streams. Their size never depends on
+//! the thread count, each chunk draws its jitter from its own ChaCha stream, and partial sums
+//! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads.
+
+use multiversion::multiversion;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+
+use super::init::ParamBounds;
+use super::store::ParticleStore;
+use crate::model::fastmath;
+use crate::model::physics::{distance_sq, source_rate};
+use crate::model::poisson::{LnFactorial, MIN_EXPECTED, ln_pstar_given_ln_mean};
+
+/// Particles per chunk: large enough that a chunk's fork and RNG set-up are noise, small
+/// enough that a dense subset (1e4-1e5 particles) splits over every core.
+pub const CHUNK: usize = 2048;
+
+/// Subsets at least this large run their chunks on all cores; smaller ones on the calling
+/// thread. The chunks, and so the results, are the same either way. Measured on the 2-core
+/// machine, forking each pass of the update never paid for the wake-up of rayon's workers:
+/// 0.98x at 17k particles a reading and 1.02x at 70k against one thread, so the second core
+/// is better spent elsewhere until subsets reach this size.
+const PARALLEL_FROM: usize = 32 * CHUNK;
+
+/// Rows per block inside a chunk: the vectorised loops run over stack arrays this long.
+const BLOCK: usize = 64;
+
+/// One reading, as the weighing needs it: `ln p*(m | I) / (1 + alpha^2 I)` per particle.
+pub struct Likelihood<'a> {
+    pub position: [f64; 3],
+    pub counts: f64,
+    /// `ln m!`, once per reading.
+    pub ln_m_factorial: f64,
+    pub dwell_s: f64,
+    pub efficiency: f64,
+    /// Rate already explained at the position (background and resolved sources), cps.
+    pub known_rate_cps: f64,
+    pub alpha2: f64,
+    pub ln_fact: &'a LnFactorial,
+    /// Column of the strength, and of the height when particles have one.
+    pub strength: usize,
+    pub height: Option<usize>,
+}
+
+impl Likelihood<'_> {
+    /// `ln p*` of a block of particles (`rows`, `dims` values each) into `out`. The means
+    /// are made first, then their logarithms in one vectorised loop, then the rest.
+    #[inline(always)]
+    fn ln_weights(&self, rows: &[f64], dims: usize, out: &mut [f64]) {
+        let [px, py, pz] = self.position;
+        let mut mean = [0.0; BLOCK];
+        let mut ln_mean = [0.0; BLOCK];
+        let n = out.len();
+        for (m, row) in mean.iter_mut().zip(rows.chunks_exact(dims)) {
+            let sz = self.height.map_or(0.0, |d| row[d]);
+            let r2 = distance_sq(px, py, pz, row[0], row[1], sz);
+            let rate = self.known_rate_cps + source_rate(self.efficiency, row[self.strength], r2);
+            *m = (self.dwell_s * rate).max(MIN_EXPECTED);
+        }
+        for (l, &m) in ln_mean[..n].iter_mut().zip(&mean[..n]) {
+            *l = fastmath::ln(m);
+        }
+        for ((o, &m), &l) in out.iter_mut().zip(&mean[..n]).zip(&ln_mean[..n]) {
+            let ln_p = ln_pstar_given_ln_mean(self.counts, self.ln_m_factorial, m, l, self.ln_fact);
+            *o = ln_p / (1.0 + self.alpha2 * m);
+        }
+    }
+}
+
+/// A subset member's weights.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Member {
+    /// Its weight before the reading.
+    pub prior: f64,
+    /// The linear posterior weight `prior p*`, divided by the largest `p*` of its chunk.
+    pub weight: f64,
+    /// Sum of the chunk's posterior weights up to and including this one.
+    pub running: f64,
+    /// The particle's id (its lineage), for the particles resampled from it.
+    pub id: u32,
+}
+
+/// Sums over the subset (or one chunk of it) after weighing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Totals {
+    /// The largest `ln p*`: the scale of `sum` and `sum2` is `exp(-max)`.
+    pub max: f64,
+    /// Prior weight of the subset: what it keeps after the reading.
+    pub mass: f64,
+    /// Sum of the linear posterior weights, and of their squares (for the ESS).
+    pub sum: f64,
+    pub sum2: f64,
+}
+
+impl Totals {
+    const EMPTY: Totals = Totals {
+        max: f64::NEG_INFINITY,
+        mass: 0.0,
+        sum: 0.0,
+        sum2: 0.0,
+    };
+}
+
+/// What a resampled particle comes from and how it moves.
+pub struct Jitter<'a> {
+    pub bounds: &'a ParamBounds,
+    /// Position columns get Gaussian noise of `position_m`, the strength log-normal noise
+    /// of `strength_rel`; later columns are copied.
+    pub positions: usize,
+    pub strength: usize,
+    pub position_m: f64,
+    pub strength_rel: f64,
+}
+
+/// Buffers of one reading's subset, reused across readings.
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    dims: usize,
+    /// Parameters of the subset's particles, `dims` per particle, in subset order.
+    pub params: Vec<f64>,
+    pub members: Vec<Member>,
+    /// Per chunk: the factor from its weights to the subset's scale, and the posterior
+    /// weight of all earlier chunks on that scale.
+    scales: Vec<f64>,
+    offsets: Vec<f64>,
+    /// The resampled particles (`dims` each) and their parents' ids.
+    pub drawn: Vec<f64>,
+    pub drawn_ids: Vec<u32>,
+}
+
+impl Scratch {
+    /// Copy the subset's parameters, weights and ids in and weigh each member by the
+    /// reading: one pass over the particles. `None` when no member has a usable weight.
+    pub fn weigh(
+        &mut self,
+        store: &ParticleStore,
+        subset: &[u32],
+        lik: &Likelihood,
+    ) -> Option<Totals> {
+        let dims = store.dims();
+        self.dims = dims;
+        self.params.resize(subset.len() * dims, 0.0);
+        self.members.resize(subset.len(), Member::default());
+        let (priors, ids) = (store.weights(), store.ids());
+        let per = per_chunk2(
+            &mut self.params,
+            dims,
+            &mut self.members,
+            |c, rows, members| {
+                let slots = &subset[c * CHUNK..];
+                for ((row, member), &slot) in
+                    rows.chunks_exact_mut(dims).zip(&mut *members).zip(slots)
+                {
+                    let i = slot as usize;
+                    for (d, v) in row.iter_mut().enumerate() {
+                        *v = store.get(d, i);
+                    }
+                    member.prior = priors[i];
+                    member.id = ids[i];
+                }
+                weigh_chunk(rows, dims, members, lik)
+            },
+        );
+        // Chunks were weighed each on its own scale: bring them to the largest.
+        let max = per.iter().map(|t| t.max).fold(f64::NEG_INFINITY, f64::max);
+        if !max.is_finite() {
+            return None;
+        }
+        self.scales.clear();
+        self.offsets.clear();
+        let mut total = Totals {
+            max,
+            ..Totals::EMPTY
+        };
+        for t in per {
+            let scale = (t.max - max).exp();
+            self.scales.push(scale);
+            self.offsets.push(total.sum);
+            total.mass += t.mass;
+            total.sum += t.sum * scale;
+            total.sum2 += t.sum2 * scale * scale;
+        }
+        (total.sum > 0.0).then_some(total)
+    }
+
+    /// Member j's posterior weight on the subset's scale.
+    #[inline]
+    pub fn weight(&self, j: usize) -> f64 {
+        self.members[j].weight * self.scales[j / CHUNK]
+    }
+
+    /// Sum of the posterior weights of members `0..=k`.
+    #[inline]
+    fn cumulative(&self, k: usize) -> f64 {
+        self.offsets[k / CHUNK] + self.members[k].running * self.scales[k / CHUNK]
+    }
+
+    /// The first member whose cumulative weight reaches `target` (the last if none does).
+    fn first_reaching(&self, target: f64) -> usize {
+        let (mut lo, mut hi) = (0, self.members.len());
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if self.cumulative(mid) < target {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo.min(self.members.len().saturating_sub(1))
+    }
+
+    /// Systematic resampling after `weigh` (weights summing to `total`): new particle j
+    /// descends from the member whose cumulative weight first reaches `(u + j) total / n`,
+    /// jittered. Fills `drawn` and `drawn_ids`.
+    pub fn resample(&mut self, total: f64, u: f64, seed: u64, jitter: &Jitter) {
+        let (n, dims) = (self.members.len(), self.dims);
+        let step = total / n as f64;
+        let mut drawn = std::mem::take(&mut self.drawn);
+        let mut drawn_ids = std::mem::take(&mut self.drawn_ids);
+        drawn.resize(n * dims, 0.0);
+        drawn_ids.resize(n, 0);
+        let this = &*self;
+        per_chunk2(&mut drawn, dims, &mut drawn_ids, |c, rows, out_ids| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(c as u64);
+            let first = c * CHUNK;
+            let mut k = this.first_reaching((u + first as f64) * step);
+            let mut parents = [0usize; BLOCK];
+            let blocks = rows.chunks_mut(BLOCK * dims).zip(out_ids.chunks_mut(BLOCK));
+            for (b, (rows, out_ids)) in blocks.enumerate() {
+                let parents = &mut parents[..out_ids.len()];
+                for (j, (parent, id)) in (first + b * BLOCK..).zip(parents.iter_mut().zip(out_ids))
+                {
+                    let target = (u + j as f64) * step;
+                    while k + 1 < n && this.cumulative(k) < target {
+                        k += 1;
+                    }
+                    *parent = k;
+                    *id = this.members[k].id;
+                }
+                jitter.apply(&this.params, dims, parents, rows, &mut rng);
+            }
+        });
+        self.drawn = drawn;
+        self.drawn_ids = drawn_ids;
+    }
+}
+
+/// Weigh one chunk whose rows are gathered: `ln p*` per member in vectorised blocks, then
+/// the linear weights `prior exp(ln p* - max)` on the chunk's own scale, and running sums.
+/// Compiled also for AVX2 and AVX-512, chosen at run time (1.7x at 1e5 particles, measured).
+/// No fused multiply-add is ever formed, so every variant gives the same bits.
+#[multiversion(targets("x86_64+avx+avx2", "x86_64+avx+avx2+avx512f"))]
+fn weigh_chunk(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> Totals {
+    let mut ln_w = vec![0.0; members.len()];
+    for (rows, ln_w) in rows.chunks(BLOCK * dims).zip(ln_w.chunks_mut(BLOCK)) {
+        lik.ln_weights(rows, dims, ln_w);
+    }
+    let max = ln_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut t = Totals {
+        max,
+        ..Totals::EMPTY
+    };
+    if !max.is_finite() {
+        return t;
+    }
+    for ln_w in ln_w.chunks_mut(BLOCK) {
+        for w in ln_w.iter_mut() {
+            *w = fastmath::exp(*w - max);
+        }
+    }
+    for (m, f) in members.iter_mut().zip(ln_w) {
+        t.mass += m.prior;
+        m.weight = m.prior * f;
+        t.sum += m.weight;
+        t.sum2 += m.weight * m.weight;
+        m.running = t.sum;
+    }
+    t
+}
+
+impl Jitter<'_> {
+    /// New particles from `parents` (indices of rows in `params`) into `out`, `dims` each.
+    fn apply(
+        &self,
+        params: &[f64],
+        dims: usize,
+        parents: &[usize],
+        out: &mut [f64],
+        rng: &mut ChaCha8Rng,
+    ) {
+        let b = self.bounds;
+        let mut factor = [0.0; BLOCK];
+        let factor = &mut factor[..parents.len()];
+        for ((row, &k), f) in out
+            .chunks_exact_mut(dims)
+            .zip(parents)
+            .zip(factor.iter_mut())
+        {
+            let parent = &params[k * dims..(k + 1) * dims];
+            for d in 0..self.positions {
+                let noise: f64 = rng.sample(StandardNormal);
+                row[d] = reflect(parent[d] + self.position_m * noise, b.min[d], b.max[d]);
+            }
+            let noise: f64 = rng.sample(StandardNormal);
+            *f = self.strength_rel * noise;
+            row[self.strength..].copy_from_slice(&parent[self.strength..]);
+        }
+        for f in factor.iter_mut() {
+            *f = fastmath::exp(*f);
+        }
+        for (row, &f) in out.chunks_exact_mut(dims).zip(&*factor) {
+            row[self.strength] = b.clamp_strength(row[self.strength] * f);
+        }
+    }
+}
+
+/// Mirror a coordinate that jitter pushed outside `lo..hi` back inside (clamping would pile
+/// particles up on the border).
+pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
+    let v = if v < lo {
+        2.0 * lo - v
+    } else if v > hi {
+        2.0 * hi - v
+    } else {
+        v
+    };
+    v.clamp(lo, hi)
+}
+
+/// `f(chunk, a_rows, b_rows)` over `a` (`per_a` items a row) and `b` (one a row), cut alike
+/// into chunks of `CHUNK` rows; results in chunk order.
+fn per_chunk2<A: Send, B: Send, R: Send>(
+    a: &mut [A],
+    per_a: usize,
+    b: &mut [B],
+    f: impl Fn(usize, &mut [A], &mut [B]) -> R + Sync,
+) -> Vec<R> {
+    let size = CHUNK * per_a.max(1);
+    if b.len() >= PARALLEL_FROM {
+        a.par_chunks_mut(size)
+            .zip(b.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(c, (x, y))| f(c, x, y))
+            .collect()
+    } else {
+        a.chunks_mut(size)
+            .zip(b.chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(c, (x, y))| f(c, x, y))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filter::init::uniform;
+    use crate::model::Geometry;
+    use crate::model::poisson::ln_pstar_fast;
+
+    fn bounds() -> ParamBounds {
+        ParamBounds {
+            min: vec![0.0, 0.0],
+            max: vec![10.0, 10.0],
+            strength_min: 1.0,
+            strength_max: 200.0,
+        }
+    }
+
+    /// 5,000 particles: three chunks, so the per-chunk scales are exercised.
+    fn weighed(table: &LnFactorial) -> (ParticleStore, Vec<u32>, Scratch, Totals, Likelihood<'_>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut store = uniform(5_000, Geometry::Ground, &bounds(), &mut rng);
+        for (i, w) in store.weights_mut().iter_mut().enumerate() {
+            *w = 1.0 + (i % 7) as f64;
+        }
+        let lik = Likelihood {
+            position: [4.0, 6.0, 1.0],
+            counts: 140.0,
+            ln_m_factorial: table.get(140.0),
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+            alpha2: 0.01,
+            ln_fact: table,
+            strength: 2,
+            height: None,
+        };
+        let subset: Vec<u32> = (0..5_000).collect();
+        let mut scratch = Scratch::default();
+        let totals = scratch
+            .weigh(&store, &subset, &lik)
+            .expect("usable weights");
+        (store, subset, scratch, totals, lik)
+    }
+
+    #[test]
+    fn weights_are_prior_times_pstar_across_chunks() {
+        let table = LnFactorial::new(1 << 12);
+        let (store, _, scratch, totals, lik) = weighed(&table);
+        let exact: Vec<f64> = (0..store.len())
+            .map(|i| {
+                let r2 = (store.get(0, i) - 4.0).powi(2) + (store.get(1, i) - 6.0).powi(2) + 1.0;
+                let mean = 2.0 + source_rate(1e-3, store.get(2, i), r2);
+                let ln_p = ln_pstar_fast(140.0, lik.ln_m_factorial, mean, &table);
+                store.weights()[i] * (ln_p / (1.0 + 0.01 * mean)).exp()
+            })
+            .collect();
+        let exact_sum: f64 = exact.iter().sum();
+        for (j, &e) in exact.iter().enumerate() {
+            let got = scratch.weight(j) / totals.sum;
+            assert!(
+                (got - e / exact_sum).abs() <= 1e-12 + 1e-9 * e / exact_sum,
+                "member {j}: {got} vs {}",
+                e / exact_sum
+            );
+        }
+        assert!((totals.mass - store.total_weight()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn systematic_resampling_copies_each_member_by_its_weight() {
+        let table = LnFactorial::new(1 << 12);
+        let (store, subset, mut scratch, totals, _) = weighed(&table);
+        let b = bounds();
+        let still = Jitter {
+            bounds: &b,
+            positions: 2,
+            strength: 2,
+            position_m: 0.0,
+            strength_rel: 0.0,
+        };
+        scratch.resample(totals.sum, 0.37, 11, &still);
+        let n = subset.len();
+        let mut copies = vec![0usize; n];
+        for (j, &id) in scratch.drawn_ids.iter().enumerate() {
+            copies[id as usize] += 1;
+            let row = &scratch.drawn[j * 3..j * 3 + 3];
+            let parent: Vec<f64> = (0..3).map(|d| store.get(d, id as usize)).collect();
+            assert_eq!(row, &parent[..], "a still jitter copies the parent");
+        }
+        // Systematic resampling: each member gets n w / W copies, rounded either way.
+        for (k, &c) in copies.iter().enumerate() {
+            let expected = n as f64 * scratch.weight(k) / totals.sum;
+            assert!(
+                (c as f64 - expected).abs() < 1.0 + 1e-9,
+                "member {k}: {c} copies, expected {expected:.3}"
+            );
+        }
+        assert_eq!(copies.iter().sum::<usize>(), n);
+    }
+
+    #[test]
+    fn reflect_keeps_values_inside() {
+        assert_eq!(reflect(-0.5, 0.0, 10.0), 0.5);
+        assert_eq!(reflect(10.5, 0.0, 10.0), 9.5);
+        assert_eq!(reflect(-50.0, 0.0, 10.0), 10.0);
+    }
+}
