@@ -136,13 +136,12 @@ fn with_a_token_file_only_connections_sending_the_token_get_readings_in() {
     let token = token_file(dir.path(), "k3Jq9sLw0pZx7VbN2mRt");
     let (mut child, addr) = start(&report, 1024, &["--token-file", token.to_str().unwrap()]);
     // An intruder sends readings without the token; one sends a wrong token.
+    // The server may hang up after the first line, so a later write can fail with a reset:
+    // that is the behaviour under test, not an error of the test.
     let mut intruder = TcpStream::connect(&addr).unwrap();
-    for _ in 0..5 {
-        writeln!(intruder, "{READING}").unwrap();
-    }
+    let _ = intruder.write_all(format!("{READING}\n").repeat(5).as_bytes());
     let mut guesser = TcpStream::connect(&addr).unwrap();
-    writeln!(guesser, "k3Jq9sLw0pZx7VbN2mRT").unwrap();
-    writeln!(guesser, "{READING}").unwrap();
+    let _ = guesser.write_all(format!("k3Jq9sLw0pZx7VbN2mRT\n{READING}\n").as_bytes());
     // The robot sends the token first, through `radloc feed --token-file`.
     let lines = dir.path().join("robot.ndjson");
     std::fs::write(&lines, format!("{READING}\n").repeat(7)).unwrap();

@@ -10,6 +10,9 @@
 pub struct GridIndex {
     origin: [f64; 2],
     cell: f64,
+    /// `1 / cell`: filing multiplies instead of dividing (two divisions a particle were 2 %
+    /// of the update).
+    per_metre: f64,
     nx: usize,
     ny: usize,
     cells: Vec<Vec<u32>>,
@@ -31,6 +34,7 @@ impl GridIndex {
         let mut index = GridIndex {
             origin: min,
             cell,
+            per_metre: 1.0 / cell,
             nx,
             ny,
             cells: vec![Vec::new(); nx * ny],
@@ -52,8 +56,8 @@ impl GridIndex {
 
     #[inline]
     fn cell_coords(&self, x: f64, y: f64) -> (usize, usize) {
-        let cx = (x - self.origin[0]) / self.cell;
-        let cy = (y - self.origin[1]) / self.cell;
+        let cx = (x - self.origin[0]) * self.per_metre;
+        let cy = (y - self.origin[1]) * self.per_metre;
         // Truncation is floor here (negatives and NaN go to 0), without libm's floor call.
         let clamp = |v: f64, n: usize| {
             if v >= 0.0 { (v as usize).min(n - 1) } else { 0 }
