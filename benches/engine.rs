@@ -32,15 +32,59 @@ fn settings() -> UpdateSettings {
 }
 
 fn filter(n: usize, side: f64) -> ParticleFilter {
+    filter_over(n, Geometry::Ground, &[side, side])
+}
+
+/// `n` uniform particles over the box `0..extent` (2 sides for the ground, 3 for a volume).
+fn filter_over(n: usize, geometry: Geometry, extent: &[f64]) -> ParticleFilter {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let bounds = ParamBounds {
-        min: vec![0.0, 0.0],
-        max: vec![side, side],
+        min: vec![0.0; extent.len()],
+        max: extent.to_vec(),
         strength_min: 0.3,
         strength_max: 300.0,
     };
-    let store = uniform(n, Geometry::Ground, &bounds, &mut rng);
-    ParticleFilter::new(store, Geometry::Ground, bounds, 3.0)
+    let store = uniform(n, geometry, &bounds, &mut rng);
+    ParticleFilter::new(store, geometry, bounds, 3.0)
+}
+
+/// 200 readings on a grid over a 40 m square at height `z`, Poisson-like counts drawn from
+/// `rng`.
+fn survey_40m(z: f64, rng: &mut ChaCha8Rng) -> Vec<Observation> {
+    (0..200)
+        .map(|k| Observation {
+            position: [3.0 + (k % 20) as f64 * 1.7, 3.0 + (k / 20) as f64 * 3.4, z],
+            counts: rng.random_range(2.0..60.0f64).round(),
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+        })
+        .collect()
+}
+
+/// `readings` assimilated into clones of `f`, each batch from the same start: repeated on
+/// one filter, the readings would drain their ranges (jitter carries particles out to where
+/// nothing reads).
+fn bench_survey(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    id: BenchmarkId,
+    f: &ParticleFilter,
+    readings: &[Observation],
+    rng: &ChaCha8Rng,
+) {
+    g.throughput(Throughput::Elements(readings.len() as u64));
+    g.bench_function(id, |b| {
+        b.iter_batched(
+            || (f.clone(), rng.clone()),
+            |(mut f, mut rng)| {
+                for obs in readings {
+                    f.assimilate(black_box(obs), &settings(), &mut rng);
+                }
+                f
+            },
+            BatchSize::LargeInput,
+        )
+    });
 }
 
 /// Reweight + resample of one reading, as particle updates per second.
@@ -72,37 +116,56 @@ fn reweight(c: &mut Criterion) {
 fn filter_update(c: &mut Criterion) {
     let mut g = c.benchmark_group("filter_update_40m");
     g.sample_size(10);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let readings = survey_40m(1.0, &mut rng);
     for n in [100_000usize, 1_000_000] {
-        let f = filter(n, 40.0);
+        let id = BenchmarkId::from_parameter(n);
+        bench_survey(&mut g, id, &filter(n, 40.0), &readings, &rng);
+    }
+    g.finish();
+}
+
+/// The same survey's cost per reading on the ground (x, y, strength) and in a volume (x, y,
+/// z, strength: a 6 m tall hall, read at mid height), with the same number of particles
+/// inside each reading's 3 m fusion range (a horizontal radius in both: 1,767 of 1e5 on
+/// average), so what differs is the work per particle.
+fn filter_update_by_dimension(c: &mut Criterion) {
+    let mut g = c.benchmark_group("filter_update_by_dimension");
+    g.sample_size(10);
+    let cases = [
+        ("ground_2d", Geometry::Ground, vec![40.0, 40.0], 1.0),
+        ("volume_3d", Geometry::Volume, vec![40.0, 40.0, 6.0], 3.0),
+    ];
+    for (name, geometry, extent, z) in cases {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let readings: Vec<Observation> = (0..200)
-            .map(|k| Observation {
-                position: [
-                    3.0 + (k % 20) as f64 * 1.7,
-                    3.0 + (k / 20) as f64 * 3.4,
-                    1.0,
-                ],
-                counts: rng.random_range(2.0..60.0f64).round(),
-                dwell_s: 1.0,
-                efficiency: 1e-3,
-                known_rate_cps: 2.0,
-            })
-            .collect();
-        g.throughput(Throughput::Elements(readings.len() as u64));
-        // From the same start every time: repeated on one filter, the readings would
-        // drain their ranges (jitter carries particles out to where nothing reads).
-        g.bench_function(BenchmarkId::from_parameter(n), |b| {
-            b.iter_batched(
-                || (f.clone(), rng.clone()),
-                |(mut f, mut rng)| {
-                    for obs in &readings {
-                        f.assimilate(black_box(obs), &settings(), &mut rng);
-                    }
-                    f
-                },
-                BatchSize::LargeInput,
-            )
-        });
+        let readings = survey_40m(z, &mut rng);
+        let f = filter_over(100_000, geometry, &extent);
+        bench_survey(&mut g, BenchmarkId::new(name, 100_000), &f, &readings, &rng);
+    }
+    g.finish();
+}
+
+/// The clustering stage (`Localizer::clusters`, with the systematic sample each method
+/// takes above its size limit) of each method, on the posterior of the Fig. 5 survey (three
+/// sources) at 1e3-1e6 particles.
+fn clustering_methods(c: &mut Criterion) {
+    use radloc::estimate::clustering::Clustering;
+    let mut g = c.benchmark_group("clustering_methods");
+    g.sample_size(10);
+    for n in [1_000usize, 10_000, 100_000, 1_000_000] {
+        let (mut engine, _) = radloc::tui::testing::solved_fig5_with(n);
+        for method in [
+            Clustering::MeanShift,
+            Clustering::Hierarchical,
+            Clustering::ParticleId,
+        ] {
+            let mut params = engine.params().clone();
+            params.clustering = method;
+            engine.set_params(params).unwrap();
+            g.bench_function(BenchmarkId::new(method.name(), n), |b| {
+                b.iter(|| black_box(engine.clusters()))
+            });
+        }
     }
     g.finish();
 }
@@ -330,7 +393,9 @@ criterion_group!(
     benches,
     reweight,
     filter_update,
+    filter_update_by_dimension,
     weighted_mean_shift,
+    clustering_methods,
     table1_run,
     paper_timing,
     streaming,

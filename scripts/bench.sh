@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces README's "Measured" section: speed benchmarks (criterion medians), peak memory
-# at 1e6 particles, and the Table I comparison. Takes ~5 minutes on 2 cores.
+# at 1e6 particles, and the Table I comparison. Takes ~10 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-target/bench-results}
@@ -17,3 +17,8 @@ for n in 100000 1000000; do
   grep -E "Maximum resident" "$out/time-survey40-$n.txt"
 done
 ./target/release/radloc bench table1 --runs 100 --json "$out/table1.json" | tee "$out/table1.txt"
+# Where each clustering method belongs (README, "Clustering").
+./target/release/radloc bench clustering --runs 40 --sources 2,4,8 --particles 1000,10000 \
+  | tee "$out/clustering.txt"
+./target/release/radloc bench clustering --runs 20 --sources 4,8 --particles 100000 \
+  | tee -a "$out/clustering.txt"

@@ -7,13 +7,22 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Clustering {
-    /// Weighted mean shift over position and strength (radloc's default).
+    /// Weighted mean shift over position and strength (radloc's default, at every particle
+    /// count). Measured (README, "Clustering"): the fastest of the two accurate methods from
+    /// 1e3 to 1e6 particles (clustering stage 1.2-24 ms against hierarchical's 4.6-26 ms),
+    /// and the only one that stays quiet on extended contamination (the Fukushima drive:
+    /// none resolved, the map explains it; hierarchical resolved 2 at the strength cap out of
+    /// 57 clusters, 2.4x slower). Hierarchical parted 8 sources at 1e4-1e5 particles a
+    /// little more often (F1 0.993 against 0.971, 20 scenes) and is the choice there when
+    /// the sources are known to be points.
     #[default]
     MeanShift,
     /// Average-linkage agglomerative clustering on a weighted sample of the particles, cut
     /// at `HIERARCHICAL_CUT` bandwidths.
     Hierarchical,
     /// Particles that descend from the same initial (or re-injected) particle form a group.
+    /// The cheapest (0.03 ms at 1e3 particles, 2.6 ms at 1e5) but only for sparse sets: at
+    /// 1e5 a lineage rarely holds the share a candidate needs (F1 0.54-0.88, measured).
     ParticleId,
 }
 
