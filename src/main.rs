@@ -156,7 +156,8 @@ enum Command {
         /// End after this many seconds without input (TCP and UDP never end by themselves).
         #[arg(long, value_name = "SECONDS")]
         until_idle: Option<f64>,
-        /// Also estimate every this many readings, so candidates appear mid-pass (0: off).
+        /// Also estimate every this many readings, so candidates appear mid-pass; shown only,
+        /// they feed nothing back (0: off).
         #[arg(long, default_value_t = 100)]
         estimate_every: usize,
         /// Allow --listen on an address other than loopback (the listener has no access

@@ -101,6 +101,17 @@ fn tcp_stream_with_a_dropped_connection_and_bad_lines_counts_exactly() {
 /// `radloc stream MISSION --listen -` headless with `input` on stdin; its report, after
 /// checking it succeeded.
 fn stream_stdin(mission_file: &std::path::Path, input: &[u8]) -> serde_json::Value {
+    stream_stdin_with(mission_file, input, &[], None)
+}
+
+/// The same with more arguments, and `pace`: write the input 50 lines at a time with this
+/// pause between (a slow robot), or all at once.
+fn stream_stdin_with(
+    mission_file: &std::path::Path,
+    input: &[u8],
+    extra: &[&str],
+    pace: Option<Duration>,
+) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");
     let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
@@ -114,12 +125,28 @@ fn stream_stdin(mission_file: &std::path::Path, input: &[u8]) -> serde_json::Val
             "--report",
             report.to_str().unwrap(),
         ])
+        .args(extra)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    child.stdin.take().unwrap().write_all(input).unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    match pace {
+        None => stdin.write_all(input).unwrap(),
+        Some(pause) => {
+            let text = String::from_utf8_lossy(input).into_owned();
+            let lines: Vec<&str> = text.lines().collect();
+            for chunk in lines.chunks(50) {
+                stdin
+                    .write_all((chunk.join("\n") + "\n").as_bytes())
+                    .unwrap();
+                stdin.flush().unwrap();
+                std::thread::sleep(pause);
+            }
+        }
+    }
+    drop(stdin);
     let out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),
@@ -321,4 +348,32 @@ fn an_end_pass_after_every_reading_is_merged_into_longer_time_steps_and_said() {
         r["time_steps"]
     );
     assert!(warned(&r, "were merged"), "{}", r["warnings"]);
+}
+
+/// Estimates run beside the ingest and finish at different readings when the robot sends
+/// its readings all at once or 50 at a time; what they change takes effect where the input
+/// says (the next time-step boundary), so the same recorded input gives the same report.
+#[test]
+fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
+    let input = simulated_lines().join("\n") + "\n";
+    let extra = ["--estimate-every", "30", "--set", "filter.particles=20000"];
+    let reports: Vec<serde_json::Value> = [None, Some(Duration::from_millis(40))]
+        .into_iter()
+        .map(|pace| {
+            let mission = mission("live-two-sources.toml");
+            let mut r = stream_stdin_with(&mission, input.as_bytes(), &extra, pace);
+            let obj = r.as_object_mut().unwrap();
+            obj.remove("runtime_s");
+            let input = obj["input"].as_object_mut().unwrap();
+            assert!(input.remove("longest_estimate_pause_ms").is_some());
+            r
+        })
+        .collect();
+    assert_eq!(
+        reports[0]["sources"].as_array().unwrap().len(),
+        2,
+        "{}",
+        reports[0]
+    );
+    assert_eq!(reports[0], reports[1]);
 }

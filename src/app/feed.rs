@@ -295,15 +295,15 @@ impl ReadingFeed for LiveFeed {
                 break;
             }
         }
-        if !work.busy && !self.ended {
-            // Nothing waiting: the deferred intermediate estimate runs now.
-            self.live.idle();
-            if self
+        // A provisional estimate that finished meanwhile is shown.
+        self.live.poll();
+        if !work.busy
+            && !self.ended
+            && self
                 .until_idle
                 .is_some_and(|s| self.last_input.elapsed().as_secs_f64() >= s)
-            {
-                self.end("input idle: stream ended", &mut work);
-            }
+        {
+            self.end("input idle: stream ended", &mut work);
         }
         if self.live.engine.resolved().len() != resolved_before {
             work.events

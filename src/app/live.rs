@@ -1,7 +1,17 @@
 //! Driving the engine from live input: each line decoded as it arrives, time steps ended by
 //! `end_pass` events, a change of `pass`, or the operator; an estimate every N readings so
 //! candidates appear before the first pass ends.
+//!
+//! Estimates run beside the ingest, on a snapshot (`EstimateJob`): the one due at the end of
+//! a time step is adopted at the next time-step boundary (its feedback and the outer loop's
+//! decision take effect there), the ones every N readings are only shown. Where results
+//! take effect depends only on the input, so a recorded input gives the same sources on any
+//! machine (`engine::deferred`). The cost on the ingest thread is a snapshot (a copy of the
+//! particles) and, at a boundary, waiting for an estimate still running.
 
+use std::time::{Duration, Instant};
+
+use crate::app::estimate_job::EstimateJob;
 use crate::engine::Localizer;
 use crate::log::recorder::Recorder;
 use crate::readings::decode::{Decoded, LineDecoder};
@@ -30,9 +40,16 @@ pub struct Live {
     current_pass: Option<u32>,
     in_pass: usize,
     since_estimate: usize,
-    /// An intermediate estimate is due; it runs when the input is idle (`idle`), so it
-    /// never holds readings back.
-    estimate_pending: bool,
+    /// The estimate started at the last time-step boundary, adopted at the next.
+    committed: Option<EstimateJob>,
+    /// The estimate started every `estimate_every` readings, shown when it is done unless a
+    /// committed one was adopted meanwhile (`commits` when it started).
+    provisional: Option<(EstimateJob, u64)>,
+    commits: u64,
+    /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
+    /// the input ended (after that nothing waits).
+    pub longest_estimate_pause: Duration,
+    input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
     pub merged_steps: u64,
 }
@@ -54,7 +71,11 @@ impl Live {
             current_pass: None,
             in_pass: 0,
             since_estimate: 0,
-            estimate_pending: false,
+            committed: None,
+            provisional: None,
+            commits: 0,
+            longest_estimate_pause: Duration::ZERO,
+            input_ended: false,
             merged_steps: 0,
         }
     }
@@ -91,8 +112,16 @@ impl Live {
                     }
                     rec.on_reading(&r, true, &self.engine);
                 }
-                if self.estimate_every > 0 && self.since_estimate >= self.estimate_every {
-                    self.estimate_pending = true;
+                // One estimate beside the ingest at a time: the second core is its.
+                if self.estimate_every > 0
+                    && self.since_estimate >= self.estimate_every
+                    && self.committed.is_none()
+                    && self.provisional.is_none()
+                {
+                    let started = Instant::now();
+                    self.provisional = Some((EstimateJob::start(&self.engine), self.commits));
+                    self.since_estimate = 0;
+                    self.paused(started);
                 }
             }
         }
@@ -111,26 +140,66 @@ impl Live {
         self.tally.reject(line_no, reason);
     }
 
-    /// No input is waiting: run the intermediate estimate if one is due. (Measured: run
-    /// inline every 100 readings at 1e5 particles it cut ingestion to 81 readings/s.)
-    pub fn idle(&mut self) {
-        if self.estimate_pending {
-            self.estimate();
+    /// Show the provisional estimate if it is done (a committed one adopted since it
+    /// started makes it stale: it is dropped).
+    pub fn poll(&mut self) {
+        if !self
+            .provisional
+            .as_ref()
+            .is_some_and(|(job, _)| job.is_finished())
+        {
+            return;
+        }
+        if let Some((job, commits)) = self.provisional.take() {
+            let done = job.wait();
+            if commits == self.commits {
+                self.engine.show_provisional(done);
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.on_estimate(&self.engine);
+                }
+            }
         }
     }
 
+    fn paused(&mut self, since: Instant) {
+        if self.input_ended {
+            return;
+        }
+        self.longest_estimate_pause = self.longest_estimate_pause.max(since.elapsed());
+    }
+
+    /// An estimate in place (the input has ended: nothing waits on it).
     fn estimate(&mut self) {
         self.engine.estimate();
         self.since_estimate = 0;
-        self.estimate_pending = false;
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_estimate(&self.engine);
         }
     }
 
-    /// End the current time step: estimate when due and, while the checksum is over
-    /// `bg_thresh`, start the next iteration by re-filtering everything read so far with
-    /// the resolved sources in the likelihood.
+    /// Adopt the estimate started at the previous boundary (waiting for it if it still
+    /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
+    /// re-filtering everything read so far with the resolved sources in the likelihood.
+    fn adopt_committed(&mut self) {
+        let Some(job) = self.committed.take() else {
+            return;
+        };
+        let started = Instant::now();
+        let done = job.wait();
+        self.engine.adopt_estimate(done);
+        self.commits += 1;
+        self.paused(started);
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.on_estimate(&self.engine);
+        }
+        if self.engine.needs_another_iteration() {
+            self.engine.next_iteration();
+            self.engine.refilter_history();
+        }
+    }
+
+    /// End the current time step: adopt the estimate of the previous boundary, and start
+    /// one beside the ingest when due.
     pub fn end_time_step(&mut self) {
         if self.in_pass == 0 {
             return;
@@ -147,21 +216,26 @@ impl Live {
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_stats(&self.engine);
         }
+        self.adopt_committed();
         if self.engine.estimate_due() {
-            self.estimate();
-            if self.engine.needs_another_iteration() {
-                self.engine.next_iteration();
-                self.engine.refilter_history();
-            }
+            let started = Instant::now();
+            self.committed = Some(EstimateJob::start(&self.engine));
+            self.since_estimate = 0;
+            self.paused(started);
         }
     }
 
     /// The input ended: close the open time step (however short) and estimate on everything.
     pub fn finish(&mut self) {
+        self.input_ended = true;
         if self.in_pass > 0 && self.in_pass < MIN_READINGS_PER_STEP {
             self.in_pass = MIN_READINGS_PER_STEP;
         }
         self.end_time_step();
+        self.adopt_committed();
+        if let Some((job, _)) = self.provisional.take() {
+            job.wait();
+        }
         if self.readings > 0 {
             self.estimate();
         }
@@ -175,6 +249,7 @@ impl Live {
             rejected: self.tally.rejected,
             rejected_by_reason: self.tally.by_reason.clone(),
             dropped,
+            longest_estimate_pause_ms: Some(self.longest_estimate_pause.as_secs_f64() * 1e3),
             ..Default::default()
         }
     }

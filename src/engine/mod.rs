@@ -5,6 +5,7 @@
 //! Drive it reading by reading (`observe`, `end_time_step`, `estimate`) for live input, or
 //! with `solve` for a recorded survey.
 
+mod deferred;
 mod evidence;
 mod fits;
 pub mod params;
@@ -113,6 +114,8 @@ pub struct Outcome {
     pub stats: Stats,
 }
 
+/// Clone is the snapshot an estimate beside the ingest runs on (`deferred`).
+#[derive(Clone)]
 pub struct Localizer {
     config: EngineConfig,
     params: Params,
@@ -137,6 +140,9 @@ pub struct Localizer {
     next_id: usize,
     /// The evidence around each candidate at the last estimate (`fits`).
     fits: Vec<CandidateFit>,
+    /// Candidates of an estimate run beside a live ingest, shown until the next committed
+    /// one (`deferred`).
+    provisional: Option<deferred::Provisional>,
 }
 
 impl Localizer {
@@ -157,6 +163,7 @@ impl Localizer {
             stale_filter: Default::default(),
             next_id: 1,
             fits: Vec::new(),
+            provisional: None,
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -222,8 +229,12 @@ impl Localizer {
         &self.resolved_records
     }
 
+    /// The candidates shown: a provisional estimate's while there is one (`deferred`),
+    /// else the last committed estimate's.
     pub fn candidates(&self) -> &[Candidate] {
-        &self.candidates
+        self.provisional
+            .as_ref()
+            .map_or(&self.candidates, |p| &p.candidates)
     }
 
     /// The last reading taken as evidence.
@@ -260,7 +271,7 @@ impl Localizer {
 
     /// The evidence around each candidate at the last estimate.
     pub fn fits(&self) -> &[CandidateFit] {
-        &self.fits
+        self.provisional.as_ref().map_or(&self.fits, |p| &p.fits)
     }
 
     /// Filter parameters changed since the particles were built from the readings taken:
@@ -605,6 +616,7 @@ impl Localizer {
         self.stats.estimates += 1;
         self.update_checksum();
         self.fits = self.candidate_fits();
+        self.provisional = None;
         &self.candidates
     }
 
@@ -676,7 +688,8 @@ mod tests {
     use crate::bench::scene::{Protocol, scene, trial_params};
     use crate::readings::group_into_passes;
 
-    fn engine(
+    /// A Table I scene's engine, its passes and its truth.
+    pub(super) fn engine(
         sources: usize,
         steps: usize,
         method: Method,
