@@ -14,7 +14,7 @@ pub enum EstimateJob {
 impl EstimateJob {
     /// Start `estimate` on a snapshot of `engine`.
     pub fn start(engine: &Localizer) -> EstimateJob {
-        let mut snapshot = engine.clone();
+        let mut snapshot = engine.snapshot_for_estimate();
         let spawned = std::thread::Builder::new()
             .name("radloc-estimate".into())
             .spawn(move || {
@@ -24,7 +24,7 @@ impl EstimateJob {
         match spawned {
             Ok(handle) => EstimateJob::Running(handle),
             Err(_) => {
-                let mut snapshot = engine.clone();
+                let mut snapshot = engine.snapshot_for_estimate();
                 snapshot.estimate();
                 EstimateJob::Done(Box::new(snapshot))
             }

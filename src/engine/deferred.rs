@@ -13,6 +13,7 @@
 
 use super::{CandidateFit, Localizer};
 use crate::estimate::labeling::Candidate;
+use crate::filter::update::ParticleFilter;
 
 /// What a provisional estimate shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,6 +23,31 @@ pub(super) struct Provisional {
 }
 
 impl Localizer {
+    /// A copy of this engine to run `estimate` on beside the ingest. Clustering takes at
+    /// most a systematic sample of the particles (`points_to_cluster`), so the copy holds
+    /// only that sample and an empty filter: a whole copy at 1e6 particles held the ingest
+    /// 21 ms (measured). The estimate on it gives what it would give here.
+    pub fn snapshot_for_estimate(&self) -> Localizer {
+        let (points, scale) = self.points_to_cluster();
+        Localizer {
+            config: self.config.clone(),
+            params: self.params.clone(),
+            rng: self.rng.clone(),
+            filter: ParticleFilter::empty(self.config.geometry, self.filter.bounds().clone()),
+            evidence: self.evidence.clone(),
+            passes: self.passes,
+            resolved: self.resolved.clone(),
+            resolved_records: self.resolved_records.clone(),
+            candidates: self.candidates.clone(),
+            stats: self.stats.clone(),
+            stale_filter: self.stale_filter.clone(),
+            next_id: self.next_id,
+            fits: self.fits.clone(),
+            provisional: None,
+            cluster_points: Some((points.into_owned(), scale)),
+        }
+    }
+
     /// Take the result of `estimate` run on a snapshot of this engine as if it had run here:
     /// candidates, resolved sources, source numbers, the fitted background. The outlier
     /// screen and the checksum are redone on the evidence as it is now, which holds the
@@ -76,21 +102,29 @@ mod tests {
     }
 
     #[test]
-    fn an_adopted_estimate_is_the_estimate_run_in_place() {
-        let (mut here, passes) = engine_and_passes(3);
-        observe_all(&mut here, &passes);
-        let mut snapshot = here.clone();
-        snapshot.estimate();
-        let mut direct = here.clone();
-        direct.estimate();
-        here.adopt_estimate(snapshot);
-        assert!(!direct.candidates().is_empty());
-        assert_eq!(here.candidates(), direct.candidates());
-        assert_eq!(here.resolved(), direct.resolved());
-        assert_eq!(here.resolved_records(), direct.resolved_records());
-        assert_eq!(here.fits(), direct.fits());
-        assert_eq!(here.stats(), direct.stats());
-        assert_eq!(here.next_id, direct.next_id);
+    fn an_estimate_on_a_snapshot_adopted_is_the_estimate_run_in_place() {
+        // 1,000 particles are clustered whole; 30,000 through the systematic sample the
+        // snapshot holds instead of the particles.
+        for particles in [1_000, 30_000] {
+            let (engine, passes) = engine_and_passes(3);
+            let mut config = engine.config().clone();
+            config.params.particles = particles;
+            let mut here = Localizer::new(config);
+            observe_all(&mut here, &passes);
+            let mut snapshot = here.snapshot_for_estimate();
+            assert!(snapshot.particles().is_empty());
+            snapshot.estimate();
+            let mut direct = here.clone();
+            direct.estimate();
+            here.adopt_estimate(snapshot);
+            assert!(!direct.candidates().is_empty());
+            assert_eq!(here.candidates(), direct.candidates(), "{particles}");
+            assert_eq!(here.resolved(), direct.resolved());
+            assert_eq!(here.resolved_records(), direct.resolved_records());
+            assert_eq!(here.fits(), direct.fits());
+            assert_eq!(here.stats(), direct.stats());
+            assert_eq!(here.next_id, direct.next_id);
+        }
     }
 
     #[test]
@@ -99,7 +133,7 @@ mod tests {
         let (first, rest) = passes.split_at(2);
         observe_all(&mut shown, first);
         let mut plain = shown.clone();
-        let mut snapshot = shown.clone();
+        let mut snapshot = shown.snapshot_for_estimate();
         snapshot.estimate();
         assert!(!snapshot.candidates().is_empty());
         shown.show_provisional(snapshot.clone());

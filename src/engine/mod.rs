@@ -143,6 +143,9 @@ pub struct Localizer {
     /// Candidates of an estimate run beside a live ingest, shown until the next committed
     /// one (`deferred`).
     provisional: Option<deferred::Provisional>,
+    /// Set in an estimate snapshot only (`deferred`): the points clustering takes, already
+    /// sampled, and how many particles each stands for; the snapshot's filter is empty.
+    cluster_points: Option<(ParticleStore, f64)>,
 }
 
 impl Localizer {
@@ -164,6 +167,7 @@ impl Localizer {
             next_id: 1,
             fits: Vec::new(),
             provisional: None,
+            cluster_points: None,
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -443,31 +447,38 @@ impl Localizer {
         self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
     }
 
-    /// Cluster the particles into candidates (mean shift over position and strength).
-    pub fn clusters(&self) -> Vec<Cluster> {
+    /// What clustering takes, and how many particles each point stands for. Above a
+    /// method's size limit, a systematic sample by weight: the particles are already a
+    /// sample of the posterior, and the cost grows with the points (mean shift: measured at
+    /// 1e5 particles, estimates held a live stream to ~600 readings/s; hierarchical: O(n^2)
+    /// memory). Particle IDs need every particle, and cost O(n).
+    fn points_to_cluster(&self) -> (std::borrow::Cow<'_, ParticleStore>, f64) {
+        use std::borrow::Cow;
+        if let Some((points, scale)) = &self.cluster_points {
+            return (Cow::Borrowed(points), *scale);
+        }
         let store = self.filter.store();
-        let geometry = self.config.geometry;
-        let mut bandwidth = vec![self.params.bandwidth_m; geometry.position_dims()];
-        bandwidth.push(self.params.bandwidth_uci);
-        // Above a method's size limit, cluster a systematic sample by weight: the particles
-        // are already a sample of the posterior, and the cost grows with the points (mean
-        // shift: measured at 1e5 particles, estimates held a live stream to ~600 readings/s;
-        // hierarchical: O(n^2) memory). Supports are scaled back to particle counts.
-        // Particle IDs need every particle, and cost O(n).
         let limit = match self.params.clustering {
             Clustering::MeanShift => MAX_CLUSTERED,
             Clustering::Hierarchical => MAX_HIERARCHICAL,
             Clustering::ParticleId => usize::MAX,
         };
-        let (sample, scale) = if store.len() > limit {
-            (
-                Some(systematic_sample(store, limit)),
-                store.len() as f64 / limit as f64,
-            )
+        if store.len() > limit {
+            let scale = store.len() as f64 / limit as f64;
+            (Cow::Owned(systematic_sample(store, limit)), scale)
         } else {
-            (None, 1.0)
-        };
-        let source = sample.as_ref().unwrap_or(store);
+            (Cow::Borrowed(store), 1.0)
+        }
+    }
+
+    /// Cluster the particles into candidates (mean shift over position and strength).
+    /// Supports are scaled back to particle counts.
+    pub fn clusters(&self) -> Vec<Cluster> {
+        let geometry = self.config.geometry;
+        let mut bandwidth = vec![self.params.bandwidth_m; geometry.position_dims()];
+        bandwidth.push(self.params.bandwidth_uci);
+        let (points, scale) = self.points_to_cluster();
+        let source: &ParticleStore = &points;
         let columns: Vec<&[f64]> = (0..source.dims()).map(|d| source.column(d)).collect();
         let weights = source.weights();
         let (centers, support) = match self.params.clustering {

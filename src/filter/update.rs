@@ -49,7 +49,7 @@ pub struct ParticleFilter {
     bounds: ParamBounds,
     store: ParticleStore,
     index: GridIndex,
-    ln_fact: LnFactorial,
+    ln_fact: &'static LnFactorial,
     subset: Vec<u32>,
     spare_slots: Vec<u32>,
     scratch: Scratch,
@@ -76,7 +76,7 @@ impl ParticleFilter {
             bounds,
             store,
             index,
-            ln_fact: LnFactorial::new(1 << 16),
+            ln_fact: LnFactorial::shared(),
             subset: Vec::new(),
             spare_slots: Vec::new(),
             scratch: Scratch::default(),
@@ -85,6 +85,15 @@ impl ParticleFilter {
         };
         filter.sort_spatially();
         filter
+    }
+
+    /// No particles and a one-cell index: the filter of an estimate snapshot, which
+    /// clusters points it holds itself (`engine::deferred`).
+    pub fn empty(geometry: Geometry, bounds: ParamBounds) -> Self {
+        let store = ParticleStore::new(geometry.param_dims());
+        let span = (bounds.max[0] - bounds.min[0]).max(bounds.max[1] - bounds.min[1]);
+        let one_cell = 2.0 * span.max(1.0);
+        ParticleFilter::new(store, geometry, bounds, one_cell)
     }
 
     /// Re-inject from `prior` instead of uniformly.
@@ -213,7 +222,7 @@ impl ParticleFilter {
             efficiency: obs.efficiency,
             known_rate_cps: obs.known_rate_cps,
             alpha2: settings.model_error * settings.model_error,
-            ln_fact: &self.ln_fact,
+            ln_fact: self.ln_fact,
             strength,
             height: (self.geometry == Geometry::Volume).then_some(2),
         };

@@ -112,6 +112,13 @@ impl LnFactorial {
         LnFactorial { table }
     }
 
+    /// The table of `0..65536` the filter uses, built once per process: built per filter
+    /// it was 0.4 ms and 512 KB at every outer-loop iteration and every estimate snapshot.
+    pub fn shared() -> &'static LnFactorial {
+        static TABLE: std::sync::OnceLock<LnFactorial> = std::sync::OnceLock::new();
+        TABLE.get_or_init(|| LnFactorial::new(1 << 16))
+    }
+
     #[inline]
     pub fn get(&self, n: f64) -> f64 {
         if n < self.table.len() as f64 {
