@@ -3,11 +3,13 @@
 //! candidates appear before the first pass ends.
 //!
 //! Estimates run beside the ingest, on a snapshot (`EstimateJob`): the one due at the end of
-//! a time step is adopted at the next time-step boundary (its feedback and the outer loop's
-//! decision take effect there), the ones every N readings are only shown. Where results
+//! a time step is shown when done and adopted at the next time-step boundary (its feedback
+//! and the outer loop's decision take effect there), the ones every N readings are only
+//! shown. Where results
 //! take effect depends only on the input, so a recorded input gives the same sources on any
-//! machine (`engine::deferred`). The cost on the ingest thread is a snapshot (a copy of the
-//! particles) and, at a boundary, waiting for an estimate still running.
+//! machine (`engine::deferred`). The cost on the ingest thread is a snapshot (the sample of
+//! particles clustering takes, and the evidence) and, at a boundary, waiting for an estimate
+//! still running.
 
 use std::time::{Duration, Instant};
 
@@ -40,12 +42,13 @@ pub struct Live {
     current_pass: Option<u32>,
     in_pass: usize,
     since_estimate: usize,
-    /// The estimate started at the last time-step boundary, adopted at the next.
-    committed: Option<EstimateJob>,
+    /// The estimate started at the last time-step boundary: shown as soon as it is done
+    /// (`true` once shown), adopted at the next boundary.
+    committed: Option<(EstimateJob, bool)>,
     /// The estimate started every `estimate_every` readings, shown when it is done unless a
-    /// committed one was adopted meanwhile (`commits` when it started).
+    /// committed one started meanwhile (`committed_started` when it started).
     provisional: Option<(EstimateJob, u64)>,
-    commits: u64,
+    committed_started: u64,
     /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
     /// the input ended (after that nothing waits).
     pub longest_estimate_pause: Duration,
@@ -73,7 +76,7 @@ impl Live {
             since_estimate: 0,
             committed: None,
             provisional: None,
-            commits: 0,
+            committed_started: 0,
             longest_estimate_pause: Duration::ZERO,
             input_ended: false,
             merged_steps: 0,
@@ -112,14 +115,17 @@ impl Live {
                     }
                     rec.on_reading(&r, true, &self.engine);
                 }
-                // One estimate beside the ingest at a time: the second core is its.
+                // One estimate running beside the ingest at a time: the second core is its.
+                // (Shown only, so that this depends on timing changes no result.)
+                let running = |job: &EstimateJob| !job.is_finished();
                 if self.estimate_every > 0
                     && self.since_estimate >= self.estimate_every
-                    && self.committed.is_none()
+                    && !self.committed.as_ref().is_some_and(|(job, _)| running(job))
                     && self.provisional.is_none()
                 {
                     let started = Instant::now();
-                    self.provisional = Some((EstimateJob::start(&self.engine), self.commits));
+                    let job = EstimateJob::start(&self.engine);
+                    self.provisional = Some((job, self.committed_started));
                     self.since_estimate = 0;
                     self.paused(started);
                 }
@@ -140,9 +146,20 @@ impl Live {
         self.tally.reject(line_no, reason);
     }
 
-    /// Show the provisional estimate if it is done (a committed one adopted since it
-    /// started makes it stale: it is dropped).
+    /// Show the estimates that are done: the committed one (kept for its boundary), or the
+    /// provisional one unless a committed one started since (it is stale: dropped).
     pub fn poll(&mut self) {
+        if let Some((job, _)) = self
+            .committed
+            .take_if(|(job, shown)| !*shown && job.is_finished())
+        {
+            let done = job.wait();
+            self.engine.show_provisional(&done);
+            self.committed = Some((EstimateJob::Done(Box::new(done)), true));
+            if let Some(rec) = self.recorder.as_mut() {
+                rec.on_estimate(&self.engine);
+            }
+        }
         if !self
             .provisional
             .as_ref()
@@ -152,8 +169,8 @@ impl Live {
         }
         if let Some((job, commits)) = self.provisional.take() {
             let done = job.wait();
-            if commits == self.commits {
-                self.engine.show_provisional(done);
+            if commits == self.committed_started {
+                self.engine.show_provisional(&done);
                 if let Some(rec) = self.recorder.as_mut() {
                     rec.on_estimate(&self.engine);
                 }
@@ -181,13 +198,12 @@ impl Live {
     /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
     /// re-filtering everything read so far with the resolved sources in the likelihood.
     fn adopt_committed(&mut self) {
-        let Some(job) = self.committed.take() else {
+        let Some((job, _)) = self.committed.take() else {
             return;
         };
         let started = Instant::now();
         let done = job.wait();
         self.engine.adopt_estimate(done);
-        self.commits += 1;
         self.paused(started);
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_estimate(&self.engine);
@@ -219,7 +235,8 @@ impl Live {
         self.adopt_committed();
         if self.engine.estimate_due() {
             let started = Instant::now();
-            self.committed = Some(EstimateJob::start(&self.engine));
+            self.committed = Some((EstimateJob::start(&self.engine), false));
+            self.committed_started += 1;
             self.since_estimate = 0;
             self.paused(started);
         }

@@ -70,10 +70,10 @@ impl Localizer {
 
     /// Show the candidates of `estimate` run on a snapshot of this engine, changing nothing
     /// else: until the next committed estimate they are what `candidates` and `fits` give.
-    pub fn show_provisional(&mut self, done: Localizer) {
+    pub fn show_provisional(&mut self, done: &Localizer) {
         self.provisional = Some(Provisional {
-            candidates: done.candidates,
-            fits: done.fits,
+            candidates: done.candidates.clone(),
+            fits: done.fits.clone(),
         });
     }
 }
@@ -136,7 +136,7 @@ mod tests {
         let mut snapshot = shown.snapshot_for_estimate();
         snapshot.estimate();
         assert!(!snapshot.candidates().is_empty());
-        shown.show_provisional(snapshot.clone());
+        shown.show_provisional(&snapshot);
         assert_eq!(shown.candidates(), snapshot.candidates());
         assert!(shown.resolved().is_empty(), "nothing resolved feeds back");
         // The rest of the survey and the next estimate come out the same bits.
