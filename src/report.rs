@@ -125,6 +125,10 @@ pub struct InputCounts {
     /// estimates run beside it, so this is a snapshot or a wait at a time-step boundary.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_estimate_pause_ms: Option<f64>,
+    /// Live input: the longest an outer-loop iteration's re-filter of everything read held
+    /// the ingest (milliseconds); absent when no iteration re-filtered during the input.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub longest_refilter_pause_ms: Option<f64>,
 }
 
 fn is_zero(v: &u64) -> bool {

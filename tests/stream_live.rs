@@ -366,6 +366,7 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
             obj.remove("runtime_s");
             let input = obj["input"].as_object_mut().unwrap();
             assert!(input.remove("longest_estimate_pause_ms").is_some());
+            input.remove("longest_refilter_pause_ms");
             r
         })
         .collect();
@@ -376,4 +377,39 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
         reports[0]
     );
     assert_eq!(reports[0], reports[1]);
+}
+
+/// An outer-loop iteration still re-filters all history in place, holding the input: a
+/// stream says for how long (`input.longest_refilter_pause_ms`).
+#[test]
+fn an_outer_loop_refilter_during_a_stream_is_timed_in_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.ndjson");
+    let mission_file = mission("table1-4src.toml");
+    let out = radloc(&[
+        "simulate",
+        mission_file.to_str().unwrap(),
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // The survey twice (passes 0-3, then 4-7), so the paper method's second iteration
+    // starts while readings still arrive.
+    let mut input = String::new();
+    for repeat in 0..2u64 {
+        for line in std::fs::read_to_string(&file).unwrap().lines() {
+            let mut r: serde_json::Value = serde_json::from_str(line).unwrap();
+            r["pass"] = (r["pass"].as_u64().unwrap() + 4 * repeat).into();
+            input.push_str(&format!("{r}\n"));
+        }
+    }
+    let extra = ["--set", "estimate.method=\"paper\""];
+    let r = stream_stdin_with(&mission_file, input.as_bytes(), &extra, None);
+    assert!(
+        r["iterations"].as_u64().unwrap() >= 2,
+        "{}",
+        r["iterations"]
+    );
+    let held = r["input"]["longest_refilter_pause_ms"].as_f64();
+    assert!(held.is_some_and(|ms| ms > 0.0), "{}", r["input"]);
 }

@@ -343,6 +343,10 @@ impl ReadingFeed for LiveFeed {
         if self.live.merged_steps > 0 {
             notes.push(super::live::merged_steps_warning(self.live.merged_steps));
         }
+        if self.live.longest_refilter_pause > super::live::SLOW_REFILTER {
+            let longest = self.live.longest_refilter_pause;
+            notes.push(super::live::slow_refilter_warning(longest));
+        }
         let mut tally = std::mem::take(&mut self.live.tally);
         tally.geo = self.live.decoder.geo.clone();
         notes.extend(tally.track_warning());

@@ -23,6 +23,17 @@ use crate::readings::record::Record;
 /// A time step ends with at least this many readings; shorter ones are merged into the next.
 pub const MIN_READINGS_PER_STEP: usize = 10;
 
+/// A re-filter that held the input longer than this is said in the report.
+pub const SLOW_REFILTER: Duration = Duration::from_secs(1);
+
+/// What a long outer-loop re-filter did to the input, for the report.
+pub fn slow_refilter_warning(longest: Duration) -> String {
+    format!(
+        "an outer-loop iteration re-filtered every reading in place and held the input for {:.1} s (readings queued meanwhile, UDP ones may have been dropped): fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey flowing",
+        longest.as_secs_f64()
+    )
+}
+
 /// Why time steps were merged, for the report.
 pub fn merged_steps_warning(merged: u64) -> String {
     format!(
@@ -52,6 +63,9 @@ pub struct Live {
     /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
     /// the input ended (after that nothing waits).
     pub longest_estimate_pause: Duration,
+    /// The longest an outer-loop iteration's re-filter of all history held the ingest: it
+    /// still runs in place.
+    pub longest_refilter_pause: Duration,
     input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
     pub merged_steps: u64,
@@ -78,6 +92,7 @@ impl Live {
             provisional: None,
             committed_started: 0,
             longest_estimate_pause: Duration::ZERO,
+            longest_refilter_pause: Duration::ZERO,
             input_ended: false,
             merged_steps: 0,
         }
@@ -209,8 +224,12 @@ impl Live {
             rec.on_estimate(&self.engine);
         }
         if self.engine.needs_another_iteration() {
+            let started = Instant::now();
             self.engine.next_iteration();
             self.engine.refilter_history();
+            if !self.input_ended {
+                self.longest_refilter_pause = self.longest_refilter_pause.max(started.elapsed());
+            }
         }
     }
 
@@ -267,6 +286,8 @@ impl Live {
             rejected_by_reason: self.tally.by_reason.clone(),
             dropped,
             longest_estimate_pause_ms: Some(self.longest_estimate_pause.as_secs_f64() * 1e3),
+            longest_refilter_pause_ms: (!self.longest_refilter_pause.is_zero())
+                .then_some(self.longest_refilter_pause.as_secs_f64() * 1e3),
             ..Default::default()
         }
     }
