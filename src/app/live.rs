@@ -41,6 +41,13 @@ pub fn merged_steps_warning(merged: u64) -> String {
     )
 }
 
+/// The estimate started at a time-step boundary, until the next boundary adopts it.
+enum Committed {
+    Running(EstimateJob),
+    /// Done and already shown.
+    Shown(Box<Localizer>),
+}
+
 pub struct Live {
     pub engine: Localizer,
     pub decoder: LineDecoder,
@@ -53,9 +60,9 @@ pub struct Live {
     current_pass: Option<u32>,
     in_pass: usize,
     since_estimate: usize,
-    /// The estimate started at the last time-step boundary: shown as soon as it is done
-    /// (`true` once shown), adopted at the next boundary.
-    committed: Option<(EstimateJob, bool)>,
+    /// The estimate started at the last time-step boundary: shown as soon as it is done,
+    /// adopted at the next boundary.
+    committed: Option<Committed>,
     /// The estimate started every `estimate_every` readings, shown when it is done unless a
     /// committed one started meanwhile (`committed_started` when it started).
     provisional: Option<(EstimateJob, u64)>,
@@ -132,17 +139,17 @@ impl Live {
                 }
                 // One estimate running beside the ingest at a time: the second core is its.
                 // (Shown only, so that this depends on timing changes no result.)
-                let running = |job: &EstimateJob| !job.is_finished();
+                let committed_running = matches!(
+                    &self.committed,
+                    Some(Committed::Running(job)) if !job.is_finished()
+                );
                 if self.estimate_every > 0
                     && self.since_estimate >= self.estimate_every
-                    && !self.committed.as_ref().is_some_and(|(job, _)| running(job))
+                    && !committed_running
                     && self.provisional.is_none()
                 {
-                    let started = Instant::now();
-                    let job = EstimateJob::start(&self.engine);
+                    let job = self.start_estimate();
                     self.provisional = Some((job, self.committed_started));
-                    self.since_estimate = 0;
-                    self.paused(started);
                 }
             }
         }
@@ -164,13 +171,13 @@ impl Live {
     /// Show the estimates that are done: the committed one (kept for its boundary), or the
     /// provisional one unless a committed one started since (it is stale: dropped).
     pub fn poll(&mut self) {
-        if let Some((job, _)) = self
+        if let Some(Committed::Running(job)) = self
             .committed
-            .take_if(|(job, shown)| !*shown && job.is_finished())
+            .take_if(|c| matches!(c, Committed::Running(job) if job.is_finished()))
         {
             let done = job.wait();
             self.engine.show_provisional(&done);
-            self.committed = Some((EstimateJob::Done(Box::new(done)), true));
+            self.committed = Some(Committed::Shown(Box::new(done)));
             if let Some(rec) = self.recorder.as_mut() {
                 rec.on_estimate(&self.engine);
             }
@@ -193,6 +200,16 @@ impl Live {
         }
     }
 
+    /// Start an estimate beside the ingest on a snapshot of the engine (timed: the snapshot
+    /// holds the ingest).
+    fn start_estimate(&mut self) -> EstimateJob {
+        let started = Instant::now();
+        let job = EstimateJob::start(&self.engine);
+        self.since_estimate = 0;
+        self.paused(started);
+        job
+    }
+
     fn paused(&mut self, since: Instant) {
         if self.input_ended {
             return;
@@ -213,11 +230,14 @@ impl Live {
     /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
     /// re-filtering everything read so far with the resolved sources in the likelihood.
     fn adopt_committed(&mut self) {
-        let Some((job, _)) = self.committed.take() else {
+        let Some(committed) = self.committed.take() else {
             return;
         };
         let started = Instant::now();
-        let done = job.wait();
+        let done = match committed {
+            Committed::Running(job) => job.wait(),
+            Committed::Shown(done) => *done,
+        };
         self.engine.adopt_estimate(done);
         self.paused(started);
         if let Some(rec) = self.recorder.as_mut() {
@@ -253,11 +273,9 @@ impl Live {
         }
         self.adopt_committed();
         if self.engine.estimate_due() {
-            let started = Instant::now();
-            self.committed = Some((EstimateJob::start(&self.engine), false));
+            let job = self.start_estimate();
+            self.committed = Some(Committed::Running(job));
             self.committed_started += 1;
-            self.since_estimate = 0;
-            self.paused(started);
         }
     }
 

@@ -135,7 +135,8 @@ mod tests {
         let mut plain = shown.clone();
         let mut snapshot = shown.snapshot_for_estimate();
         snapshot.estimate();
-        assert!(!snapshot.candidates().is_empty());
+        // It resolved sources: had they fed back, the rest would differ.
+        assert!(!snapshot.resolved().is_empty());
         shown.show_provisional(&snapshot);
         assert_eq!(shown.candidates(), snapshot.candidates());
         assert!(shown.resolved().is_empty(), "nothing resolved feeds back");

@@ -3,7 +3,8 @@
 //!
 //! Pure and deterministic: no I/O, no threads of its own (rayon inside), one seeded RNG.
 //! Drive it reading by reading (`observe`, `end_time_step`, `estimate`) for live input, or
-//! with `solve` for a recorded survey.
+//! with `solve` for a recorded survey. A live caller may estimate on a copy instead
+//! (`snapshot_for_estimate`, then `adopt_estimate` or `show_provisional`: `deferred`).
 
 mod deferred;
 mod evidence;
@@ -565,7 +566,8 @@ impl Localizer {
     }
 
     /// Source estimation and labeling on the current particles (Alg. 1, lines 1-6): updates
-    /// the candidates and the resolved sources, and the checksum.
+    /// the candidates and the resolved sources, and the checksum. What it sets,
+    /// `adopt_estimate` (`deferred`) must carry over from a snapshot too.
     pub fn estimate(&mut self) -> &[Candidate] {
         self.screen_outliers();
         let clusters = self.clusters();
