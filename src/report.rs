@@ -125,10 +125,17 @@ pub struct InputCounts {
     /// estimates run beside it, so this is a snapshot or a wait at a time-step boundary.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_estimate_pause_ms: Option<f64>,
-    /// Live input: the longest an outer-loop iteration's re-filter of everything read held
-    /// the ingest (milliseconds); absent when no iteration re-filtered during the input.
+    /// Live input: the longest the ingest waited to start an outer-loop iteration's
+    /// re-filter of everything read (the engine's copy, milliseconds); absent when no
+    /// iteration re-filtered during the input.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_refilter_pause_ms: Option<f64>,
+    /// Live input: the longest such re-filter ran beside the ingest (milliseconds), and the
+    /// most inputs that waited for one at once; the sources shown lagged the input by them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub longest_refilter_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub most_held: Option<u64>,
 }
 
 fn is_zero(v: &u64) -> bool {

@@ -379,10 +379,12 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
     assert_eq!(reports[0], reports[1]);
 }
 
-/// An outer-loop iteration still re-filters all history in place, holding the input: a
-/// stream says for how long (`input.longest_refilter_pause_ms`).
+/// An outer-loop iteration re-filters all history beside the input: the stream says how
+/// long the ingest waited to start it and how long it ran (`input.longest_refilter_pause_ms`,
+/// `input.longest_refilter_ms`), and what came meanwhile is taken in order afterwards, so the
+/// report is the same whether the readings come all at once or 50 every 40 ms.
 #[test]
-fn an_outer_loop_refilter_during_a_stream_is_timed_in_the_report() {
+fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_input() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("t.ndjson");
     let mission_file = mission("table1-4src.toml");
@@ -404,12 +406,27 @@ fn an_outer_loop_refilter_during_a_stream_is_timed_in_the_report() {
         }
     }
     let extra = ["--set", "estimate.method=\"paper\""];
-    let r = stream_stdin_with(&mission_file, input.as_bytes(), &extra, None);
-    assert!(
-        r["iterations"].as_u64().unwrap() >= 2,
-        "{}",
-        r["iterations"]
-    );
-    let held = r["input"]["longest_refilter_pause_ms"].as_f64();
-    assert!(held.is_some_and(|ms| ms > 0.0), "{}", r["input"]);
+    let reports: Vec<serde_json::Value> = [None, Some(Duration::from_millis(40))]
+        .into_iter()
+        .map(|pace| {
+            let mut r = stream_stdin_with(&mission_file, input.as_bytes(), &extra, pace);
+            assert!(
+                r["iterations"].as_u64().unwrap() >= 2,
+                "{}",
+                r["iterations"]
+            );
+            let obj = r.as_object_mut().unwrap();
+            obj.remove("runtime_s");
+            let input = obj["input"].as_object_mut().unwrap();
+            for timed in ["longest_refilter_pause_ms", "longest_refilter_ms"] {
+                let ms = input.remove(timed).and_then(|v| v.as_f64());
+                assert!(ms.is_some_and(|ms| ms > 0.0), "{timed}: {ms:?}");
+            }
+            input.remove("longest_estimate_pause_ms");
+            // How many inputs waited depends on how fast they came.
+            input.remove("most_held");
+            r
+        })
+        .collect();
+    assert_eq!(reports[0], reports[1]);
 }

@@ -8,7 +8,7 @@ use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
 use std::time::{Duration, Instant};
 
 use super::command::Command;
-use super::drive::{Drive, apply_engine_command, estimate_summary};
+use super::drive::{Drive, estimate_summary};
 use super::inputs::{Input, Inputs};
 use super::live::Live;
 use super::view::Feed;
@@ -178,7 +178,7 @@ impl LiveFeed {
     }
 
     fn end(&mut self, why: &str, work: &mut Work) {
-        self.live.finish();
+        work.events.extend(self.live.finish());
         self.ended = true;
         work.events.push(why.into());
     }
@@ -191,12 +191,9 @@ impl LiveFeed {
                 line,
                 bytes,
             } => {
-                let (n, rejected) = (self.live.readings, self.live.tally.rejected);
-                self.live.line(&source, line, &bytes);
-                if self.live.readings > n
-                    && let Some(r) = self.live.engine.last_reading()
-                {
-                    work.readings.push((r.clone(), Some(Instant::now())));
+                let rejected = self.live.tally.rejected;
+                if let Some(r) = self.live.line(&source, line, &bytes) {
+                    work.readings.push((r, Some(Instant::now())));
                 }
                 // The first few bad lines are named; the report counts them all.
                 if self.live.tally.rejected > rejected
@@ -246,23 +243,12 @@ impl ReadingFeed for LiveFeed {
 
     fn status(&self, _speed: f64) -> (Feed, u64) {
         let waiting = !self.ended && self.last_input.elapsed() >= WAITING_AFTER;
-        (Feed::Live { waiting }, self.live.tally.rejected)
+        let held = self.live.held();
+        (Feed::Live { waiting, held }, self.live.tally.rejected)
     }
 
     fn apply(&mut self, cmd: &Command) -> Vec<String> {
-        let at = self.live.readings;
-        let live = &mut self.live;
-        let (lines, end_step) =
-            apply_engine_command(&mut live.engine, live.recorder.as_mut(), at, cmd);
-        if end_step {
-            live.end_time_step();
-        }
-        if let Some(rec) = live.recorder.as_mut() {
-            for line in &lines {
-                rec.log(2, line);
-            }
-        }
-        lines
+        self.live.command(cmd)
     }
 
     /// Waits on the input, not on the command channel: a reading is taken the moment it
@@ -273,6 +259,12 @@ impl ReadingFeed for LiveFeed {
             return work;
         }
         let resolved_before = self.live.engine.resolved().len();
+        if self.live.held_full() {
+            // The engine is behind a re-filter: input waits in its channel (back-pressure).
+            std::thread::sleep(wait.min(Duration::from_millis(5)));
+            work.events.extend(self.live.poll());
+            return work;
+        }
         let mut next = match self.inputs.rx.recv_timeout(wait) {
             Ok(i) => Some(Ok(i)),
             Err(RecvTimeoutError::Timeout) => None,
@@ -295,8 +287,8 @@ impl ReadingFeed for LiveFeed {
                 break;
             }
         }
-        // A provisional estimate that finished meanwhile is shown.
-        self.live.poll();
+        // A re-filter or estimate that finished meanwhile is taken in.
+        work.events.extend(self.live.poll());
         if !work.busy
             && !self.ended
             && self
@@ -343,9 +335,9 @@ impl ReadingFeed for LiveFeed {
         if self.live.merged_steps > 0 {
             notes.push(super::live::merged_steps_warning(self.live.merged_steps));
         }
-        if self.live.longest_refilter_pause > super::live::SLOW_REFILTER {
-            let longest = self.live.longest_refilter_pause;
-            notes.push(super::live::slow_refilter_warning(longest));
+        if self.live.longest_refilter > super::live::SLOW_REFILTER {
+            let (longest, held) = (self.live.longest_refilter, self.live.most_held);
+            notes.push(super::live::slow_refilter_warning(longest, held));
         }
         let mut tally = std::mem::take(&mut self.live.tally);
         tally.geo = self.live.decoder.geo.clone();

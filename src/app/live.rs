@@ -2,20 +2,27 @@
 //! `end_pass` events, a change of `pass`, or the operator; an estimate every N readings so
 //! candidates appear before the first pass ends.
 //!
-//! Estimates run beside the ingest, on a snapshot (`EstimateJob`): the one due at the end of
+//! Estimates run beside the ingest, on a snapshot (`EngineJob`): the one due at the end of
 //! a time step is shown when done and adopted at the next time-step boundary (its feedback
 //! and the outer loop's decision take effect there), the ones every N readings are only
-//! shown. Where results
-//! take effect depends only on the input, so a recorded input gives the same sources on any
-//! machine (`engine::deferred`). The cost on the ingest thread is a snapshot (the sample of
-//! particles clustering takes, and the evidence) and, at a boundary, waiting for an estimate
-//! still running.
+//! shown. An outer-loop iteration's re-filter of all history runs beside the ingest too, on
+//! a copy of the engine: what arrives meanwhile is recorded and counted at once, and held;
+//! the re-filtered engine then takes it in order (a few milliseconds at a time, so the
+//! console and the sockets keep up). Where results take effect depends only on the input,
+//! so a recorded input gives the same sources on any machine (`engine::deferred`). The cost
+//! on the ingest thread is a snapshot (the sample of particles clustering takes, and the
+//! evidence; a whole copy for a re-filter) and, at a boundary, waiting for an estimate still
+//! running.
 
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use crate::app::estimate_job::EstimateJob;
+use crate::app::command::Command;
+use crate::app::drive::apply_engine_command;
+use crate::app::engine_job::EngineJob;
 use crate::engine::Localizer;
 use crate::log::recorder::Recorder;
+use crate::readings::Reading;
 use crate::readings::decode::{Decoded, LineDecoder};
 use crate::readings::file::LoadedReadings;
 use crate::readings::record::Record;
@@ -23,13 +30,21 @@ use crate::readings::record::Record;
 /// A time step ends with at least this many readings; shorter ones are merged into the next.
 pub const MIN_READINGS_PER_STEP: usize = 10;
 
-/// A re-filter that held the input longer than this is said in the report.
+/// A re-filter longer than this is said in the report.
 pub const SLOW_REFILTER: Duration = Duration::from_secs(1);
 
-/// What a long outer-loop re-filter did to the input, for the report.
-pub fn slow_refilter_warning(longest: Duration) -> String {
+/// Inputs held for a running re-filter at most (a reading is ~200 bytes). Past it the input
+/// is left waiting in its channel, which pushes back on the senders as a slow engine does.
+pub const MAX_HELD: usize = 100_000;
+
+/// Input is held no longer than this at a time to catch up: the console and the sockets
+/// are served between slices.
+const CATCH_UP_SLICE: Duration = Duration::from_millis(10);
+
+/// What a long outer-loop re-filter did to the results, for the report.
+pub fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
     format!(
-        "an outer-loop iteration re-filtered every reading in place and held the input for {:.1} s (readings queued meanwhile, UDP ones may have been dropped): fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey flowing",
+        "an outer-loop iteration re-filtered every reading beside the input for {:.1} s; up to {most_held} inputs waited for it, so the sources shown lagged the input meanwhile: fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey current",
         longest.as_secs_f64()
     )
 }
@@ -43,9 +58,16 @@ pub fn merged_steps_warning(merged: u64) -> String {
 
 /// The estimate started at a time-step boundary, until the next boundary adopts it.
 enum Committed {
-    Running(EstimateJob),
+    Running(EngineJob),
     /// Done and already shown.
     Shown(Box<Localizer>),
+}
+
+/// Input that came while the engine re-filtered, kept in order for it.
+enum Held {
+    Record(Record),
+    /// An operator's command, given after this many readings.
+    Command(Command, u64),
 }
 
 pub struct Live {
@@ -63,16 +85,24 @@ pub struct Live {
     /// The estimate started at the last time-step boundary: shown as soon as it is done,
     /// adopted at the next boundary.
     committed: Option<Committed>,
-    /// The estimate started every `estimate_every` readings, shown when it is done unless a
-    /// committed one started meanwhile (`committed_started` when it started).
-    provisional: Option<(EstimateJob, u64)>,
-    committed_started: u64,
+    /// The estimate started every `estimate_every` readings, shown when it is done unless
+    /// newer results came meanwhile (`superseded` when it started).
+    provisional: Option<(EngineJob, u64)>,
+    /// Counts the starts of work whose results supersede a running provisional estimate's:
+    /// a committed estimate, a re-filter.
+    superseded: u64,
+    /// The outer loop's re-filter of all history, running beside the ingest.
+    refilter: Option<EngineJob>,
+    /// What arrived while a re-filter ran (or while that is being caught up), in order.
+    held: VecDeque<Held>,
     /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
     /// the input ended (after that nothing waits).
     pub longest_estimate_pause: Duration,
-    /// The longest an outer-loop iteration's re-filter of all history held the ingest: it
-    /// still runs in place.
+    /// The longest the ingest waited to start an outer-loop re-filter (the engine's copy).
     pub longest_refilter_pause: Duration,
+    /// The longest re-filter beside the ingest, and the most inputs held at once.
+    pub longest_refilter: Duration,
+    pub most_held: usize,
     input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
     pub merged_steps: u64,
@@ -97,62 +127,143 @@ impl Live {
             since_estimate: 0,
             committed: None,
             provisional: None,
-            committed_started: 0,
+            superseded: 0,
+            refilter: None,
+            held: VecDeque::new(),
             longest_estimate_pause: Duration::ZERO,
             longest_refilter_pause: Duration::ZERO,
+            longest_refilter: Duration::ZERO,
+            most_held: 0,
             input_ended: false,
             merged_steps: 0,
         }
     }
 
-    /// One input line from `source` (its line number there).
-    pub fn line(&mut self, source: &str, line_no: u64, bytes: &[u8]) {
-        match self.decoder.decode(bytes) {
-            Decoded::Skip => {}
-            Decoded::Rejected(reason) => self.reject(source, line_no, reason),
-            Decoded::Record(Record::EndPass) => {
-                self.tally.lines += 1;
-                self.end_time_step();
+    /// One input line from `source` (its line number there). Returns the reading it
+    /// carried, if any. A reading is counted and recorded as it arrives; the engine takes
+    /// it now, or after the re-filter running when it came.
+    pub fn line(&mut self, source: &str, line_no: u64, bytes: &[u8]) -> Option<Reading> {
+        let record = match self.decoder.decode(bytes) {
+            Decoded::Skip => return None,
+            Decoded::Rejected(reason) => {
+                self.reject(source, line_no, reason);
+                return None;
             }
-            Decoded::Record(Record::Reading(r)) => {
-                self.tally.lines += 1;
-                if r.pass.is_some()
-                    && self.current_pass.is_some()
-                    && r.pass != self.current_pass
-                    && self.in_pass > 0
-                {
-                    self.end_time_step();
-                }
-                if r.pass.is_some() {
-                    self.current_pass = r.pass;
-                }
-                self.engine.observe(&r);
-                self.tally.track.observe(&r);
+            Decoded::Record(record) => record,
+        };
+        self.tally.lines += 1;
+        let arrived = match &record {
+            Record::Reading(r) => {
+                self.tally.track.observe(r);
                 self.readings += 1;
-                self.in_pass += 1;
-                self.since_estimate += 1;
                 if let Some(rec) = self.recorder.as_mut() {
                     if let Some(frame) = &self.decoder.geo {
                         rec.set_geo(frame);
                     }
-                    rec.on_reading(&r, true, &self.engine);
+                    rec.on_reading(r, true, &self.engine);
                 }
-                // One estimate running beside the ingest at a time: the second core is its.
-                // (Shown only, so that this depends on timing changes no result.)
-                let committed_running = matches!(
-                    &self.committed,
-                    Some(Committed::Running(job)) if !job.is_finished()
-                );
-                if self.estimate_every > 0
-                    && self.since_estimate >= self.estimate_every
-                    && !committed_running
-                    && self.provisional.is_none()
-                {
-                    let job = self.start_estimate();
-                    self.provisional = Some((job, self.committed_started));
-                }
+                Some(r.clone())
+            }
+            Record::EndPass => None,
+        };
+        if self.busy() {
+            self.hold(Held::Record(record));
+        } else {
+            self.assimilate(record);
+        }
+        arrived
+    }
+
+    /// Whether the engine is busy with a re-filter, or still taking in what arrived during
+    /// one: new input waits behind it.
+    fn busy(&self) -> bool {
+        self.refilter.is_some() || !self.held.is_empty()
+    }
+
+    /// Whether as much input is held as may be: take no more until some is caught up.
+    pub fn held_full(&self) -> bool {
+        self.held.len() >= MAX_HELD
+    }
+
+    /// Inputs waiting for the engine, for the console.
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+
+    fn hold(&mut self, held: Held) {
+        self.held.push_back(held);
+        self.most_held = self.most_held.max(self.held.len());
+    }
+
+    /// The engine's part of a record: time-step ends, the reading itself, and the
+    /// estimates every `estimate_every` readings.
+    fn assimilate(&mut self, record: Record) {
+        let r = match record {
+            Record::EndPass => return self.end_time_step(),
+            Record::Reading(r) => r,
+        };
+        if r.pass.is_some()
+            && self.current_pass.is_some()
+            && r.pass != self.current_pass
+            && self.in_pass > 0
+        {
+            self.end_time_step();
+        }
+        if r.pass.is_some() {
+            self.current_pass = r.pass;
+        }
+        if self.refilter.is_some() {
+            // That time step's end started a re-filter: the reading waits for it.
+            self.held.push_front(Held::Record(Record::Reading(r)));
+            return;
+        }
+        self.engine.observe(&r);
+        self.in_pass += 1;
+        self.since_estimate += 1;
+        // One estimate running beside the ingest at a time: the second core is its.
+        // (Shown only, so that this depends on timing changes no result.)
+        let committed_running = matches!(
+            &self.committed,
+            Some(Committed::Running(job)) if !job.is_finished()
+        );
+        if self.estimate_every > 0
+            && self.since_estimate >= self.estimate_every
+            && !committed_running
+            && self.provisional.is_none()
+        {
+            let job = self.start_estimate();
+            self.provisional = Some((job, self.superseded));
+        }
+    }
+
+    /// An operator's command. One that changes the engine waits its turn behind the input
+    /// held for a re-filter, as if it came right after it.
+    pub fn command(&mut self, cmd: &Command) -> Vec<String> {
+        let at = self.readings;
+        if self.busy() {
+            self.hold(Held::Command(cmd.clone(), at));
+            return vec![format!(
+                "{}: waits for the outer loop's re-filter of the history ({} inputs before it)",
+                cmd.name(),
+                self.held.len() - 1
+            )];
+        }
+        self.apply_command(cmd, at)
+    }
+
+    /// Apply a command given after `at` readings.
+    fn apply_command(&mut self, cmd: &Command, at: u64) -> Vec<String> {
+        let (lines, end_step) =
+            apply_engine_command(&mut self.engine, self.recorder.as_mut(), at, cmd);
+        if end_step {
+            self.end_time_step();
+        }
+        if let Some(rec) = self.recorder.as_mut() {
+            for line in &lines {
+                rec.log(2, line);
             }
         }
+        lines
     }
 
     /// A line too long to read.
@@ -168,9 +279,60 @@ impl Live {
         self.tally.reject(line_no, reason);
     }
 
+    /// Take in what is done beside the ingest: a finished re-filter and, a slice at a time,
+    /// the input held for it; then the estimates that are done. Returns lines for the
+    /// console's event log.
+    pub fn poll(&mut self) -> Vec<String> {
+        let mut events = Vec::new();
+        self.catch_up(Some(CATCH_UP_SLICE), &mut events);
+        self.show_done_estimates();
+        events
+    }
+
+    /// Adopt a finished re-filter, then assimilate the input held for it in order until
+    /// `slice` is spent (`None`: all of it, waiting for re-filters to finish).
+    fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
+        let started = Instant::now();
+        loop {
+            if let Some(job) = self
+                .refilter
+                .take_if(|j| slice.is_none() || j.is_finished())
+            {
+                let took = job.elapsed();
+                self.engine = job.wait();
+                self.longest_refilter = self.longest_refilter.max(took);
+                let line = format!(
+                    "outer loop: iteration {} re-filtered {} readings in {:.0} ms beside the input; {} inputs held meanwhile",
+                    self.engine.stats().iteration + 1,
+                    self.engine.stats().readings,
+                    took.as_secs_f64() * 1e3,
+                    self.held.len()
+                );
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.on_stats(&self.engine);
+                    rec.log(2, &line);
+                }
+                events.push(line);
+            }
+            if self.refilter.is_some() {
+                return;
+            }
+            let Some(held) = self.held.pop_front() else {
+                return;
+            };
+            match held {
+                Held::Record(record) => self.assimilate(record),
+                Held::Command(cmd, at) => events.extend(self.apply_command(&cmd, at)),
+            }
+            if slice.is_some_and(|s| started.elapsed() >= s) {
+                return;
+            }
+        }
+    }
+
     /// Show the estimates that are done: the committed one (kept for its boundary), or the
-    /// provisional one unless a committed one started since (it is stale: dropped).
-    pub fn poll(&mut self) {
+    /// provisional one unless newer results came since it started (it is stale: dropped).
+    fn show_done_estimates(&mut self) {
         if let Some(Committed::Running(job)) = self
             .committed
             .take_if(|c| matches!(c, Committed::Running(job) if job.is_finished()))
@@ -189,9 +351,9 @@ impl Live {
         {
             return;
         }
-        if let Some((job, commits)) = self.provisional.take() {
+        if let Some((job, started_at)) = self.provisional.take() {
             let done = job.wait();
-            if commits == self.committed_started {
+            if started_at == self.superseded {
                 self.engine.show_provisional(&done);
                 if let Some(rec) = self.recorder.as_mut() {
                     rec.on_estimate(&self.engine);
@@ -202,9 +364,9 @@ impl Live {
 
     /// Start an estimate beside the ingest on a snapshot of the engine (timed: the snapshot
     /// holds the ingest).
-    fn start_estimate(&mut self) -> EstimateJob {
+    fn start_estimate(&mut self) -> EngineJob {
         let started = Instant::now();
-        let job = EstimateJob::start(&self.engine);
+        let job = EngineJob::estimate(&self.engine);
         self.since_estimate = 0;
         self.paused(started);
         job
@@ -228,7 +390,8 @@ impl Live {
 
     /// Adopt the estimate started at the previous boundary (waiting for it if it still
     /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
-    /// re-filtering everything read so far with the resolved sources in the likelihood.
+    /// re-filtering everything read so far with the resolved sources in the likelihood:
+    /// beside the ingest while input may still come, in place once it has ended.
     fn adopt_committed(&mut self) {
         let Some(committed) = self.committed.take() else {
             return;
@@ -243,14 +406,18 @@ impl Live {
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_estimate(&self.engine);
         }
-        if self.engine.needs_another_iteration() {
-            let started = Instant::now();
+        if !self.engine.needs_another_iteration() {
+            return;
+        }
+        if self.input_ended {
             self.engine.next_iteration();
             self.engine.refilter_history();
-            if !self.input_ended {
-                self.longest_refilter_pause = self.longest_refilter_pause.max(started.elapsed());
-            }
+            return;
         }
+        let started = Instant::now();
+        self.refilter = Some(EngineJob::next_iteration(&self.engine));
+        self.superseded += 1;
+        self.longest_refilter_pause = self.longest_refilter_pause.max(started.elapsed());
     }
 
     /// End the current time step: adopt the estimate of the previous boundary, and start
@@ -272,15 +439,19 @@ impl Live {
             rec.on_stats(&self.engine);
         }
         self.adopt_committed();
-        if self.engine.estimate_due() {
+        // A re-filter starts a new iteration, with no time step behind it: nothing is due
+        // (the engine shown meanwhile still counts the old iteration's steps).
+        if self.refilter.is_none() && self.engine.estimate_due() {
             let job = self.start_estimate();
             self.committed = Some(Committed::Running(job));
-            self.committed_started += 1;
+            self.superseded += 1;
         }
     }
 
     /// The input ended: close the open time step (however short) and estimate on everything.
-    pub fn finish(&mut self) {
+    pub fn finish(&mut self) -> Vec<String> {
+        let mut events = Vec::new();
+        self.catch_up(None, &mut events);
         self.input_ended = true;
         if self.in_pass > 0 && self.in_pass < MIN_READINGS_PER_STEP {
             self.in_pass = MIN_READINGS_PER_STEP;
@@ -293,6 +464,7 @@ impl Live {
         if self.readings > 0 {
             self.estimate();
         }
+        events
     }
 
     /// The input tally for the report, with the datagrams the inputs dropped.
@@ -306,11 +478,111 @@ impl Live {
             longest_estimate_pause_ms: Some(self.longest_estimate_pause.as_secs_f64() * 1e3),
             longest_refilter_pause_ms: (!self.longest_refilter_pause.is_zero())
                 .then_some(self.longest_refilter_pause.as_secs_f64() * 1e3),
+            longest_refilter_ms: (!self.longest_refilter.is_zero())
+                .then_some(self.longest_refilter.as_secs_f64() * 1e3),
+            most_held: (self.most_held > 0).then_some(self.most_held as u64),
             ..Default::default()
         }
     }
 
     pub fn finish_log(&mut self) -> Option<String> {
         self.recorder.take().and_then(|r| r.finish().err())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::stream::live_engine;
+    use crate::mission::Mission;
+
+    /// Table I's four-source scene (`missions/table1-4src.toml`) sent twice (passes 0-3,
+    /// then 4-7) to the paper method, so that its outer loop's second iteration re-filters
+    /// while readings still come.
+    fn twice_surveyed() -> (Live, Vec<Vec<u8>>) {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/table1-4src.toml");
+        let text = std::fs::read_to_string(&path).expect("the shipped mission");
+        let paper = [("estimate.method".to_string(), "\"paper\"".to_string())];
+        let mission = Mission::from_text(&path, &text, &paper).expect("a valid mission");
+        let readings = mission
+            .simulate(mission.seed)
+            .expect("a simulated survey")
+            .expect("simulated readings");
+        let engine = live_engine(&mission, mission.seed).expect("an engine");
+        let decoder = LineDecoder::new(mission.reading_defaults(), None);
+        let live = Live::new(engine, decoder, None, 40);
+        let lines = (0..2u32)
+            .flat_map(|repeat| {
+                readings.iter().map(move |r| {
+                    let mut r = r.clone();
+                    r.pass = r.pass.map(|p| p + 4 * repeat);
+                    serde_json::to_vec(&r).expect("a reading serialises")
+                })
+            })
+            .collect();
+        (live, lines)
+    }
+
+    /// What the engine found, as the report gives it.
+    fn found(live: &Live) -> (Vec<crate::model::Source>, usize, usize) {
+        let e = &live.engine;
+        (
+            e.resolved().to_vec(),
+            e.stats().readings,
+            e.stats().iteration,
+        )
+    }
+
+    /// The same input taken in three ways gives the same sources: each re-filter run in
+    /// place, beside the input and looked at between lines, and beside the input but never
+    /// looked at until it ends (everything after the first re-filter held).
+    #[test]
+    fn input_held_for_a_refilter_is_taken_in_order_by_the_refiltered_engine() {
+        let run = |how: &str| {
+            let (mut live, lines) = twice_surveyed();
+            // Past the input's end every re-filter runs in place, on the spot: that path,
+            // taken from the start, is the reference.
+            live.input_ended = how == "in place";
+            for (i, line) in lines.iter().enumerate() {
+                live.line("test", i as u64 + 1, line);
+                if how == "polled" {
+                    live.poll();
+                }
+            }
+            let most_held = live.most_held;
+            live.finish();
+            (found(&live), most_held)
+        };
+        let (in_place, _) = run("in place");
+        assert!(in_place.2 >= 2, "no second iteration: {in_place:?}");
+        assert!(!in_place.0.is_empty());
+        let (polled, _) = run("polled");
+        let (held, most_held) = run("held");
+        assert!(most_held > 100, "{most_held} inputs held");
+        assert_eq!(polled, in_place);
+        assert_eq!(held, in_place);
+    }
+
+    /// A command given while a re-filter runs waits behind the readings that came before
+    /// it, and is applied once they are in.
+    #[test]
+    fn a_command_during_a_refilter_waits_for_the_input_before_it() {
+        let (mut live, lines) = twice_surveyed();
+        let mut said = Vec::new();
+        for (i, line) in lines.iter().enumerate() {
+            live.line("test", i as u64 + 1, line);
+            if live.refilter.is_some() && said.is_empty() {
+                said = live.command(&Command::Relabel);
+            }
+        }
+        assert!(said[0].contains("waits for"), "{said:?}");
+        let before = live.engine.stats().estimates;
+        let events = live.finish();
+        assert!(
+            events.iter().any(|e| e.starts_with("relabel")),
+            "{events:?}"
+        );
+        assert!(live.engine.stats().estimates > before);
     }
 }

@@ -2,7 +2,7 @@
 pub mod command;
 pub mod console;
 pub mod drive;
-pub mod estimate_job;
+pub mod engine_job;
 pub mod feed;
 pub mod geojson;
 pub mod inputs;

@@ -112,7 +112,7 @@ pub struct StreamRun {
 
 /// The engine for a live survey: the mission's area (required: a stream's extent is not
 /// known in advance) and parameters derived from its `[simulate]` spacing if it has one.
-fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
+pub(crate) fn live_engine(mission: &Mission, seed: u64) -> anyhow::Result<Localizer> {
     let (area_min, area_max) = mission.area.clone().ok_or_else(|| {
         bad_input(format!(
             "{}: a live stream needs an [area] (its extent is not known in advance)",

@@ -153,9 +153,11 @@ pub enum Feed {
     Replay {
         speed: f64,
     },
-    /// `waiting`: nothing has arrived for a while.
+    /// `waiting`: nothing has arrived for a while; `held`: inputs waiting for the outer
+    /// loop's re-filter of the history.
     Live {
         waiting: bool,
+        held: usize,
     },
 }
 

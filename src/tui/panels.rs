@@ -185,8 +185,12 @@ pub fn status_text(view: &EngineView, fps: f64, width: u16) -> String {
     let wide = width >= 130;
     let mode = match view.feed {
         Feed::Replay { speed } => format!("REPLAY {}", speed_label(speed)),
-        Feed::Live { waiting: false } => "LIVE".to_string(),
-        Feed::Live { waiting: true } => "LIVE waiting for data".to_string(),
+        // The outer loop re-filters the history: sources shown lag the input until then.
+        Feed::Live {
+            held: held @ 1.., ..
+        } => format!("LIVE re-filtering, {held} inputs wait"),
+        Feed::Live { waiting: false, .. } => "LIVE".to_string(),
+        Feed::Live { waiting: true, .. } => "LIVE waiting for data".to_string(),
     };
     let state = if view.paused {
         " PAUSED"
@@ -462,7 +466,10 @@ mod tests {
             assert!(line.contains("PAUSED"), "{width}: {line}");
         }
         // A live feed shows its arrival rate and the last reading's age, not engine speed.
-        view.feed = Feed::Live { waiting: false };
+        view.feed = Feed::Live {
+            waiting: false,
+            held: 0,
+        };
         view.arrival = Some(crate::app::view::Arrival {
             rate_per_s: 2.0,
             last_age_s: Some(3.2),
@@ -470,6 +477,16 @@ mod tests {
         let line = status_text(&view, 25.0, 80);
         assert!(line.contains("in 2.0/s last 3s ago"), "{line}");
         assert!(!line.contains("r/s"), "{line}");
+        // While the outer loop re-filters, the operator sees that the sources shown lag.
+        view.feed = Feed::Live {
+            waiting: true,
+            held: 412,
+        };
+        let line = status_text(&view, 25.0, 80);
+        assert!(
+            line.contains("LIVE re-filtering, 412 inputs wait"),
+            "{line}"
+        );
     }
 
     #[test]

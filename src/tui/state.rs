@@ -673,7 +673,10 @@ mod tests {
     #[test]
     fn quitting_a_live_mission_asks_first() {
         let view = EngineView {
-            feed: Feed::Live { waiting: false },
+            feed: Feed::Live {
+                waiting: false,
+                held: 0,
+            },
             finished: false,
             ..sample_view()
         };

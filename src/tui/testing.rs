@@ -20,7 +20,8 @@ pub fn fig5_truth() -> Vec<Source> {
     ]
 }
 
-fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
+/// The Fig. 5 engine (not run yet) with `particles` particles, and its readings.
+pub fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
     let detector = Detector {
         efficiency: 1e-3,
         background_cps: 2.0,

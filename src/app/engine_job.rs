@@ -1,0 +1,92 @@
+//! Work on a copy of the engine, on its own thread, so that a live ingest keeps taking
+//! input meanwhile: an estimate over a snapshot (`engine::deferred` says how its results
+//! come back), or the outer loop's re-filter of all history over a whole copy.
+
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::engine::Localizer;
+
+pub struct EngineJob {
+    run: Run,
+    started: Instant,
+}
+
+enum Run {
+    Going(JoinHandle<Localizer>),
+    /// The thread could not be started: the work ran in place.
+    Done(Box<Localizer>),
+}
+
+impl EngineJob {
+    /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter).
+    pub fn estimate(engine: &Localizer) -> EngineJob {
+        Self::start(
+            "radloc-estimate",
+            engine,
+            Localizer::snapshot_for_estimate,
+            |e| {
+                e.estimate();
+            },
+        )
+    }
+
+    /// The outer loop's next iteration on a copy of `engine`: fresh particles, then every
+    /// reading so far re-filtered with the resolved sources in the likelihood.
+    pub fn next_iteration(engine: &Localizer) -> EngineJob {
+        Self::start("radloc-refilter", engine, Localizer::clone, |e| {
+            e.next_iteration();
+            e.refilter_history();
+        })
+    }
+
+    /// `work` on `copy(engine)` on a thread named `name`.
+    fn start(
+        name: &str,
+        engine: &Localizer,
+        copy: fn(&Localizer) -> Localizer,
+        work: fn(&mut Localizer),
+    ) -> EngineJob {
+        let started = Instant::now();
+        let mut copied = copy(engine);
+        let spawned = std::thread::Builder::new()
+            .name(name.into())
+            .spawn(move || {
+                work(&mut copied);
+                copied
+            });
+        let run = match spawned {
+            Ok(handle) => Run::Going(handle),
+            Err(_) => {
+                let mut copied = copy(engine);
+                work(&mut copied);
+                Run::Done(Box::new(copied))
+            }
+        };
+        EngineJob { run, started }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        match &self.run {
+            Run::Going(handle) => handle.is_finished(),
+            Run::Done(_) => true,
+        }
+    }
+
+    /// How long since it started.
+    pub fn elapsed(&self) -> Duration {
+        self.started.elapsed()
+    }
+
+    /// The engine with the work done, waiting for it if it is still running. A panic in
+    /// the work is a bug: it is carried on here, where the caller's own handling sees it.
+    pub fn wait(self) -> Localizer {
+        match self.run {
+            Run::Going(handle) => match handle.join() {
+                Ok(done) => done,
+                Err(panic) => std::panic::resume_unwind(panic),
+            },
+            Run::Done(done) => *done,
+        }
+    }
+}
