@@ -40,6 +40,15 @@ impl EngineJob {
         })
     }
 
+    /// The operator's re-filter on a copy of `engine`: fresh particles, every reading so far
+    /// with the current parameters, then an estimate.
+    pub fn refilter(engine: &Localizer) -> EngineJob {
+        Self::start("radloc-refilter", engine, Localizer::clone, |e| {
+            e.refilter_history();
+            e.estimate();
+        })
+    }
+
     /// `work` on `copy(engine)` on a thread named `name`.
     fn start(
         name: &str,

@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use crate::app::command::Command;
-use crate::app::drive::apply_engine_command;
+use crate::app::drive::{apply_engine_command, estimate_summary};
 use crate::app::engine_job::EngineJob;
 use crate::engine::Localizer;
 use crate::log::recorder::Recorder;
@@ -63,6 +63,15 @@ enum Committed {
     Shown(Box<Localizer>),
 }
 
+/// Why all history is re-filtered.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Refilter {
+    /// The outer loop's next iteration.
+    NextIteration,
+    /// The operator's `R`.
+    Operator,
+}
+
 /// Input that came while the engine re-filtered, kept in order for it.
 enum Held {
     Record(Record),
@@ -91,8 +100,8 @@ pub struct Live {
     /// Counts the starts of work whose results supersede a running provisional estimate's:
     /// a committed estimate, a re-filter.
     superseded: u64,
-    /// The outer loop's re-filter of all history, running beside the ingest.
-    refilter: Option<EngineJob>,
+    /// A re-filter of all history running beside the ingest, and what for.
+    refilter: Option<(EngineJob, Refilter)>,
     /// What arrived while a re-filter ran (or while that is being caught up), in order.
     held: VecDeque<Held>,
     /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
@@ -251,8 +260,19 @@ impl Live {
         self.apply_command(cmd, at)
     }
 
-    /// Apply a command given after `at` readings.
+    /// Apply a command given after `at` readings. The operator's re-filter runs beside the
+    /// ingest while input may still come, like the outer loop's.
     fn apply_command(&mut self, cmd: &Command, at: u64) -> Vec<String> {
+        if *cmd == Command::Refilter && !self.input_ended {
+            if let Some(rec) = self.recorder.as_mut() {
+                rec.on_command(cmd.name(), at, "", None);
+            }
+            self.start_refilter(Refilter::Operator);
+            return vec![format!(
+                "refilter: {} readings, beside the input",
+                self.engine.stats().readings
+            )];
+        }
         let (lines, end_step) =
             apply_engine_command(&mut self.engine, self.recorder.as_mut(), at, cmd);
         if end_step {
@@ -294,25 +314,38 @@ impl Live {
     fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
         let started = Instant::now();
         loop {
-            if let Some(job) = self
+            if let Some((job, why)) = self
                 .refilter
-                .take_if(|j| slice.is_none() || j.is_finished())
+                .take_if(|(j, _)| slice.is_none() || j.is_finished())
             {
                 let took = job.elapsed();
                 self.engine = job.wait();
                 self.longest_refilter = self.longest_refilter.max(took);
-                let line = format!(
-                    "outer loop: iteration {} re-filtered {} readings in {:.0} ms beside the input; {} inputs held meanwhile",
-                    self.engine.stats().iteration + 1,
+                let what = match why {
+                    Refilter::NextIteration => {
+                        format!("outer loop: iteration {}", self.engine.stats().iteration)
+                    }
+                    Refilter::Operator => "refilter".to_string(),
+                };
+                let mut lines = vec![format!(
+                    "{what}: {} readings re-filtered in {:.0} ms beside the input; {} inputs held meanwhile",
                     self.engine.stats().readings,
                     took.as_secs_f64() * 1e3,
                     self.held.len()
-                );
+                )];
+                if why == Refilter::Operator {
+                    lines.push(estimate_summary(&self.engine, "relabel"));
+                }
                 if let Some(rec) = self.recorder.as_mut() {
                     rec.on_stats(&self.engine);
-                    rec.log(2, &line);
+                    if why == Refilter::Operator {
+                        rec.on_estimate(&self.engine);
+                    }
+                    for line in &lines {
+                        rec.log(2, line);
+                    }
                 }
-                events.push(line);
+                events.extend(lines);
             }
             if self.refilter.is_some() {
                 return;
@@ -414,8 +447,18 @@ impl Live {
             self.engine.refilter_history();
             return;
         }
+        self.start_refilter(Refilter::NextIteration);
+    }
+
+    /// Start re-filtering all history beside the ingest, on a copy of the engine (timed:
+    /// the copy holds the ingest).
+    fn start_refilter(&mut self, why: Refilter) {
         let started = Instant::now();
-        self.refilter = Some(EngineJob::next_iteration(&self.engine));
+        let job = match why {
+            Refilter::NextIteration => EngineJob::next_iteration(&self.engine),
+            Refilter::Operator => EngineJob::refilter(&self.engine),
+        };
+        self.refilter = Some((job, why));
         self.superseded += 1;
         self.longest_refilter_pause = self.longest_refilter_pause.max(started.elapsed());
     }
@@ -562,6 +605,36 @@ mod tests {
         assert!(most_held > 100, "{most_held} inputs held");
         assert_eq!(polled, in_place);
         assert_eq!(held, in_place);
+    }
+
+    /// The operator's `R` mid-survey re-filters beside the input, and the input that comes
+    /// meanwhile is taken afterwards: the sources are those of a re-filter in place.
+    #[test]
+    fn the_operators_refilter_runs_beside_the_input_with_the_result_of_one_in_place() {
+        let run = |in_place: bool| {
+            let (mut live, lines) = twice_surveyed();
+            live.input_ended = in_place;
+            let mut said = Vec::new();
+            for (i, line) in lines[..400].iter().enumerate() {
+                if i == 200 {
+                    said = live.command(&Command::Refilter);
+                }
+                live.line("test", i as u64 + 1, line);
+            }
+            let most_held = live.most_held;
+            let events = live.finish();
+            (found(&live), said, most_held, events)
+        };
+        let (reference, said, _, _) = run(true);
+        assert!(said[0].starts_with("refilter: 200 readings in"), "{said:?}");
+        let (beside, said, most_held, events) = run(false);
+        assert_eq!(said, ["refilter: 200 readings, beside the input"]);
+        assert!(most_held >= 100, "{most_held} inputs held");
+        assert!(
+            events.iter().any(|e| e.starts_with("relabel")),
+            "{events:?}"
+        );
+        assert_eq!(beside, reference);
     }
 
     /// A command given while a re-filter runs waits behind the readings that came before
