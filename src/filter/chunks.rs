@@ -7,12 +7,10 @@
 //! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads.
 
 use multiversion::multiversion;
-use rand::{RngExt, SeedableRng};
-use rand_distr::StandardNormal;
-use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
 use super::init::ParamBounds;
+use super::normals::Normals;
 use super::store::ParticleStore;
 use crate::model::fastmath;
 use crate::model::physics::{distance_sq, source_rate};
@@ -229,7 +227,7 @@ impl Scratch {
         drawn_ids.resize(n, 0);
         let this = &*self;
         per_chunk2(&mut drawn, dims, &mut drawn_ids, |c, rows, out_ids| {
-            let mut rng = chunk_rng(seed, c);
+            let mut normals = chunk_normals(seed, c);
             let first = c * CHUNK;
             let mut k = this.first_reaching((u + first as f64) * step);
             let mut parents = [0usize; BLOCK];
@@ -245,7 +243,7 @@ impl Scratch {
                     *parent = k;
                     *id = this.members[k].id;
                 }
-                jitter.apply(&this.params, dims, parents, rows, &mut rng);
+                jitter.apply(&this.params, dims, parents, rows, &mut normals);
             }
         });
         self.drawn = drawn;
@@ -295,40 +293,60 @@ impl Jitter<'_> {
         dims: usize,
         parents: &[usize],
         out: &mut [f64],
-        rng: &mut Xoshiro256PlusPlus,
+        normals: &mut Normals,
     ) {
-        let b = self.bounds;
-        let mut factor = [0.0; BLOCK];
-        let factor = &mut factor[..parents.len()];
-        for ((row, &k), f) in out
-            .chunks_exact_mut(dims)
-            .zip(parents)
-            .zip(factor.iter_mut())
-        {
-            let parent = &params[k * dims..(k + 1) * dims];
-            for d in 0..self.positions {
-                let noise: f64 = rng.sample(StandardNormal);
-                row[d] = reflect(parent[d] + self.position_m * noise, b.min[d], b.max[d]);
-            }
-            let noise: f64 = rng.sample(StandardNormal);
-            *f = self.strength_rel * noise;
-            row[self.strength..].copy_from_slice(&parent[self.strength..]);
-        }
-        for f in factor.iter_mut() {
-            *f = fastmath::exp(*f);
-        }
-        for (row, &f) in out.chunks_exact_mut(dims).zip(&*factor) {
-            row[self.strength] = b.clamp_strength(row[self.strength] * f);
-        }
+        jitter_block(self, params, dims, parents, out, normals);
     }
 }
 
-/// The jitter stream of chunk `c` of a reading whose seed is `seed`. Xoshiro256++ rather
-/// than ChaCha: it is the jitter's normals that draw, 3-4 a particle, and ChaCha's block
-/// refills were 7 % of the update (measured). Seeded through SplitMix64 from the pair, so
-/// neighbouring chunks and readings get unrelated states.
-fn chunk_rng(seed: u64, c: usize) -> Xoshiro256PlusPlus {
-    Xoshiro256PlusPlus::seed_from_u64(seed ^ (c as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+/// `Jitter::apply`, compiled also for AVX2 and AVX-512 and chosen at run time (the normals
+/// are drawn eight streams at a time).
+#[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
+fn jitter_block(
+    jitter: &Jitter,
+    params: &[f64],
+    dims: usize,
+    parents: &[usize],
+    out: &mut [f64],
+    normals: &mut Normals,
+) {
+    let b = jitter.bounds;
+    // One normal per position column and one for the strength, per particle.
+    let per = jitter.positions + 1;
+    let mut noise = [0.0; MAX_NOISE];
+    let noise = &mut noise[..per * parents.len()];
+    normals.fill(noise);
+    let mut factor = [0.0; BLOCK];
+    let factor = &mut factor[..parents.len()];
+    for (((row, &k), f), noise) in out
+        .chunks_exact_mut(dims)
+        .zip(parents)
+        .zip(factor.iter_mut())
+        .zip(noise.chunks_exact(per))
+    {
+        let parent = &params[k * dims..(k + 1) * dims];
+        for d in 0..jitter.positions {
+            row[d] = reflect(parent[d] + jitter.position_m * noise[d], b.min[d], b.max[d]);
+        }
+        *f = jitter.strength_rel * noise[jitter.positions];
+        row[jitter.strength..].copy_from_slice(&parent[jitter.strength..]);
+    }
+    for f in factor.iter_mut() {
+        *f = fastmath::exp(*f);
+    }
+    for (row, &f) in out.chunks_exact_mut(dims).zip(&*factor) {
+        row[jitter.strength] = b.clamp_strength(row[jitter.strength] * f);
+    }
+}
+
+/// Normals a block's jitter takes at most: three positions and a strength per particle.
+const MAX_NOISE: usize = 4 * BLOCK;
+
+/// The jitter normals of chunk `c` of a reading whose seed is `seed` (`normals` says why
+/// they are drawn in bulk). Seeded through SplitMix64 from the pair, so neighbouring chunks
+/// and readings get unrelated streams.
+fn chunk_normals(seed: u64, c: usize) -> Normals {
+    Normals::new(seed ^ (c as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
 /// Mirror a coordinate that jitter pushed outside `lo..hi` back inside (clamping would pile
@@ -374,6 +392,7 @@ mod tests {
     use crate::filter::init::uniform;
     use crate::model::Geometry;
     use crate::model::poisson::ln_pstar_fast;
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     fn bounds() -> ParamBounds {

@@ -3,6 +3,7 @@ pub mod chunks;
 pub mod corridor;
 pub mod index;
 pub mod init;
+pub mod normals;
 pub mod store;
 pub mod update;
 

@@ -1,0 +1,252 @@
+//! Standard normals in bulk, for the jitter of resampled particles.
+//!
+//! Drawing them one at a time (`rand_distr`'s ziggurat on one xoshiro stream) was a fifth of
+//! the update at 1e6 particles (measured): each draw waits on the previous state and
+//! branches on a table. Here `LANES` xoshiro256++ streams step in lockstep, so each step is
+//! a few vector instructions, and the uniforms become normals by Box-Muller, whose `ln`,
+//! `sqrt` and polynomials vectorise too. There are no branches and no fused multiply-adds,
+//! so every CPU gives the same bits.
+
+use multiversion::multiversion;
+
+use crate::model::fastmath;
+
+/// Streams stepped together: one AVX-512 register of u64, two AVX2 ones.
+const LANES: usize = 8;
+
+/// Normals one call of `next_batch` makes.
+pub const BATCH: usize = 2 * LANES;
+
+/// `LANES` xoshiro256++ generators, state word by word.
+#[derive(Debug, Clone)]
+pub struct Normals {
+    s: [[u64; LANES]; 4],
+}
+
+impl Normals {
+    /// Streams seeded from `seed` through SplitMix64, so that near seeds give unrelated
+    /// states (as xoshiro's authors recommend).
+    pub fn new(seed: u64) -> Normals {
+        let mut x = seed;
+        let mut split_mix = || {
+            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        };
+        let mut s = [[0u64; LANES]; 4];
+        for lane in 0..LANES {
+            for word in &mut s {
+                word[lane] = split_mix();
+            }
+        }
+        Normals { s }
+    }
+
+    /// One xoshiro256++ step of every stream.
+    #[inline(always)]
+    fn next_u64s(&mut self) -> [u64; LANES] {
+        let [s0, s1, s2, s3] = &mut self.s;
+        let mut out = [0u64; LANES];
+        for l in 0..LANES {
+            out[l] = s0[l]
+                .wrapping_add(s3[l])
+                .rotate_left(23)
+                .wrapping_add(s0[l]);
+            let t = s1[l] << 17;
+            s2[l] ^= s0[l];
+            s3[l] ^= s1[l];
+            s1[l] ^= s2[l];
+            s0[l] ^= s3[l];
+            s2[l] ^= t;
+            s3[l] = s3[l].rotate_left(45);
+        }
+        out
+    }
+
+    /// `BATCH` independent standard normals.
+    ///
+    /// Box-Muller on a quarter circle: with `r = sqrt(-2 ln u1)` and the angle uniform on
+    /// `[0, pi/2)`, `(r cos, r sin)` with an independent random sign on each is the
+    /// full-circle pair (the four sign choices are the four quadrants), and the quarter
+    /// needs only the polynomials of `sin` and `cos` on `[-pi/4, pi/4]`, no reduction.
+    #[inline(always)]
+    pub fn next_batch(&mut self) -> [f64; BATCH] {
+        let (a, b) = (self.next_u64s(), self.next_u64s());
+        let mut out = [0.0; BATCH];
+        let (first, second) = out.split_at_mut(LANES);
+        for l in 0..LANES {
+            // 53 bits each: u1 in (0, 1], so ln u1 is finite; u2 in [0, 1).
+            let u1 = ((a[l] >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64);
+            let u2 = (b[l] >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+            let r = (-2.0 * fastmath::ln(u1)).sqrt();
+            // The quarter-circle angle is phi + pi/4, phi in [-pi/4, pi/4).
+            let phi = (u2 - 0.5) * std::f64::consts::FRAC_PI_2;
+            let (sin, cos) = sin_cos_quarter(phi);
+            let (cos_q, sin_q) = (
+                (cos - sin) * std::f64::consts::FRAC_1_SQRT_2,
+                (cos + sin) * std::f64::consts::FRAC_1_SQRT_2,
+            );
+            // Signs from the two low bits of b, which u2 does not use.
+            let sign = |bit: u64| f64::from_bits(((b[l] >> bit) & 1) << 63 | 1f64.to_bits());
+            first[l] = sign(0) * r * cos_q;
+            second[l] = sign(1) * r * sin_q;
+        }
+        out
+    }
+
+    /// Fill `out` with standard normals (a last partial batch is cut short).
+    pub fn fill(&mut self, out: &mut [f64]) {
+        fill(self, out);
+    }
+}
+
+/// `Normals::fill`, compiled also for AVX2 and AVX-512 and chosen at run time: the lanes
+/// are only a few instructions when the vectors are that wide.
+#[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
+fn fill(normals: &mut Normals, out: &mut [f64]) {
+    for part in out.chunks_mut(BATCH) {
+        let batch = normals.next_batch();
+        part.copy_from_slice(&batch[..part.len()]);
+    }
+}
+
+/// `(sin x, cos x)` for `|x| <= pi/4`: Taylor series to `x^15` and `x^16` (Horner in
+/// `x^2`), whose first omitted terms are below 5e-17 there.
+#[inline(always)]
+fn sin_cos_quarter(x: f64) -> (f64, f64) {
+    let y = x * x;
+    let mut s = -1.0 / 1_307_674_368_000.0;
+    for k in [
+        1.0 / 6_227_020_800.0,
+        -1.0 / 39_916_800.0,
+        1.0 / 362_880.0,
+        -1.0 / 5_040.0,
+        1.0 / 120.0,
+        -1.0 / 6.0,
+        1.0,
+    ] {
+        s = s * y + k;
+    }
+    let mut c = 1.0 / 20_922_789_888_000.0;
+    for k in [
+        -1.0 / 87_178_291_200.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 40_320.0,
+        -1.0 / 720.0,
+        1.0 / 24.0,
+        -0.5,
+        1.0,
+    ] {
+        c = c * y + k;
+    }
+    (x * s, c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_and_cos_match_the_standard_library_on_the_quarter() {
+        for i in 0..=1000 {
+            let x = -std::f64::consts::FRAC_PI_4 + i as f64 * std::f64::consts::FRAC_PI_2 / 1000.0;
+            let (s, c) = sin_cos_quarter(x);
+            assert!((s - x.sin()).abs() < 2e-16, "sin {x}: {s} vs {}", x.sin());
+            assert!((c - x.cos()).abs() < 2e-16, "cos {x}: {c} vs {}", x.cos());
+        }
+    }
+
+    fn draws(n: usize, seed: u64) -> Vec<f64> {
+        let mut out = vec![0.0; n];
+        Normals::new(seed).fill(&mut out);
+        out
+    }
+
+    #[test]
+    fn the_draws_are_standard_normal() {
+        use statrs::distribution::{ContinuousCDF, Normal};
+        let n = 400_000;
+        let mut z = draws(n, 17);
+        let moment = |k: i32| z.iter().map(|v| v.powi(k)).sum::<f64>() / n as f64;
+        assert!(moment(1).abs() < 0.01, "mean {}", moment(1));
+        assert!((moment(2) - 1.0).abs() < 0.01, "variance {}", moment(2));
+        assert!(moment(3).abs() < 0.03, "skew {}", moment(3));
+        assert!((moment(4) - 3.0).abs() < 0.06, "kurtosis {}", moment(4));
+        // Kolmogorov-Smirnov against the normal CDF: 1.63 / sqrt(n) is its 1 % level.
+        z.sort_unstable_by(f64::total_cmp);
+        let phi = Normal::standard();
+        let ks = z
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let f = phi.cdf(v);
+                (f - i as f64 / n as f64)
+                    .abs()
+                    .max(((i + 1) as f64 / n as f64 - f).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(ks < 1.63 / (n as f64).sqrt(), "KS distance {ks}");
+        // The tails are there: 4-sigma draws at their rate (2 * 3.17e-5 of all).
+        let beyond_4 = z.iter().filter(|v| v.abs() > 4.0).count();
+        assert!((10..=45).contains(&beyond_4), "{beyond_4} beyond 4 sigma");
+    }
+
+    #[test]
+    fn the_draws_are_uncorrelated_within_and_across_batches() {
+        let n = 200_000;
+        let z = draws(n, 5);
+        let corr = |lag: usize| {
+            let m = n - lag;
+            (0..m).map(|i| z[i] * z[i + lag]).sum::<f64>() / m as f64
+        };
+        // Lag LANES pairs each Box-Muller cosine with its sine; BATCH is the same stream's
+        // next step.
+        for lag in [1, LANES, BATCH, 3 * BATCH] {
+            assert!(corr(lag).abs() < 0.01, "lag {lag}: {}", corr(lag));
+        }
+        // The squares too (a Box-Muller pair shares its radius).
+        let sq = |lag: usize| {
+            let m = n - lag;
+            (0..m)
+                .map(|i| (z[i] * z[i] - 1.0) * (z[i + lag] * z[i + lag] - 1.0))
+                .sum::<f64>()
+                / m as f64
+                / 2.0
+        };
+        assert!(
+            sq(LANES).abs() < 0.02,
+            "squares at lag {LANES}: {}",
+            sq(LANES)
+        );
+    }
+
+    #[test]
+    fn each_lane_is_the_reference_xoshiro256_plus_plus() {
+        use rand::{Rng, SeedableRng};
+        let mut lanes = Normals::new(11);
+        let mut reference: Vec<_> = (0..LANES)
+            .map(|l| {
+                let mut seed = [0u8; 32];
+                for (w, word) in lanes.s.iter().enumerate() {
+                    seed[8 * w..8 * w + 8].copy_from_slice(&word[l].to_le_bytes());
+                }
+                rand_xoshiro::Xoshiro256PlusPlus::from_seed(seed)
+            })
+            .collect();
+        for _ in 0..5 {
+            let got = lanes.next_u64s();
+            for (l, r) in reference.iter_mut().enumerate() {
+                assert_eq!(got[l], r.next_u64(), "lane {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn seeds_give_different_streams_and_the_same_seed_the_same() {
+        assert_eq!(draws(100, 3), draws(100, 3));
+        assert_ne!(draws(100, 3), draws(100, 4));
+    }
+}
