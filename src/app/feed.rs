@@ -332,13 +332,7 @@ impl ReadingFeed for LiveFeed {
         if self.inputs.bound.starts_with("udp://") {
             notes.push(super::stream::udp_note(input.kernel_dropped));
         }
-        if self.live.merged_steps > 0 {
-            notes.push(super::live::merged_steps_warning(self.live.merged_steps));
-        }
-        if self.live.longest_refilter > super::live::SLOW_REFILTER {
-            let (longest, held) = (self.live.longest_refilter, self.live.most_held);
-            notes.push(super::live::slow_refilter_warning(longest, held));
-        }
+        notes.extend(self.live.warnings());
         let mut tally = std::mem::take(&mut self.live.tally);
         tally.geo = self.live.decoder.geo.clone();
         notes.extend(tally.track_warning());

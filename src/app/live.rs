@@ -30,8 +30,8 @@ use crate::readings::record::Record;
 /// A time step ends with at least this many readings; shorter ones are merged into the next.
 pub const MIN_READINGS_PER_STEP: usize = 10;
 
-/// A re-filter longer than this is said in the report.
-pub const SLOW_REFILTER: Duration = Duration::from_secs(1);
+/// A re-filter longer than this is said in the report: the sources shown lagged the input.
+const SLOW_REFILTER: Duration = Duration::from_secs(1);
 
 /// Inputs held for a running re-filter at most (a reading is ~200 bytes). Past it the input
 /// is left waiting in its channel, which pushes back on the senders as a slow engine does.
@@ -42,7 +42,7 @@ pub const MAX_HELD: usize = 100_000;
 const CATCH_UP_SLICE: Duration = Duration::from_millis(10);
 
 /// What a long outer-loop re-filter did to the results, for the report.
-pub fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
+fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
     format!(
         "an outer-loop iteration re-filtered every reading beside the input for {:.1} s; up to {most_held} inputs waited for it, so the sources shown lagged the input meanwhile: fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey current",
         longest.as_secs_f64()
@@ -50,7 +50,7 @@ pub fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
 }
 
 /// Why time steps were merged, for the report.
-pub fn merged_steps_warning(merged: u64) -> String {
+fn merged_steps_warning(merged: u64) -> String {
     format!(
         "{merged} time steps of fewer than {MIN_READINGS_PER_STEP} readings were merged into the next (each end_pass or pass change can re-filter all history): send end_pass once per pass"
     )
@@ -115,6 +115,8 @@ pub struct Live {
     input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
     pub merged_steps: u64,
+    /// A re-filter longer than this is warned of (`SLOW_REFILTER`; tests lower it).
+    slow_refilter: Duration,
 }
 
 impl Live {
@@ -145,6 +147,7 @@ impl Live {
             most_held: 0,
             input_ended: false,
             merged_steps: 0,
+            slow_refilter: SLOW_REFILTER,
         }
     }
 
@@ -510,6 +513,19 @@ impl Live {
         events
     }
 
+    /// What the report must say about how the input was taken: merged time steps, and
+    /// re-filters long enough that the sources shown lagged the input.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut notes = Vec::new();
+        if self.merged_steps > 0 {
+            notes.push(merged_steps_warning(self.merged_steps));
+        }
+        if self.longest_refilter > self.slow_refilter {
+            notes.push(slow_refilter_warning(self.longest_refilter, self.most_held));
+        }
+        notes
+    }
+
     /// The input tally for the report, with the datagrams the inputs dropped.
     pub fn input_counts(&self, dropped: u64) -> crate::report::InputCounts {
         crate::report::InputCounts {
@@ -635,6 +651,31 @@ mod tests {
             "{events:?}"
         );
         assert_eq!(beside, reference);
+    }
+
+    /// A re-filter past the limit is said, with how many inputs waited and what to do;
+    /// under it nothing is said.
+    #[test]
+    fn a_slow_refilter_is_warned_of_with_what_to_do() {
+        let run = |limit: Duration| {
+            let (mut live, lines) = twice_surveyed();
+            live.slow_refilter = limit;
+            for (i, line) in lines.iter().enumerate() {
+                live.line("test", i as u64 + 1, line);
+            }
+            live.finish();
+            live.warnings()
+        };
+        // This survey's re-filter takes milliseconds: under the 1 s limit.
+        assert_eq!(run(SLOW_REFILTER), Vec::<String>::new());
+        let said = run(Duration::ZERO);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].contains("inputs waited for it"), "{}", said[0]);
+        assert!(
+            said[0].contains("fewer particles (filter.particles)"),
+            "{}",
+            said[0]
+        );
     }
 
     /// A command given while a re-filter runs waits behind the readings that came before
