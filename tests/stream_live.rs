@@ -28,11 +28,16 @@ fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Chil
 }
 
 fn simulated_lines() -> Vec<String> {
+    simulated_lines_of("live-two-sources.toml")
+}
+
+/// The readings `radloc simulate` makes for a shipped mission, one NDJSON line each.
+fn simulated_lines_of(mission_name: &str) -> Vec<String> {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("live.ndjson");
     let out = radloc(&[
         "simulate",
-        mission("live-two-sources.toml").to_str().unwrap(),
+        mission(mission_name).to_str().unwrap(),
         "--out",
         file.to_str().unwrap(),
     ]);
@@ -385,21 +390,13 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
 /// report is the same whether the readings come all at once or 50 every 40 ms.
 #[test]
 fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_input() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("t.ndjson");
     let mission_file = mission("table1-4src.toml");
-    let out = radloc(&[
-        "simulate",
-        mission_file.to_str().unwrap(),
-        "--out",
-        file.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
     // The survey twice (passes 0-3, then 4-7), so the paper method's second iteration
     // starts while readings still arrive.
+    let survey = simulated_lines_of("table1-4src.toml");
     let mut input = String::new();
     for repeat in 0..2u64 {
-        for line in std::fs::read_to_string(&file).unwrap().lines() {
+        for line in &survey {
             let mut r: serde_json::Value = serde_json::from_str(line).unwrap();
             r["pass"] = (r["pass"].as_u64().unwrap() + 4 * repeat).into();
             input.push_str(&format!("{r}\n"));

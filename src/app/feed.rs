@@ -243,7 +243,7 @@ impl ReadingFeed for LiveFeed {
 
     fn status(&self, _speed: f64) -> (Feed, u64) {
         let waiting = !self.ended && self.last_input.elapsed() >= WAITING_AFTER;
-        let held = self.live.held();
+        let held = self.live.held_count();
         (Feed::Live { waiting, held }, self.live.tally.rejected)
     }
 

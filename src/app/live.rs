@@ -41,10 +41,11 @@ pub const MAX_HELD: usize = 100_000;
 /// are served between slices.
 const CATCH_UP_SLICE: Duration = Duration::from_millis(10);
 
-/// What a long outer-loop re-filter did to the results, for the report.
+/// What a long re-filter (the outer loop's or the operator's) did to the results, for the
+/// report.
 fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
     format!(
-        "an outer-loop iteration re-filtered every reading beside the input for {:.1} s; up to {most_held} inputs waited for it, so the sources shown lagged the input meanwhile: fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey current",
+        "a re-filter of every reading (an outer-loop iteration, or the operator's R) ran beside the input for {:.1} s; up to {most_held} inputs waited for it, so the sources shown lagged the input meanwhile: fewer particles (filter.particles) or a lower estimate.max_iterations keep a live survey current",
         longest.as_secs_f64()
     )
 }
@@ -106,15 +107,15 @@ pub struct Live {
     held: VecDeque<Held>,
     /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
     /// the input ended (after that nothing waits).
-    pub longest_estimate_pause: Duration,
-    /// The longest the ingest waited to start an outer-loop re-filter (the engine's copy).
-    pub longest_refilter_pause: Duration,
+    longest_estimate_pause: Duration,
+    /// The longest the ingest waited to start a re-filter (the engine's copy).
+    longest_refilter_pause: Duration,
     /// The longest re-filter beside the ingest, and the most inputs held at once.
-    pub longest_refilter: Duration,
-    pub most_held: usize,
+    longest_refilter: Duration,
+    most_held: usize,
     input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
-    pub merged_steps: u64,
+    merged_steps: u64,
     /// A re-filter longer than this is warned of (`SLOW_REFILTER`; tests lower it).
     slow_refilter: Duration,
 }
@@ -198,7 +199,7 @@ impl Live {
     }
 
     /// Inputs waiting for the engine, for the console.
-    pub fn held(&self) -> usize {
+    pub fn held_count(&self) -> usize {
         self.held.len()
     }
 
@@ -255,7 +256,7 @@ impl Live {
         if self.busy() {
             self.hold(Held::Command(cmd.clone(), at));
             return vec![format!(
-                "{}: waits for the outer loop's re-filter of the history ({} inputs before it)",
+                "{}: waits for the re-filter of the history ({} inputs before it)",
                 cmd.name(),
                 self.held.len() - 1
             )];
@@ -321,34 +322,7 @@ impl Live {
                 .refilter
                 .take_if(|(j, _)| slice.is_none() || j.is_finished())
             {
-                let took = job.elapsed();
-                self.engine = job.wait();
-                self.longest_refilter = self.longest_refilter.max(took);
-                let what = match why {
-                    Refilter::NextIteration => {
-                        format!("outer loop: iteration {}", self.engine.stats().iteration)
-                    }
-                    Refilter::Operator => "refilter".to_string(),
-                };
-                let mut lines = vec![format!(
-                    "{what}: {} readings re-filtered in {:.0} ms beside the input; {} inputs held meanwhile",
-                    self.engine.stats().readings,
-                    took.as_secs_f64() * 1e3,
-                    self.held.len()
-                )];
-                if why == Refilter::Operator {
-                    lines.push(estimate_summary(&self.engine, "relabel"));
-                }
-                if let Some(rec) = self.recorder.as_mut() {
-                    rec.on_stats(&self.engine);
-                    if why == Refilter::Operator {
-                        rec.on_estimate(&self.engine);
-                    }
-                    for line in &lines {
-                        rec.log(2, line);
-                    }
-                }
-                events.extend(lines);
+                events.extend(self.adopt_refilter(job, why));
             }
             if self.refilter.is_some() {
                 return;
@@ -364,6 +338,40 @@ impl Live {
                 return;
             }
         }
+    }
+
+    /// The re-filtered engine replaces the one shown; returns the lines that say so (also
+    /// logged).
+    fn adopt_refilter(&mut self, job: EngineJob, why: Refilter) -> Vec<String> {
+        let took = job.elapsed();
+        self.engine = job.wait();
+        self.longest_refilter = self.longest_refilter.max(took);
+        let what = match why {
+            Refilter::NextIteration => {
+                format!("outer loop: iteration {}", self.engine.stats().iteration)
+            }
+            Refilter::Operator => "refilter".to_string(),
+        };
+        let mut lines = vec![format!(
+            "{what}: {} readings re-filtered in {:.0} ms beside the input; {} inputs held meanwhile",
+            self.engine.stats().readings,
+            took.as_secs_f64() * 1e3,
+            self.held.len()
+        )];
+        // The operator's re-filter ends with a relabel (`EngineJob::refilter`).
+        if why == Refilter::Operator {
+            lines.push(estimate_summary(&self.engine, "relabel"));
+        }
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.on_stats(&self.engine);
+            if why == Refilter::Operator {
+                rec.on_estimate(&self.engine);
+            }
+            for line in &lines {
+                rec.log(2, line);
+            }
+        }
+        lines
     }
 
     /// Show the estimates that are done: the committed one (kept for its boundary), or the
@@ -679,24 +687,41 @@ mod tests {
     }
 
     /// A command given while a re-filter runs waits behind the readings that came before
-    /// it, and is applied once they are in.
+    /// it, and is applied once they are in, before the ones after it: the sources are
+    /// those of the same command applied on the spot with every re-filter in place.
     #[test]
     fn a_command_during_a_refilter_waits_for_the_input_before_it() {
-        let (mut live, lines) = twice_surveyed();
-        let mut said = Vec::new();
-        for (i, line) in lines.iter().enumerate() {
-            live.line("test", i as u64 + 1, line);
-            if live.refilter.is_some() && said.is_empty() {
-                said = live.command(&Command::Relabel);
+        // Where the first re-filter starts: the command goes in right after that line.
+        let (mut probe, lines) = twice_surveyed();
+        let at = lines
+            .iter()
+            .enumerate()
+            .position(|(i, line)| {
+                probe.line("test", i as u64 + 1, line);
+                probe.refilter.is_some()
+            })
+            .expect("a re-filter mid-input");
+        let run = |in_place: bool| {
+            let (mut live, lines) = twice_surveyed();
+            live.input_ended = in_place;
+            let mut said = Vec::new();
+            for (i, line) in lines.iter().enumerate() {
+                live.line("test", i as u64 + 1, line);
+                if i == at {
+                    said = live.command(&Command::Relabel);
+                }
             }
-        }
-        assert!(said[0].contains("waits for"), "{said:?}");
-        let before = live.engine.stats().estimates;
-        let events = live.finish();
+            let events = live.finish();
+            (found(&live), said, events)
+        };
+        let (reference, said, _) = run(true);
+        assert!(said[0].starts_with("relabel"), "{said:?}");
+        let (held, said, events) = run(false);
+        assert!(said[0].contains("waits for the re-filter"), "{said:?}");
         assert!(
             events.iter().any(|e| e.starts_with("relabel")),
             "{events:?}"
         );
-        assert!(live.engine.stats().estimates > before);
+        assert_eq!(held, reference);
     }
 }

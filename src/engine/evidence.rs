@@ -93,10 +93,6 @@ impl Evidence {
         self.total == 0
     }
 
-    pub fn last(&self) -> Option<&Reading> {
-        self.recent.last()
-    }
-
     /// Take a reading. When the recent window is full, its older half is folded first,
     /// `screen` flagging the outliers to leave out (it sees the whole window).
     pub fn push(

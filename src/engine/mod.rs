@@ -242,11 +242,6 @@ impl Localizer {
             .map_or(&self.candidates, |p| &p.candidates)
     }
 
-    /// The last reading taken as evidence.
-    pub fn last_reading(&self) -> Option<&Reading> {
-        self.evidence.last()
-    }
-
     pub fn particles(&self) -> &ParticleStore {
         self.filter.store()
     }

@@ -243,7 +243,7 @@ impl Scratch {
                     *parent = k;
                     *id = this.members[k].id;
                 }
-                jitter.apply(&this.params, dims, parents, rows, &mut normals);
+                jitter_block(jitter, &this.params, dims, parents, rows, &mut normals);
             }
         });
         self.drawn = drawn;
@@ -285,22 +285,9 @@ fn weigh_chunk(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likeliho
     t
 }
 
-impl Jitter<'_> {
-    /// New particles from `parents` (indices of rows in `params`) into `out`, `dims` each.
-    fn apply(
-        &self,
-        params: &[f64],
-        dims: usize,
-        parents: &[usize],
-        out: &mut [f64],
-        normals: &mut Normals,
-    ) {
-        jitter_block(self, params, dims, parents, out, normals);
-    }
-}
-
-/// `Jitter::apply`, compiled also for AVX2 and AVX-512 and chosen at run time (the normals
-/// are drawn eight streams at a time).
+/// New particles from `parents` (indices of rows in `params`) into `out`, `dims` each, moved
+/// by `jitter`. Compiled also for AVX2 and AVX-512 and chosen at run time: the normals are
+/// drawn eight streams at a time (`normals`).
 #[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
 fn jitter_block(
     jitter: &Jitter,

@@ -7,8 +7,6 @@
 //! `sqrt` and polynomials vectorise too. There are no branches and no fused multiply-adds,
 //! so every CPU gives the same bits.
 
-use multiversion::multiversion;
-
 use crate::model::fastmath;
 
 /// Streams stepped together: one AVX-512 register of u64, two AVX2 ones.
@@ -96,19 +94,15 @@ impl Normals {
         out
     }
 
-    /// Fill `out` with standard normals (a last partial batch is cut short).
+    /// Fill `out` with standard normals (a last partial batch is cut short). Inlined, so
+    /// that a caller compiled for wide vectors (the jitter) draws with them: the lanes are
+    /// only a few instructions at AVX-512.
+    #[inline(always)]
     pub fn fill(&mut self, out: &mut [f64]) {
-        fill(self, out);
-    }
-}
-
-/// `Normals::fill`, compiled also for AVX2 and AVX-512 and chosen at run time: the lanes
-/// are only a few instructions when the vectors are that wide.
-#[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
-fn fill(normals: &mut Normals, out: &mut [f64]) {
-    for part in out.chunks_mut(BATCH) {
-        let batch = normals.next_batch();
-        part.copy_from_slice(&batch[..part.len()]);
+        for part in out.chunks_mut(BATCH) {
+            let batch = self.next_batch();
+            part.copy_from_slice(&batch[..part.len()]);
+        }
     }
 }
 
