@@ -162,7 +162,14 @@ impl Live {
                 self.reject(source, line_no, reason);
                 return None;
             }
-            Decoded::Record(record) => record,
+            Decoded::Record(mut record) => {
+                // Its line there, as a file's readings carry theirs, for the warnings that
+                // name readings (track gaps, outliers), as rejections are named.
+                if let Record::Reading(r) = &mut record {
+                    r.line = line_no;
+                }
+                record
+            }
         };
         self.tally.lines += 1;
         let arrived = match &record {
@@ -659,6 +666,24 @@ mod tests {
             "{events:?}"
         );
         assert_eq!(beside, reference);
+    }
+
+    /// A gap in the track is named by the input line of the reading after it, as a
+    /// file's is (it said "line 0" for every stream).
+    #[test]
+    fn a_gap_in_a_streamed_track_names_its_input_line() {
+        let (mut live, _) = twice_surveyed();
+        let lines = [
+            r#"{"t": 0, "x": 1, "y": 1, "counts": 5}"#,
+            r#"{"t": 1, "x": 2, "y": 1, "counts": 5}"#,
+            "not a reading",
+            r#"{"t": 900, "x": 400, "y": 1, "counts": 5}"#,
+        ];
+        for (i, line) in lines.iter().enumerate() {
+            live.line("stdin", i as u64 + 1, line.as_bytes());
+        }
+        assert_eq!(live.tally.track.gaps, 1);
+        assert_eq!(live.tally.track.longest_gap.map(|(_, line)| line), Some(4));
     }
 
     /// A re-filter past the limit is said, with how many inputs waited and what to do;
