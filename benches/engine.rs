@@ -258,6 +258,25 @@ fn table1_run(c: &mut Criterion) {
     g.finish();
 }
 
+/// The peer's scene (`benches/peer/run.sh`): `missions/table1-4src.toml` as `radloc replay`
+/// prepares it, the engine alone (no session, log, view or contamination map), so it times
+/// the same work as the peer's `runtime_s`.
+fn peer_scene(c: &mut Criterion) {
+    let mut g = c.benchmark_group("peer_scene");
+    for method in ["paper", "refit"] {
+        let opts = radloc::app::replay::ReplayOptions {
+            mission: "missions/table1-4src.toml".into(),
+            sets: vec![("estimate.method".into(), format!("\"{method}\""))],
+            ..Default::default()
+        };
+        let prep = radloc::app::replay::prepare(&opts).expect("the shipped mission loads");
+        g.bench_function(method, |b| {
+            b.iter(|| Localizer::new(prep.config.clone()).solve(black_box(&prep.passes)))
+        });
+    }
+    g.finish();
+}
+
 /// The paper's timing setup: 196 readings, 2000 particles, 3 time steps, one clustering.
 fn paper_timing(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_timing_196x2000x3");
@@ -397,6 +416,7 @@ criterion_group!(
     weighted_mean_shift,
     clustering_methods,
     table1_run,
+    peer_scene,
     paper_timing,
     streaming,
     console_frame

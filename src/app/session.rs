@@ -9,7 +9,7 @@
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -33,7 +33,32 @@ struct Slot {
     view: Mutex<Arc<EngineView>>,
     version: AtomicU64,
     /// Set once the engine thread has finished its log (see `Closer`).
-    closed: AtomicBool,
+    closed: ClosedFlag,
+}
+
+/// The engine thread's "log finished", which a waiting thread wakes on at once. (Polling it
+/// every 5 ms added 2.5 ms on average to every headless run: a quarter of a Table-I replay.)
+#[derive(Default)]
+struct ClosedFlag {
+    set: Mutex<bool>,
+    changed: Condvar,
+}
+
+impl ClosedFlag {
+    fn set(&self) {
+        *self.set.lock().unwrap_or_else(|e| e.into_inner()) = true;
+        self.changed.notify_all();
+    }
+
+    /// Wait up to `wait` for the flag; whether it is set.
+    fn wait(&self, wait: Duration) -> bool {
+        let set = self.set.lock().unwrap_or_else(|e| e.into_inner());
+        let (set, _) = self
+            .changed
+            .wait_timeout_while(set, wait, |set| !*set)
+            .unwrap_or_else(|e| e.into_inner());
+        *set
+    }
 }
 
 /// Ends a session from another thread, for when the console's own thread cannot (stuck
@@ -48,14 +73,7 @@ impl Closer {
     /// Ask the engine to quit and wait up to `wait` for its log to be finished; true if it was.
     pub fn close(&self, wait: Duration) -> bool {
         let _ = self.commands.send(Command::Quit);
-        let deadline = Instant::now() + wait;
-        while Instant::now() < deadline {
-            if self.slot.closed.load(Ordering::Acquire) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        self.slot.closed.load(Ordering::Acquire)
+        self.slot.closed.wait(wait)
     }
 }
 
@@ -577,7 +595,7 @@ impl Runner {
             }
             (None, None) => {}
         }
-        self.slot.closed.store(true, Ordering::Release);
+        self.slot.closed.set();
         Finished {
             engine: closed.engine,
             input: closed.input,
@@ -621,7 +639,7 @@ impl Session {
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),
             version: AtomicU64::new(0),
-            closed: AtomicBool::new(false),
+            closed: ClosedFlag::default(),
         });
         let (tx, rx) = channel();
         let runner = Runner {
@@ -707,12 +725,12 @@ impl Session {
     /// (a signal), then take its engine back. Returns whether it was stopped.
     pub fn wait_headless(self, stop: &AtomicBool) -> (Option<Finished>, bool) {
         let mut stopped = false;
-        while !self.slot.closed.load(Ordering::Acquire) {
+        // Woken at once when the engine is done; the signal flag is looked at every 5 ms.
+        while !self.slot.closed.wait(Duration::from_millis(5)) {
             if stop.load(Ordering::Relaxed) && !stopped {
                 stopped = true;
                 self.send(Command::Quit);
             }
-            std::thread::sleep(Duration::from_millis(5));
         }
         (self.finish_all(), stopped)
     }
@@ -757,6 +775,20 @@ impl Session {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_closed_flag_wakes_its_waiter_and_times_out_when_unset() {
+        let flag = Arc::new(ClosedFlag::default());
+        assert!(!flag.wait(Duration::from_millis(1)), "not set yet");
+        let setter = {
+            let flag = flag.clone();
+            std::thread::spawn(move || flag.set())
+        };
+        // Set from another thread: the waiter sees it (whatever it waited before the set).
+        assert!(flag.wait(Duration::from_secs(60)));
+        setter.join().expect("the setter finished");
+        assert!(flag.wait(Duration::ZERO), "it stays set");
+    }
 
     #[test]
     fn a_warning_is_one_kind_whatever_its_numbers() {

@@ -44,6 +44,11 @@ struct Counts {
     counts: Vec<f64>,
     dwell: Vec<f64>,
     efficiency: Vec<f64>,
+    /// Count rate over background, cps: most readings have none to bound a neighbour by.
+    excess_cps: Vec<f64>,
+    /// The excess rate a neighbour must predict here for these counts to fall `MIN_SHORTFALL`
+    /// short of it, cps.
+    short_of_cps: Vec<f64>,
     background_cps: f64,
 }
 
@@ -54,6 +59,14 @@ fn counts(readings: &[Reading], detector: Detector) -> Counts {
         efficiency: readings
             .iter()
             .map(|r| r.efficiency.unwrap_or(detector.efficiency))
+            .collect(),
+        excess_cps: readings
+            .iter()
+            .map(|r| r.counts as f64 / r.dwell_s - detector.background_cps)
+            .collect(),
+        short_of_cps: readings
+            .iter()
+            .map(|r| (r.counts as f64 + MIN_SHORTFALL) / r.dwell_s - detector.background_cps)
             .collect(),
         background_cps: detector.background_cps,
     }
@@ -116,17 +129,38 @@ fn closest_source_m(r: &Reading, geometry: Geometry) -> f64 {
     }
 }
 
-/// Whether reading `i`'s counts are too high for neighbour `j` (distance `d`) to be true:
-/// `j`'s excess must be at least `a` times `i`'s, with `a` the attenuation bound over the
-/// tolerance. The test predicts `j`'s counts at that bound from `i`'s and asks whether `j`
-/// fell more than `Z_BOUND` standard deviations (of both counts) short of it.
+/// A pair is inconsistent only when `j` falls more than `Z_BOUND` standard deviations, and
+/// so more than `Z_BOUND` counts, short of its bound. `can_fall_short` asks whether it can
+/// fall even this many: a count less, so that rounding cannot turn away a pair that
+/// `breaks_bound` would take.
+const MIN_SHORTFALL: f64 = Z_BOUND - 1.0;
+
+/// Whether reading `i`'s counts are too high for neighbour `j` (distance `d`) to be true.
+/// Nearly every pair is consistent, so the cheap `can_fall_short` answers first: the chain
+/// of divisions and the square root of `breaks_bound` was most of the screen's time.
 fn too_high(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64) -> bool {
-    let tolerance = 1.0 + (RATE_TOLERANCE - 1.0) * (d / radius).min(1.0);
-    let a = (r_min / (d + r_min)).powi(2) / tolerance * c.efficiency[j] / c.efficiency[i];
-    let excess_i = c.counts[i] / c.dwell[i] - c.background_cps;
+    can_fall_short(c, i, j, d, r_min) && breaks_bound(c, i, j, d, r_min, radius)
+}
+
+/// Whether `j` can fall `MIN_SHORTFALL` counts short of the bound from `i` even with the
+/// attenuation at its largest (`tolerance` 1): a product, without a division.
+fn can_fall_short(c: &Counts, i: usize, j: usize, d: f64, r_min: f64) -> bool {
+    let near = d + r_min;
+    c.excess_cps[i] > 0.0
+        && r_min * r_min * c.efficiency[j] * c.excess_cps[i]
+            > c.short_of_cps[j] * near * near * c.efficiency[i]
+}
+
+/// The whole test: `j`'s excess must be at least `a` times `i`'s, with `a` the attenuation
+/// bound over the tolerance. It predicts `j`'s counts at that bound from `i`'s and asks
+/// whether `j` fell more than `Z_BOUND` standard deviations (of both counts) short of it.
+fn breaks_bound(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64) -> bool {
+    let excess_i = c.excess_cps[i];
     if excess_i <= 0.0 {
         return false;
     }
+    let tolerance = 1.0 + (RATE_TOLERANCE - 1.0) * (d / radius).min(1.0);
+    let a = (r_min / (d + r_min)).powi(2) / tolerance * c.efficiency[j] / c.efficiency[i];
     let predicted = c.dwell[j] * (c.background_cps + a * excess_i);
     let spread = a * c.dwell[j] / c.dwell[i];
     let variance = predicted + spread * spread * c.counts[i] + 1.0;
@@ -281,6 +315,41 @@ mod tests {
         // Reading 100 is at (1, 1), ~12 m away: 0 is a plausible background count there.
         rs[100].counts = 0;
         assert_eq!(flagged(&rs), vec![144]);
+    }
+
+    #[test]
+    fn the_quick_test_never_turns_away_a_pair_the_whole_test_takes() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let (mut taken, mut asked) = (0, 0);
+        for _ in 0..200_000 {
+            // Two readings of any counts, dwell and efficiency, near the bound and far from it.
+            let reading = |rng: &mut rand_chacha::ChaCha8Rng| {
+                // Log-uniform, so that small counts (where the bound is only a few counts
+                // wide) are as common as large ones.
+                let counts = 10f64.powf(rng.random_range(-0.5..4.5)).floor() as u64;
+                let dwell = rng.random_range(0.1..5.0);
+                let mut r = Reading::new(0.0, [0.0, 0.0, 1.0], counts, dwell);
+                r.efficiency = Some(rng.random_range(2e-4..2e-3));
+                r
+            };
+            let pair = [reading(&mut rng), reading(&mut rng)];
+            let c = counts(&pair, DET);
+            let (d, r_min) = (rng.random_range(0.0..3.0), rng.random_range(0.1..2.0));
+            if breaks_bound(&c, 0, 1, d, r_min, 3.0) {
+                taken += 1;
+                assert!(
+                    can_fall_short(&c, 0, 1, d, r_min),
+                    "{pair:?} d {d} r_min {r_min}"
+                );
+            }
+            asked += usize::from(can_fall_short(&c, 0, 1, d, r_min));
+        }
+        // Both answers occur, and the quick one turns most pairs away.
+        assert!(
+            taken > 1_000 && asked < 150_000,
+            "{taken} taken, {asked} asked"
+        );
     }
 
     #[test]
