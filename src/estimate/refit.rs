@@ -169,20 +169,52 @@ pub fn at_strength_cap(strength_uci: f64, prior_max_uci: f64) -> bool {
     strength_uci >= 0.99 * strength_cap(prior_max_uci)
 }
 
-/// Keep parameters in their box. `sources` is how many of `theta` are source parameters;
-/// a background parameter, when fitted, follows them.
-fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
+/// The box parameter `a` of `theta` is kept in. `sources` is how many of `theta` are source
+/// parameters; a background parameter, when fitted, follows them.
+fn limits(a: usize, sources: usize, params: &RefitParams) -> (f64, f64) {
     let d = params.geometry.param_dims();
-    let strength_cap = strength_cap(params.bounds.strength_max);
-    let (source_params, background) = theta.split_at_mut(sources);
-    for b in background {
-        *b = b.clamp(0.0, MAX_BACKGROUND_CPS);
+    if a >= sources {
+        (0.0, MAX_BACKGROUND_CPS)
+    } else if a % d == d - 1 {
+        (MIN_FIT_STRENGTH, strength_cap(params.bounds.strength_max))
+    } else {
+        let k = a % d;
+        (params.bounds.min[k], params.bounds.max[k])
     }
-    for c in source_params.chunks_mut(d) {
-        for (k, v) in c.iter_mut().enumerate().take(d - 1) {
-            *v = params.bounds.clamp_position(k, *v);
+}
+
+/// Keep parameters in their box (`limits`).
+fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
+    for (a, v) in theta.iter_mut().enumerate() {
+        let (lo, hi) = limits(a, sources, params);
+        *v = v.clamp(lo, hi);
+    }
+}
+
+/// Hold still, for the next step, each parameter that sits on its bound with the gradient
+/// pushing it further out: its row of the system becomes `1 * step = 0`. Projected steps along
+/// such a parameter gain next to nothing and shrink the others with them: a vanishing ghost
+/// sliding into the area's corner took a fit up to 60 iterations of ~1e-3 each (measured).
+fn hold_pushed_out(
+    theta: &[f64],
+    sources: usize,
+    params: &RefitParams,
+    fisher: &mut DMatrix<f64>,
+    grad: &mut DVector<f64>,
+) {
+    let p = theta.len();
+    for a in 0..p {
+        let (lo, hi) = limits(a, sources, params);
+        // `grad` is the NLL's: a step goes against it.
+        let pushed_out = (theta[a] <= lo && grad[a] > 0.0) || (theta[a] >= hi && grad[a] < 0.0);
+        if pushed_out {
+            grad[a] = 0.0;
+            for b in 0..p {
+                fisher[(a, b)] = 0.0;
+                fisher[(b, a)] = 0.0;
+            }
+            fisher[(a, a)] = 1.0;
         }
-        c[d - 1] = c[d - 1].clamp(MIN_FIT_STRENGTH, strength_cap);
     }
 }
 
@@ -196,6 +228,8 @@ pub struct Fit {
     /// Standard error of a fitted background (Poisson, from the Fisher information; `None`
     /// when not fitted).
     pub background_sd_cps: Option<f64>,
+    /// Levenberg-Marquardt steps taken.
+    pub iterations: usize,
 }
 
 impl Fit {
@@ -303,7 +337,7 @@ fn fit_with(
             )
     };
     let mut current = value_at(&theta);
-    let done = |theta: &[f64], nll: f64, fisher: Option<DMatrix<f64>>| Fit {
+    let done = |theta: &[f64], nll: f64, fisher: Option<DMatrix<f64>>, iterations| Fit {
         sources: to_sources(&theta[..n_source], geometry),
         nll,
         background_cps: detector_at(theta).background_cps,
@@ -311,14 +345,17 @@ fn fit_with(
             .filter(|_| fit_background)
             .and_then(|f| f.cholesky())
             .map(|c| c.inverse()[(n_source, n_source)].max(0.0).sqrt()),
+        iterations,
     };
     if p == 0 {
-        return done(&theta, current, None);
+        return done(&theta, current, None, 0);
     }
     let mut last_fisher = None;
     let mut lambda = 1e-3;
     let mut row = vec![0.0; p];
+    let mut iterations = 0;
     for _ in 0..params.max_iter {
+        iterations += 1;
         let mut grad = DVector::<f64>::zeros(p);
         let mut fisher = DMatrix::<f64>::zeros(p, p);
         for (n, site) in sites.iter().enumerate() {
@@ -359,6 +396,7 @@ fn fit_with(
             fisher[(n_source, n_source)] += 1.0 / (sd * sd);
         }
         last_fisher = Some(fisher.clone());
+        hold_pushed_out(&theta, n_source, params, &mut fisher, &mut grad);
         let step = damped_step(&theta, &fisher, &grad, current, &mut lambda, &mut |trial| {
             project(trial, n_source, params);
             value_at(trial)
@@ -371,7 +409,7 @@ fn fit_with(
             break;
         }
     }
-    done(&theta, current, last_fisher)
+    done(&theta, current, last_fisher, iterations)
 }
 
 /// Merge sources closer than `radius` into one (strengths add; position strength-weighted).
@@ -634,6 +672,44 @@ mod tests {
                 "{f:?} vs {t:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_ghost_pushed_against_its_bounds_is_held_and_the_fit_converges() {
+        // One real source; the ghost beside it explains nothing, so the fit drives its
+        // strength to the floor and its position into a corner of the area.
+        let truth = [Source::ground(10.0, 10.0, 50.0)];
+        let sites = noisy_sites(&truth, 3, 4);
+        let init = [
+            Source::ground(10.3, 9.8, 45.0),
+            Source::ground(3.0, 16.0, 0.5),
+        ];
+        let fitted = fit(&sites, DET, &init, &params());
+        assert!(fitted.sources[0].distance(&truth[0]) < 0.1, "{fitted:?}");
+        assert!(fitted.sources[1].strength_uci < 0.01, "{fitted:?}");
+        // Projected steps along the held parameters took 45 (measured): 4 with them held.
+        assert!(fitted.iterations < 15, "{} iterations", fitted.iterations);
+    }
+
+    #[test]
+    fn a_parameter_is_held_only_on_its_bound_and_pushed_out() {
+        let p = params();
+        // x at its lower bound, y inside, the strength at its floor.
+        let theta = [p.bounds.min[0], 5.0, MIN_FIT_STRENGTH];
+        let mut fisher = DMatrix::from_element(3, 3, 2.0);
+        // The gradient pushes x out (a step goes against it), y either way, the strength in.
+        let mut grad = DVector::from_vec(vec![1.0, 1.0, -1.0]);
+        hold_pushed_out(&theta, 3, &p, &mut fisher, &mut grad);
+        assert_eq!(grad.as_slice(), &[0.0, 1.0, -1.0]);
+        assert_eq!(
+            fisher.row(0).iter().copied().collect::<Vec<_>>(),
+            vec![1.0, 0.0, 0.0]
+        );
+        assert_eq!(
+            fisher.column(0).iter().copied().collect::<Vec<_>>(),
+            vec![1.0, 0.0, 0.0]
+        );
+        assert_eq!(fisher[(1, 2)], 2.0);
     }
 
     #[test]
