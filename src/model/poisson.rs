@@ -103,9 +103,9 @@ impl LnFactorial {
     /// Table entries for `0..size`.
     ///
     /// `ln k` of a multiple of 2, 3, 5 or 7 is `ln p + ln (k / p)`, a sum of two entries
-    /// already made: libm's `ln` is called only for the 23 % of `k` prime to all four. One
-    /// call a term was 0.47 ms for the filter's table, a tenth of a whole Table-I run
-    /// (measured); this takes a quarter of that. Each entry is within an ulp of libm's.
+    /// already made: libm's `ln` is called only for the 23 % of `k` prime to all four. Each
+    /// entry is within an ulp of libm's. (65,536 entries with a call each took 0.47 ms, a
+    /// tenth of a Table-I run; this way 0.29 ms, about half of it faulting in the 512 KB.)
     pub fn new(size: usize) -> Self {
         const SMALL_PRIMES: [usize; 4] = [2, 3, 5, 7];
         let size = size.max(1);
@@ -128,7 +128,8 @@ impl LnFactorial {
     /// The table of `0..16384` the filter uses, built once per process: built per filter
     /// it was 0.4 ms and 512 KB at every outer-loop iteration and every estimate snapshot.
     /// Counts and means above it take Stirling's series, as exact. (A table of 65,536 cost
-    /// 0.29 ms to build, most of it faulting in its 512 KB; this one 0.07 ms.)
+    /// 0.29 ms to build, about half of it faulting in its 512 KB; this one 0.06 ms. A replay whose
+    /// counts reach 149,000 ran as fast with either, measured.)
     pub fn shared() -> &'static LnFactorial {
         static TABLE: std::sync::OnceLock<LnFactorial> = std::sync::OnceLock::new();
         TABLE.get_or_init(|| LnFactorial::new(1 << 14))
