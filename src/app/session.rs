@@ -784,8 +784,11 @@ mod tests {
             let flag = flag.clone();
             std::thread::spawn(move || flag.set())
         };
-        // Set from another thread: the waiter sees it (whatever it waited before the set).
-        assert!(flag.wait(Duration::from_secs(60)));
+        // Set from another thread: the waiter is woken, not left to its timeout (a set
+        // without the notify would hold it the whole 20 s).
+        let started = Instant::now();
+        assert!(flag.wait(Duration::from_secs(20)));
+        assert!(started.elapsed() < Duration::from_secs(10), "not woken");
         setter.join().expect("the setter finished");
         assert!(flag.wait(Duration::ZERO), "it stays set");
     }
