@@ -45,6 +45,7 @@ impl Localizer {
             fits: self.fits.clone(),
             provisional: None,
             cluster_points: Some((points.into_owned(), scale)),
+            screened: self.screened,
         }
     }
 

@@ -147,6 +147,9 @@ pub struct Localizer {
     /// Set in an estimate snapshot only (`deferred`): the points clustering takes, already
     /// sampled, and how many particles each stands for; the snapshot's filter is empty.
     cluster_points: Option<(ParticleStore, f64)>,
+    /// The evidence count and the screen that set the outlier flags: an estimate on the
+    /// same evidence with the same screen (the next outer-loop iteration's) keeps them.
+    screened: Option<(usize, outliers::Screen)>,
 }
 
 impl Localizer {
@@ -169,6 +172,7 @@ impl Localizer {
             fits: Vec::new(),
             provisional: None,
             cluster_points: None,
+            screened: None,
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -395,8 +399,13 @@ impl Localizer {
 
     /// Screen the evidence for readings that no source configuration explains.
     fn screen_outliers(&mut self) {
-        let flags = self.outlier_screen().flags(self.evidence.recent());
+        let key = (self.evidence.len(), self.outlier_screen());
+        if self.screened == Some(key) {
+            return;
+        }
+        let flags = key.1.flags(self.evidence.recent());
         self.evidence.set_outliers(flags);
+        self.screened = Some(key);
         self.stats.outliers = self.evidence.outlier_count();
     }
 
@@ -969,6 +978,33 @@ mod tests {
             "weighted mode at x = {} (unweighted would be 10.3)",
             clusters[0].source.x()
         );
+    }
+
+    #[test]
+    fn outlier_flags_follow_the_evidence_and_the_screen_across_estimates() {
+        let (mut e, passes, _) = engine(2, 2, Method::Refit, 14);
+        let mut readings: Vec<Reading> = passes.into_iter().flatten().collect();
+        readings[37].counts = 30_000;
+        for r in &readings {
+            e.observe(r);
+        }
+        e.estimate();
+        assert_eq!(e.stats().outliers, 1);
+        // The same evidence again: still flagged.
+        e.estimate();
+        assert_eq!(e.stats().outliers, 1);
+        // A second spike is a new reading: the screen runs again and finds both.
+        let mut spike = readings[52].clone();
+        spike.counts = 40_000;
+        e.observe(&spike);
+        e.estimate();
+        assert_eq!(e.stats().outliers, 2);
+        // The screen switched off on the same evidence: nothing is left out.
+        let mut off = e.params().clone();
+        off.outlier_screen = false;
+        e.set_params(off).unwrap();
+        e.estimate();
+        assert_eq!(e.stats().outliers, 0);
     }
 
     #[test]

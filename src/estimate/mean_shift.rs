@@ -400,6 +400,9 @@ pub fn mean_shift(
     })
 }
 
+/// Up to this many modes, `ModeIndex` scans them all instead of looking up cells.
+const SCAN_MODES_UP_TO: usize = 24;
+
 /// Modes by unit cell of their first two scaled coordinates: every mode within distance 1
 /// of a point lies in the point's cell or one of its eight neighbours.
 #[derive(Default)]
@@ -420,22 +423,28 @@ impl ModeIndex {
     /// The nearest of `modes` within distance 1 of `p` (the first inserted on a tie, as a
     /// scan in order would give).
     fn nearest_within_one(&self, modes: &[(Vec<f64>, f64)], p: &[f64]) -> Option<usize> {
-        let (cx, cy) = Self::cell(p);
         let mut best: Option<(usize, f64)> = None;
+        let mut consider = |i: usize| {
+            let d2 = dist2(&modes[i].0, p);
+            let better = match best {
+                None => true,
+                Some((j, b)) => d2 < b || (d2 == b && i < j),
+            };
+            if d2 <= 1.0 && better {
+                best = Some((i, d2));
+            }
+        };
+        // A few modes (a survey's sources) are quicker to scan than nine cells are to
+        // look up: the lookups were 5 % of a Table-I run (measured). Same answer either way.
+        if modes.len() <= SCAN_MODES_UP_TO {
+            (0..modes.len()).for_each(consider);
+            return best.map(|(i, _)| i);
+        }
+        let (cx, cy) = Self::cell(p);
         for dx in -1..=1 {
             for dy in -1..=1 {
-                let Some(list) = self.cells.get(&(cx + dx, cy + dy)) else {
-                    continue;
-                };
-                for &i in list {
-                    let d2 = dist2(&modes[i].0, p);
-                    let better = match best {
-                        None => true,
-                        Some((j, b)) => d2 < b || (d2 == b && i < j),
-                    };
-                    if d2 <= 1.0 && better {
-                        best = Some((i, d2));
-                    }
+                if let Some(list) = self.cells.get(&(cx + dx, cy + dy)) {
+                    list.iter().copied().for_each(&mut consider);
                 }
             }
         }
@@ -735,23 +744,24 @@ mod tests {
 
     #[test]
     fn the_mode_index_finds_the_nearest_mode_across_cell_boundaries_and_nothing_beyond_one() {
-        let modes = vec![(vec![0.95, 0.95, 3.0], 1.0), (vec![1.6, 1.2, 3.0], 1.0)];
-        let mut index = ModeIndex::default();
-        for (i, m) in modes.iter().enumerate() {
-            index.insert(i, &m.0);
+        let near = vec![(vec![0.95, 0.95, 3.0], 1.0), (vec![1.6, 1.2, 3.0], 1.0)];
+        // The same two and far-off ones after them: enough modes for the cell lookup.
+        let far = (0..SCAN_MODES_UP_TO).map(|k| (vec![100.0 + 3.0 * k as f64, 0.0, 3.0], 1.0));
+        let crowd: Vec<_> = near.iter().cloned().chain(far).collect();
+        for modes in [near, crowd] {
+            let mut index = ModeIndex::default();
+            for (i, m) in modes.iter().enumerate() {
+                index.insert(i, &m.0);
+            }
+            let nearest = |p: &[f64]| index.nearest_within_one(&modes, p);
+            // In the diagonal neighbour cell, 0.14 away: found, and the nearer of the two.
+            assert_eq!(nearest(&[1.05, 1.05, 3.0]), Some(0));
+            assert_eq!(nearest(&[1.5, 1.1, 3.0]), Some(1));
+            // Near in x-y but 2 bandwidths away in strength, or 1.2 away in x: none.
+            assert_eq!(nearest(&[0.95, 0.95, 5.0]), None);
+            assert_eq!(nearest(&[-0.25, 0.95, 3.0]), None);
+            assert_eq!(nearest(&[-0.04, 0.95, 3.0]), Some(0));
+            assert_eq!(nearest(&[103.5, 0.0, 3.0]), (modes.len() > 2).then_some(3));
         }
-        // In the diagonal neighbour cell, 0.14 away: found, and the nearer of the two.
-        assert_eq!(
-            index.nearest_within_one(&modes, &[1.05, 1.05, 3.0]),
-            Some(0)
-        );
-        assert_eq!(index.nearest_within_one(&modes, &[1.5, 1.1, 3.0]), Some(1));
-        // Near in x-y but 2 bandwidths away in strength, or 1.2 away in x: none.
-        assert_eq!(index.nearest_within_one(&modes, &[0.95, 0.95, 5.0]), None);
-        assert_eq!(index.nearest_within_one(&modes, &[-0.25, 0.95, 3.0]), None);
-        assert_eq!(
-            index.nearest_within_one(&modes, &[-0.04, 0.95, 3.0]),
-            Some(0)
-        );
     }
 }

@@ -8,6 +8,7 @@ pub mod detectability;
 pub mod identity;
 pub mod labeling;
 pub mod mean_shift;
+pub mod neighbours;
 pub mod outliers;
 pub mod refit;
 pub mod sites;

@@ -15,11 +15,7 @@
 //! two readings of the same spot to its full value at the edge of the neighbourhood. So a
 //! reading is flagged only when the violation is gross.
 
-use std::num::NonZero;
-
-use kiddo::SquaredEuclidean;
-use kiddo::immutable::float::kdtree::ImmutableKdTree;
-
+use super::neighbours::Neighbourhood;
 use crate::model::physics::MIN_DISTANCE_SQ;
 use crate::model::{Detector, Geometry};
 use crate::readings::Reading;
@@ -72,54 +68,6 @@ fn counts(readings: &[Reading], detector: Detector) -> Counts {
     }
 }
 
-/// The readings' positions in a k-d tree, for nearest-within-radius queries: the search
-/// costs a logarithm of the readings, however densely they crowd one spot (a 0.2 m grid
-/// read 10 times held ~20,000 readings per fusion range; a scan of grid cells was quadratic
-/// in that).
-struct Neighbourhood {
-    tree: ImmutableKdTree<f64, u32, 3, 32>,
-    points: Vec<[f64; 3]>,
-}
-
-impl Neighbourhood {
-    fn new(readings: &[Reading]) -> Neighbourhood {
-        let points: Vec<[f64; 3]> = readings.iter().map(Reading::position).collect();
-        Neighbourhood {
-            tree: ImmutableKdTree::new_from_slice(&points),
-            points,
-        }
-    }
-
-    /// The nearest `MAX_NEIGHBOURS` readings within `radius` (3-D distance) of reading `i`,
-    /// with distances.
-    fn neighbours(&self, i: usize, radius: f64, out: &mut Vec<(f64, usize)>) {
-        out.clear();
-        let Some(wanted) = NonZero::new(MAX_NEIGHBOURS + 1) else {
-            return;
-        };
-        // Ties at the last distance are cut by the tree: the same readings give the same
-        // tree, so the screen stays deterministic.
-        let found = self.tree.nearest_n_within::<SquaredEuclidean>(
-            &self.points[i],
-            radius * radius,
-            wanted,
-            false,
-        );
-        out.extend(
-            found
-                .iter()
-                .map(|n| (n.distance.sqrt(), n.item as usize))
-                .filter(|&(_, j)| j != i),
-        );
-        if out.len() > MAX_NEIGHBOURS {
-            out.select_nth_unstable_by(MAX_NEIGHBOURS - 1, |a, b| {
-                a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
-            });
-            out.truncate(MAX_NEIGHBOURS);
-        }
-    }
-}
-
 /// Closest any source can be to the detector of reading `r`.
 fn closest_source_m(r: &Reading, geometry: Geometry) -> f64 {
     let floor = MIN_DISTANCE_SQ.sqrt();
@@ -168,7 +116,7 @@ fn breaks_bound(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64)
 }
 
 /// The screen as the engine's parameters set it.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Screen {
     pub enabled: bool,
     pub detector: Detector,
@@ -208,38 +156,48 @@ pub fn screen(
         return flagged;
     }
     let c = counts(readings, detector);
-    let near_by = Neighbourhood::new(readings);
+    let points = readings.iter().map(Reading::position).collect();
+    let near_by = Neighbourhood::new(points, radius_m, MAX_NEIGHBOURS);
     let r_min: Vec<f64> = readings
         .iter()
         .map(|r| closest_source_m(r, geometry))
         .collect();
     let mut near = Vec::new();
+    // Who each reading contradicts: `against[starts[i]..starts[i + 1]]` (one buffer, not a
+    // vector a reading: their allocations were a tenth of the screen).
+    let (mut against, mut starts) = (Vec::new(), Vec::with_capacity(n + 1));
     // Neighbours are looked up again in each round instead of stored: a stored list was
     // 48 pairs a reading (25 MB at 50,000 readings, the largest allocation of a stream),
     // and a second round runs only when the first flagged something.
     for _round in 0..3 {
-        // Who each reading contradicts, and the share of its live neighbours that is.
-        let mut against: Vec<Vec<usize>> = vec![Vec::new(); n];
+        // And the share of its live neighbours that is.
+        against.clear();
+        starts.clear();
         let mut share = vec![0.0; n];
-        for i in (0..n).filter(|&i| !flagged[i]) {
-            near_by.neighbours(i, radius_m, &mut near);
-            let live: Vec<(f64, usize)> =
-                near.iter().copied().filter(|(_, j)| !flagged[*j]).collect();
-            for &(d, j) in &live {
+        for i in 0..n {
+            starts.push(against.len());
+            if flagged[i] {
+                continue;
+            }
+            near_by.of(i, &mut near);
+            let mut live = 0;
+            for &(d, j) in near.iter().filter(|(_, j)| !flagged[*j]) {
+                live += 1;
                 if too_high(&c, i, j, d, r_min[i], radius_m)
                     || too_high(&c, j, i, d, r_min[j], radius_m)
                 {
-                    against[i].push(j);
+                    against.push(j);
                 }
             }
-            if !live.is_empty() {
-                share[i] = against[i].len() as f64 / live.len() as f64;
+            if live > 0 {
+                share[i] = (against.len() - starts[i]) as f64 / live as f64;
             }
         }
+        starts.push(against.len());
+        let of = |i: usize| &against[starts[i]..starts[i + 1]];
         let blamed: Vec<usize> = (0..n)
             .filter(|&i| {
-                against[i].len() >= MIN_NEIGHBOURS
-                    && against[i].iter().all(|&j| share[i] > share[j])
+                of(i).len() >= MIN_NEIGHBOURS && of(i).iter().all(|&j| share[i] > share[j])
             })
             .collect();
         if blamed.is_empty() {

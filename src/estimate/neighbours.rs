@@ -1,0 +1,220 @@
+//! The nearest readings within a radius of each reading, for the outlier screen.
+//!
+//! Two searches that give the same answer. Readings sorted by grid cell (cells one radius
+//! wide, so a neighbour lies in the 3 x 3 cells around a reading) answer most queries with a
+//! scan of a few dozen readings: on a Table-I survey that was a third of the k-d tree's time
+//! (measured, `estimate::outliers` on 400 readings). Where readings crowd (a detector parked
+//! for hours), a scan would be quadratic, so a query whose cells hold more than
+//! `SCAN_AT_MOST` readings, or that finds more than it may keep, asks a k-d tree instead:
+//! its cost is a logarithm of the readings however densely they crowd one spot.
+
+use std::num::NonZero;
+
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use kiddo::traits::DistanceMetric;
+
+/// A query scans the grid only when its 3 x 3 cells hold at most this many readings.
+const SCAN_AT_MOST: usize = 256;
+
+/// Readings by position, for "the nearest `keep` within `radius`" queries.
+pub struct Neighbourhood {
+    points: Vec<[f64; 3]>,
+    radius: f64,
+    keep: usize,
+    /// `(row, column, reading)` of every reading, sorted: a row's cells are one run.
+    cells: Vec<(i64, i64, u32)>,
+    origin: [f64; 2],
+    per_cell: f64,
+    /// Built on the first query that needs it: most surveys never do.
+    tree: std::cell::OnceCell<ImmutableKdTree<f64, u32, 3, 32>>,
+}
+
+impl Neighbourhood {
+    /// Index `points` for queries of the nearest `keep` within `radius` (3-D distance).
+    pub fn new(points: Vec<[f64; 3]>, radius: f64, keep: usize) -> Neighbourhood {
+        let origin = [0, 1].map(|d| points.iter().map(|p| p[d]).fold(f64::INFINITY, f64::min));
+        // A hair wider than the radius, so that rounding in the division can never put a
+        // neighbour two cells away.
+        let per_cell = 1.0 / (radius * (1.0 + 1e-6));
+        let mut n = Neighbourhood {
+            points,
+            radius,
+            keep,
+            cells: Vec::new(),
+            origin,
+            per_cell,
+            tree: std::cell::OnceCell::new(),
+        };
+        let mut cells: Vec<(i64, i64, u32)> = (0..n.points.len())
+            .map(|i| {
+                let (row, column) = n.cell_of(i);
+                (row, column, i as u32)
+            })
+            .collect();
+        cells.sort_unstable();
+        n.cells = cells;
+        n
+    }
+
+    /// Row and column of point `i`'s cell (saturating far out, which only widens a scan).
+    fn cell_of(&self, i: usize) -> (i64, i64) {
+        let p = self.points[i];
+        let at = |d: usize| ((p[d] - self.origin[d]) * self.per_cell).floor() as i64;
+        (at(1), at(0))
+    }
+
+    /// The nearest `keep` points within `radius` of point `i`, other than `i`, with their
+    /// distances, into `out` (in no order).
+    pub fn of(&self, i: usize, out: &mut Vec<(f64, usize)>) {
+        out.clear();
+        if !self.scan(i, out) {
+            out.clear();
+            self.ask_tree(i, out);
+        }
+    }
+
+    /// The grid's answer, or `false` when the tree must give it: the cells hold too many
+    /// readings to scan, or more than `keep` are in range, where the tree's choice among
+    /// equally distant ones is the answer.
+    fn scan(&self, i: usize, out: &mut Vec<(f64, usize)>) -> bool {
+        let (row, column) = self.cell_of(i);
+        let runs: [std::ops::Range<usize>; 3] = [-1, 0, 1].map(|dr| {
+            let r = row.saturating_add(dr);
+            let from = (r, column.saturating_sub(1), 0);
+            let to = (r, column.saturating_add(1), u32::MAX);
+            self.cells.partition_point(|c| *c < from)..self.cells.partition_point(|c| *c <= to)
+        });
+        if runs.iter().map(|r| r.len()).sum::<usize>() > SCAN_AT_MOST {
+            return false;
+        }
+        let q = self.points[i];
+        let r2 = self.radius * self.radius;
+        let mut in_range = 0;
+        for &(_, _, j) in runs.into_iter().flat_map(|r| &self.cells[r]) {
+            let j = j as usize;
+            // The tree's distance, term by term, so both searches draw the same line.
+            let d2 = SquaredEuclidean::dist(&q, &self.points[j]);
+            if d2 <= r2 {
+                in_range += 1;
+                if j != i {
+                    out.push((d2.sqrt(), j));
+                }
+            }
+        }
+        // The tree is asked for `keep + 1` (the point itself among them): up to that many
+        // in range, it returns them all, and so does the scan.
+        in_range <= self.keep + 1
+    }
+
+    fn ask_tree(&self, i: usize, out: &mut Vec<(f64, usize)>) {
+        let Some(wanted) = NonZero::new(self.keep + 1) else {
+            return;
+        };
+        let tree = self
+            .tree
+            .get_or_init(|| ImmutableKdTree::new_from_slice(&self.points));
+        // Ties at the last distance are cut by the tree: the same readings give the same
+        // tree, so the screen stays deterministic.
+        let found = tree.nearest_n_within::<SquaredEuclidean>(
+            &self.points[i],
+            self.radius * self.radius,
+            wanted,
+            false,
+        );
+        out.extend(
+            found
+                .iter()
+                .map(|n| (n.distance.sqrt(), n.item as usize))
+                .filter(|&(_, j)| j != i),
+        );
+        if out.len() > self.keep {
+            out.select_nth_unstable_by(self.keep.saturating_sub(1), |a, b| {
+                a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+            });
+            out.truncate(self.keep);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    type Found = Vec<(f64, usize)>;
+
+    fn sorted(mut v: Found) -> Found {
+        v.sort_by_key(|p| p.1);
+        v
+    }
+
+    /// Every point's neighbours by both searches.
+    fn both(n: &Neighbourhood) -> Vec<(Found, Found)> {
+        (0..n.points.len())
+            .map(|i| {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                n.of(i, &mut a);
+                n.ask_tree(i, &mut b);
+                (sorted(a), sorted(b))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_grid_and_the_tree_find_the_same_neighbours() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // A 2 m grid read four times, points on cell edges and at exactly the radius,
+        // a crowd of one spot, and far-off points.
+        let mut points = Vec::new();
+        for pass in 0..4 {
+            for k in 0..100 {
+                let jitter = if pass == 3 {
+                    0.0
+                } else {
+                    rng.random_range(-0.2..0.2)
+                };
+                points.push([(k % 10) as f64 * 2.0 + jitter, (k / 10) as f64 * 2.0, 1.0]);
+            }
+        }
+        points.extend([[3.0, 0.0, 1.0], [6.0, 0.0, 1.0], [6.0, 3.0, 1.0]]);
+        points.extend((0..400).map(|_| [30.0, 30.0 + rng.random_range(0.0..0.5), 1.0]));
+        points.extend((0..50).map(|_| [rng.random_range(-1e4..1e4), 5.0, 0.5]));
+        let n = Neighbourhood::new(points, 3.0, 48);
+        let mut scanned = 0;
+        for (i, (grid, tree)) in both(&n).into_iter().enumerate() {
+            assert_eq!(grid, tree, "point {i}");
+            scanned += usize::from(n.scan(i, &mut Vec::new()));
+        }
+        // Both searches answered some queries.
+        assert!(
+            (400..n.points.len()).contains(&scanned),
+            "{scanned} scanned"
+        );
+    }
+
+    #[test]
+    fn a_point_exactly_one_radius_away_is_a_neighbour() {
+        let n = Neighbourhood::new(
+            vec![[0.0, 0.0, 1.0], [3.0, 0.0, 1.0], [3.0, 0.1, 1.0]],
+            3.0,
+            48,
+        );
+        let mut out = Vec::new();
+        n.of(0, &mut out);
+        assert_eq!(sorted(out), vec![(3.0, 1)]);
+    }
+
+    #[test]
+    fn at_most_keep_neighbours_the_nearest_ones() {
+        let points: Vec<[f64; 3]> = (0..20).map(|k| [k as f64 * 0.1, 0.0, 0.0]).collect();
+        let n = Neighbourhood::new(points, 3.0, 5);
+        let mut out = Vec::new();
+        n.of(0, &mut out);
+        assert_eq!(
+            sorted(out).iter().map(|p| p.1).collect::<Vec<_>>(),
+            vec![1, 2, 3, 4, 5]
+        );
+    }
+}
