@@ -116,7 +116,8 @@ pub enum Ending {
     Headless,
 }
 
-/// How often a headless session publishes a view: never, in practice (nobody draws it).
+/// How long an idle headless session waits between looks at its commands: it never
+/// publishes a view (`Runner::publish`), nobody draws it.
 pub const HEADLESS_PUBLISH: Duration = Duration::from_secs(3600);
 
 /// How a replay session starts.
@@ -323,7 +324,11 @@ impl Runner {
         EngineView::capture(self.engine(), &ctx)
     }
 
+    /// Put a fresh view in the slot for the console to draw; nobody draws a headless one.
     fn publish(&mut self) {
+        if self.ending == Ending::Headless {
+            return;
+        }
         let view = Arc::new(self.view());
         if let Ok(mut slot) = self.slot.view.lock() {
             *slot = view;
@@ -613,18 +618,24 @@ pub fn warning_kind(warning: &str) -> String {
     warning.chars().filter(|c| !c.is_ascii_digit()).collect()
 }
 
+/// The view before the first publish. A headless session never publishes, so its
+/// placeholder holds no particles.
 fn empty_view(
     engine: &Localizer,
     mission: &str,
     truth: Option<&[Source]>,
     feed: Feed,
+    ending: Ending,
 ) -> EngineView {
     let (path, events) = (VecDeque::new(), VecDeque::new());
     let ctx = ViewContext {
         truth,
         ..ViewContext::plain(mission, &path, &events, feed)
     };
-    EngineView::capture(engine, &ctx)
+    match ending {
+        Ending::Headless => EngineView::without_particles(engine, &ctx),
+        Ending::Console => EngineView::capture(engine, &ctx),
+    }
 }
 
 impl Session {
@@ -635,6 +646,7 @@ impl Session {
             &start.mission,
             start.truth.as_deref(),
             feed,
+            start.ending,
         );
         let slot = Arc::new(Slot {
             view: Mutex::new(Arc::new(placeholder)),

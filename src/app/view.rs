@@ -5,6 +5,7 @@ use std::collections::VecDeque;
 
 use crate::engine::{Localizer, Params, Stats};
 use crate::estimate::labeling::Candidate;
+use crate::filter::store::ParticleStore;
 use crate::model::Source;
 use crate::readings::Reading;
 
@@ -294,8 +295,23 @@ impl<'a> ViewContext<'a> {
 impl EngineView {
     /// Snapshot the engine for drawing.
     pub fn capture(engine: &Localizer, ctx: &ViewContext<'_>) -> EngineView {
+        Self::capture_with(engine, ctx, engine.particles())
+    }
+
+    /// The engine's view without its particles: the placeholder of a session nobody draws
+    /// (a headless run), where binning the particles was wasted (2 % of a Table-I replay).
+    pub fn without_particles(engine: &Localizer, ctx: &ViewContext<'_>) -> EngineView {
+        let none = ParticleStore::new(engine.particles().dims());
+        Self::capture_with(engine, ctx, &none)
+    }
+
+    /// The view with `store` as the particles.
+    fn capture_with(
+        engine: &Localizer,
+        ctx: &ViewContext<'_>,
+        store: &ParticleStore,
+    ) -> EngineView {
         let config = engine.config();
-        let store = engine.particles();
         let (min, max) = (
             [config.area_min[0], config.area_min[1]],
             [config.area_max[0], config.area_max[1]],
