@@ -407,7 +407,8 @@ const SCAN_MODES_UP_TO: usize = 24;
 /// of a point lies in the point's cell or one of its eight neighbours.
 #[derive(Default)]
 struct ModeIndex {
-    cells: std::collections::HashMap<(i64, i64), Vec<usize>>,
+    /// Fx hashing: labelling each point looks up nine cells, and SipHash's were half of it.
+    cells: rustc_hash::FxHashMap<(i64, i64), Vec<usize>>,
 }
 
 impl ModeIndex {
