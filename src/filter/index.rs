@@ -39,11 +39,21 @@ impl GridIndex {
             ny,
             cells: vec![Vec::new(); nx * ny],
         };
-        for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
-            let c = index.cell_of(x, y);
-            index.cells[c].push(i as u32);
-        }
+        index.refile_all(xs, ys);
         index
+    }
+
+    /// Index `(xs[i], ys[i])` anew in the same grid, keeping the cells' allocations: a new
+    /// grid allocated every cell again, a fifth of starting an engine (measured, 1,000
+    /// particles), and it is rebuilt at every time step.
+    pub fn refile_all(&mut self, xs: &[f64], ys: &[f64]) {
+        for members in &mut self.cells {
+            members.clear();
+        }
+        for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
+            let c = self.cell_of(x, y);
+            self.cells[c].push(i as u32);
+        }
     }
 
     pub fn cell_size(&self) -> f64 {
@@ -222,12 +232,33 @@ mod tests {
         }
     }
 
+    /// `n` points uniform over a 20 m square, and their index with 1.5 m cells.
+    fn indexed(n: usize, rng: &mut ChaCha8Rng) -> (Vec<f64>, Vec<f64>, GridIndex) {
+        let xs: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..20.0)).collect();
+        let ys: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..20.0)).collect();
+        let index = GridIndex::build(&xs, &ys, [0.0, 0.0], [20.0, 20.0], 1.5);
+        (xs, ys, index)
+    }
+
+    #[test]
+    fn refiling_every_point_indexes_where_they_are_now_and_only_there() {
+        let (mut xs, mut ys, mut index) = indexed(1500, &mut ChaCha8Rng::seed_from_u64(6));
+        // Every point moves (as after re-sorting the store), then all are filed again.
+        xs.reverse();
+        ys.iter_mut().for_each(|y| *y = 20.0 - *y);
+        index.refile_all(&xs, &ys);
+        let mut out = Vec::new();
+        for &(x, y) in &[(3.0, 3.0), (10.0, 10.0), (19.9, 0.2)] {
+            index.within(&xs, &ys, x, y, 3.0, &mut out);
+            out.sort_unstable();
+            assert_eq!(out, brute(&xs, &ys, x, y, 3.0), "query at {x},{y}");
+        }
+    }
+
     #[test]
     fn radius_queries_match_brute_force_after_taking_and_filing() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut xs: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
-        let mut ys: Vec<f64> = (0..2000).map(|_| rng.random_range(0.0..20.0)).collect();
-        let mut index = GridIndex::build(&xs, &ys, [0.0, 0.0], [20.0, 20.0], 1.5);
+        let (mut xs, mut ys, mut index) = indexed(2000, &mut rng);
         let mut moved = Vec::new();
         for &(cx, cy) in &[(5.0, 5.0), (10.0, 12.0), (0.5, 19.0)] {
             let mut seen = Vec::new();

@@ -130,7 +130,8 @@ impl ParticleFilter {
             start[c] += 1;
         }
         self.store.permute(&order);
-        self.index = Self::index_for(&self.store, &self.bounds, 2.0 * self.index.cell_size());
+        self.index
+            .refile_all(self.store.column(0), self.store.column(1));
     }
 
     /// Grid cells of half the fusion range: a query scans ~2x the circle's area rather
