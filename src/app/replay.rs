@@ -425,8 +425,8 @@ pub struct HeadlessRun {
     pub interrupted: bool,
 }
 
-/// Run the whole algorithm headless, logging, on the same engine thread as the console
-/// (`Session`, `Ending::Headless`); SIGINT, SIGTERM and SIGHUP stop it between readings,
+/// Run the whole algorithm headless, logging, with the console's session runner on this
+/// thread (`Session`, `Ending::Headless`); SIGINT, SIGTERM and SIGHUP stop it between readings,
 /// and the log is still finished properly.
 pub fn replay_logged(opts: &ReplayOptions) -> anyhow::Result<HeadlessRun> {
     use crate::app::session::{Ending, HEADLESS_PUBLISH, ReplaySetup, Session};

@@ -82,6 +82,10 @@ pub struct Session {
     commands: Sender<Command>,
     slot: Arc<Slot>,
     handle: Option<JoinHandle<Finished>>,
+    /// A headless session's runner, not started: `wait_headless` runs it on the calling
+    /// thread, which would only wait (a thread of its own cost a Table-I replay 0.15 ms
+    /// of its 5 to start, hand back and join, measured).
+    pending: Option<Box<(Runner, Receiver<Command>)>>,
 }
 
 /// What the engine thread hands back.
@@ -509,7 +513,14 @@ impl Runner {
         (work.busy, pause)
     }
 
-    fn run(mut self, commands: Receiver<Command>) -> Finished {
+    /// Work until the session ends: the survey's end (headless), a Quit, or `stop` raised
+    /// (a signal, taken as a Quit). Returns whether `stop` ended it.
+    fn run(mut self, commands: Receiver<Command>, stop: Option<&AtomicBool>) -> (Finished, bool) {
+        let stopped = self.work_until_done(&commands, stop);
+        (self.close(), stopped)
+    }
+
+    fn work_until_done(&mut self, commands: &Receiver<Command>, stop: Option<&AtomicBool>) -> bool {
         self.publish();
         let mut due = Instant::now();
         let live = self.feed.is_live();
@@ -520,7 +531,11 @@ impl Runner {
         loop {
             if self.ending == Ending::Headless && self.feed.finished() {
                 self.feed.settle();
-                break;
+                return false;
+            }
+            if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                self.apply(Command::Quit);
+                return true;
             }
             let finished = self.feed.finished();
             let idle = finished || (self.paused && !live);
@@ -535,12 +550,12 @@ impl Runner {
             match commands.recv_timeout(timeout) {
                 Ok(cmd) => {
                     if !self.apply(cmd) {
-                        break;
+                        return false;
                     }
                     self.publish();
                     continue;
                 }
-                Err(RecvTimeoutError::Disconnected) => break,
+                Err(RecvTimeoutError::Disconnected) => return false,
                 Err(RecvTimeoutError::Timeout) => {}
             }
             if live && !finished {
@@ -573,6 +588,10 @@ impl Runner {
                 shown_done = finished;
             }
         }
+    }
+
+    /// The end of a session: its last estimate, map and log, and the engine handed back.
+    fn close(mut self) -> Finished {
         let completed = self.feed.finished();
         let sustained_rate = match (self.first_arrival, self.arrivals.back()) {
             (Some(a), Some(b)) if *b > a => {
@@ -683,18 +702,27 @@ impl Session {
             log_failure: None,
             resolved_seen: Vec::new(),
         };
+        if runner.ending == Ending::Headless {
+            return Session {
+                commands: tx,
+                slot,
+                handle: None,
+                pending: Some(Box::new((runner, rx))),
+            };
+        }
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())
-            .spawn(move || runner.run(rx))
+            .spawn(move || runner.run(rx, None).0)
             .ok();
         Session {
             commands: tx,
             slot,
             handle,
+            pending: None,
         }
     }
 
-    /// Start replaying on a new thread.
+    /// Start replaying on a new thread; a headless replay runs when `wait_headless` is called.
     pub fn start_replay(setup: ReplaySetup) -> Session {
         let log_path = setup.recorder.as_ref().map(Recorder::path_display);
         let drive =
@@ -714,7 +742,8 @@ impl Session {
         })
     }
 
-    /// Start taking a live stream on a new thread.
+    /// Start taking a live stream on a new thread; a headless one runs when `wait_headless`
+    /// is called.
     pub fn start_live(setup: LiveSetup) -> Session {
         let log_path = setup.live.recorder.as_ref().map(Recorder::path_display);
         let feed = LiveFeed::new(setup.live, setup.inputs, setup.until_idle);
@@ -733,9 +762,20 @@ impl Session {
         })
     }
 
-    /// Run a headless session (`Ending::Headless`) to its end, or until `stop` is raised
-    /// (a signal), then take its engine back. Returns whether it was stopped.
-    pub fn wait_headless(self, stop: &AtomicBool) -> (Option<Finished>, bool) {
+    /// Run a headless session (`Ending::Headless`) on this thread to its end, or until `stop`
+    /// is raised (a signal, looked at between readings), then take its engine back. Returns
+    /// whether it was stopped. (A session on its own thread is waited for instead.)
+    pub fn wait_headless(mut self, stop: &AtomicBool) -> (Option<Finished>, bool) {
+        if let Some(pending) = self.pending.take() {
+            let (runner, commands) = *pending;
+            // A panic in the engine is a bug; as on its own thread, it ends the session
+            // with no engine to hand back (the panic has been printed).
+            let run = std::panic::AssertUnwindSafe(|| runner.run(commands, Some(stop)));
+            return match std::panic::catch_unwind(run) {
+                Ok((finished, stopped)) => (Some(finished), stopped),
+                Err(_) => (None, false),
+            };
+        }
         let mut stopped = false;
         // Woken at once when the engine is done; the signal flag is looked at every 5 ms.
         while !self.slot.closed.wait(Duration::from_millis(5)) {
@@ -780,6 +820,11 @@ impl Session {
     /// Stop the engine thread; the engine and, for live sessions, the input tally.
     pub fn finish_all(mut self) -> Option<Finished> {
         let _ = self.commands.send(Command::Quit);
+        if let Some(pending) = self.pending.take() {
+            // Never started: it takes the Quit at once.
+            let (runner, commands) = *pending;
+            return Some(runner.run(commands, None).0);
+        }
         self.handle.take().and_then(|h| h.join().ok())
     }
 }

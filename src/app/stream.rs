@@ -215,7 +215,7 @@ pub fn stream_report(
 }
 
 /// Run a live stream headless until its input ends, it idles, or a signal arrives: the
-/// console's engine thread (`Session`, `Ending::Headless`) with nobody drawing.
+/// console's session runner on this thread (`Session`, `Ending::Headless`), nobody drawing.
 pub fn run_stream(opts: &StreamOptions) -> anyhow::Result<StreamRun> {
     use crate::app::session::{Ending, HEADLESS_PUBLISH, LiveSetup, Session};
     let StreamSetup {
