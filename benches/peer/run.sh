@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # radloc against the numpy + scikit-learn peer (peer.py) on the Table I 4-source scene
-# (400 readings, 1,000 particles), both on the same readings, medians of 5 runs each.
+# (400 readings, 1,000 particles), both on the same readings: medians of 21 radloc runs
+# (a few milliseconds each, where this machine's noise is largest) and of 7 peer runs.
 #   bash benches/peer/run.sh            (makes a venv with numpy and scikit-learn once)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -11,13 +12,13 @@ work=$(mktemp -d)
 ./target/release/radloc simulate missions/table1-4src.toml --out "$work/r.ndjson" >/dev/null
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 for method in paper refit; do
-  for i in 1 2 3 4 5; do
+  for i in $(seq 21); do
     ./target/release/radloc replay missions/table1-4src.toml --readings "$work/r.ndjson" --no-tui \
       --no-log --set "estimate.method=\"$method\"" --report "$work/$method.json" >/dev/null
     python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['runtime_s'])" "$work/$method.json"
   done | median > "$work/$method.t"
 done
-for i in 1 2 3 4 5; do
+for i in $(seq 7); do
   "$venv/bin/python" benches/peer/peer.py "$work/r.ndjson" "$work/paper.json" 1e-3 2.0 20 \
     | python3 -c "import json,sys; print(json.load(sys.stdin)['runtime_s'])"
 done | median > "$work/peer.t"
@@ -25,7 +26,7 @@ python3 - "$work" <<'PY'
 import sys
 w = sys.argv[1]
 t = {k: float(open(f"{w}/{k}.t").read()) for k in ["paper", "refit", "peer"]}
-print(f"peer (numpy + scikit-learn): {t['peer'] * 1e3:.1f} ms, median of 5")
+print(f"peer (numpy + scikit-learn): {t['peer'] * 1e3:.1f} ms, median of 7")
 for k in ["paper", "refit"]:
-    print(f"radloc {k}: {t[k] * 1e3:.1f} ms, {t['peer'] / t[k]:.0f}x the peer")
+    print(f"radloc {k}: {t[k] * 1e3:.2f} ms (median of 21), {t['peer'] / t[k]:.0f}x the peer")
 PY
