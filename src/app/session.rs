@@ -764,27 +764,20 @@ impl Session {
 
     /// Run a headless session (`Ending::Headless`) on this thread to its end, or until `stop`
     /// is raised (a signal, looked at between readings), then take its engine back. Returns
-    /// whether it was stopped. (A session on its own thread is waited for instead.)
+    /// whether it was stopped. A console session, whose runner is on its own thread and
+    /// ended by the operator, is ended at once (`finish_all`).
     pub fn wait_headless(mut self, stop: &AtomicBool) -> (Option<Finished>, bool) {
-        if let Some(pending) = self.pending.take() {
-            let (runner, commands) = *pending;
-            // A panic in the engine is a bug; as on its own thread, it ends the session
-            // with no engine to hand back (the panic has been printed).
-            let run = std::panic::AssertUnwindSafe(|| runner.run(commands, Some(stop)));
-            return match std::panic::catch_unwind(run) {
-                Ok((finished, stopped)) => (Some(finished), stopped),
-                Err(_) => (None, false),
-            };
+        let Some(pending) = self.pending.take() else {
+            return (self.finish_all(), false);
+        };
+        let (runner, commands) = *pending;
+        // A panic in the engine is a bug; as on its own thread, it ends the session with no
+        // engine to hand back (the panic has been printed).
+        let run = std::panic::AssertUnwindSafe(|| runner.run(commands, Some(stop)));
+        match std::panic::catch_unwind(run) {
+            Ok((finished, stopped)) => (Some(finished), stopped),
+            Err(_) => (None, false),
         }
-        let mut stopped = false;
-        // Woken at once when the engine is done; the signal flag is looked at every 5 ms.
-        while !self.slot.closed.wait(Duration::from_millis(5)) {
-            if stop.load(Ordering::Relaxed) && !stopped {
-                stopped = true;
-                self.send(Command::Quit);
-            }
-        }
-        (self.finish_all(), stopped)
     }
 
     /// A handle that can end this session from another thread.

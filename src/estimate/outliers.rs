@@ -163,14 +163,14 @@ pub fn screen(
         .map(|r| closest_source_m(r, geometry))
         .collect();
     let mut near = Vec::new();
-    // Who each reading contradicts: `against[starts[i]..starts[i + 1]]` (one buffer, not a
-    // vector a reading: their allocations were a tenth of the screen).
+    // Who each reading contradicts, `against[starts[i]..starts[i + 1]]` (one buffer, not a
+    // vector a reading: their allocations were a tenth of the screen), and the share of its
+    // live neighbours that is.
     let (mut against, mut starts) = (Vec::new(), Vec::with_capacity(n + 1));
     // Neighbours are looked up again in each round instead of stored: a stored list was
     // 48 pairs a reading (25 MB at 50,000 readings, the largest allocation of a stream),
     // and a second round runs only when the first flagged something.
     for _round in 0..3 {
-        // And the share of its live neighbours that is.
         against.clear();
         starts.clear();
         let mut share = vec![0.0; n];

@@ -687,6 +687,27 @@ mod tests {
     }
 
     #[test]
+    fn the_nll_takes_every_site_with_its_own_baseline() {
+        let truth = [
+            Source::ground(6.0, 12.0, 40.0),
+            Source::ground(14.0, 5.0, 70.0),
+        ];
+        let sites = noisy_sites(&truth, 2, 9);
+        assert!(sites.len() > 64, "more than one block of sites");
+        // One source in the baseline, the other fitted on top: the whole model either way.
+        let base = baseline(&sites, DET, &truth[..1]);
+        let got = nll_with(&sites, DET, Some(&base), &truth[1..]);
+        let want: f64 = sites
+            .iter()
+            .map(|s| {
+                let i = s.expected(DET, &truth).max(MIN_EXPECTED);
+                i - s.counts * i.ln()
+            })
+            .sum();
+        assert!((got - want).abs() <= 1e-9 * want.abs(), "{got} vs {want}");
+    }
+
+    #[test]
     fn a_ghost_pushed_against_its_bounds_is_held_and_the_fit_converges() {
         // One real source; the ghost beside it explains nothing, so the fit drives its
         // strength to the floor and its position into a corner of the area.

@@ -128,8 +128,9 @@ impl LnFactorial {
     /// The table of `0..16384` the filter uses, built once per process: built per filter
     /// it was 0.4 ms and 512 KB at every outer-loop iteration and every estimate snapshot.
     /// Counts and means above it take Stirling's series, as exact. (A table of 65,536 cost
-    /// 0.29 ms to build, about half of it faulting in its 512 KB; this one 0.06 ms. A replay whose
-    /// counts reach 149,000 ran as fast with either, measured.)
+    /// 0.29 ms to build, about half of it faulting in its 512 KB; this one 0.06 ms, and
+    /// 0.08-0.1 ms as the first thing a process does. A replay whose counts reach 149,000
+    /// ran as fast with either, measured.)
     pub fn shared() -> &'static LnFactorial {
         static TABLE: std::sync::OnceLock<LnFactorial> = std::sync::OnceLock::new();
         TABLE.get_or_init(|| LnFactorial::new(1 << 14))
