@@ -14,7 +14,7 @@ use super::normals::Normals;
 use super::store::ParticleStore;
 use crate::model::fastmath;
 use crate::model::physics::{distance_sq, source_rate};
-use crate::model::poisson::{LnFactorial, MIN_EXPECTED, ln_pstar_given_ln_mean};
+use crate::model::poisson::{LnFactorial, MIN_EXPECTED, floor_positive, ln_pstar_given_ln_mean};
 
 /// Particles per chunk: large enough that a chunk's fork and RNG set-up are noise, small
 /// enough that a dense subset (1e4-1e5 particles) splits over every core.
@@ -65,9 +65,42 @@ impl Likelihood<'_> {
         for (l, &m) in ln_mean[..n].iter_mut().zip(&mean[..n]) {
             *l = fastmath::ln(m);
         }
-        for ((o, &m), &l) in out.iter_mut().zip(&mean[..n]).zip(&ln_mean[..n]) {
-            let ln_p = ln_pstar_given_ln_mean(self.counts, self.ln_m_factorial, m, l, self.ln_fact);
+        // `ln_pstar_given_ln_mean` in three loops, so that the arithmetic has no branch and
+        // vectorises: the modes and their table rows (held inside the table), the table
+        // lookups, the rest. A mean past the table then takes the exact function. (As one
+        // loop, with `get`'s branch, it ran a lane at a time: a fifth of the weighing.)
+        let table = self.ln_fact.table();
+        let last = (table.len() - 1) as f64;
+        let mut mode = [0.0; BLOCK];
+        let mut row = [0i32; BLOCK];
+        let mut ln_mode_factorial = [0.0; BLOCK];
+        let mut beyond = false;
+        for ((f, r), &m) in mode[..n].iter_mut().zip(&mut row[..n]).zip(&mean[..n]) {
+            *f = floor_positive(m);
+            beyond |= *f > last;
+            *r = f.min(last) as i32;
+        }
+        for (v, &r) in ln_mode_factorial[..n].iter_mut().zip(&row[..n]) {
+            *v = table[r as usize];
+        }
+        let terms = mean[..n].iter().zip(&ln_mean[..n]).zip(&mode[..n]);
+        for ((o, ((&m, &l), &f)), &lf) in out.iter_mut().zip(terms).zip(&ln_mode_factorial[..n]) {
+            let ln_p = ((self.counts - f) * l - self.ln_m_factorial + lf).min(0.0);
             *o = ln_p / (1.0 + self.alpha2 * m);
+        }
+        if beyond {
+            for ((o, &m), &l) in out.iter_mut().zip(&mean[..n]).zip(&ln_mean[..n]) {
+                if floor_positive(m) > last {
+                    let ln_p = ln_pstar_given_ln_mean(
+                        self.counts,
+                        self.ln_m_factorial,
+                        m,
+                        l,
+                        self.ln_fact,
+                    );
+                    *o = ln_p / (1.0 + self.alpha2 * m);
+                }
+            }
         }
     }
 }
@@ -297,7 +330,6 @@ fn jitter_block(
     out: &mut [f64],
     normals: &mut Normals,
 ) {
-    let b = jitter.bounds;
     // One normal per position column and one for the strength, per particle.
     let per = jitter.positions + 1;
     let mut noise = [0.0; MAX_NOISE];
@@ -305,6 +337,69 @@ fn jitter_block(
     normals.fill(noise);
     let mut factor = [0.0; BLOCK];
     let factor = &mut factor[..parents.len()];
+    // The geometries' shapes get loops of known length (unrolled, the bounds in registers):
+    // with the column count read at run time, the per-column loop was a fifth of the
+    // jitter (measured, 1e5 particles).
+    match (jitter.positions, dims) {
+        (2, 3) => move_rows::<2, 3>(jitter, params, parents, out, noise, factor),
+        (3, 4) => move_rows::<3, 4>(jitter, params, parents, out, noise, factor),
+        _ => move_rows_any(jitter, params, dims, parents, out, noise, factor),
+    }
+    for f in factor.iter_mut() {
+        *f = fastmath::exp(*f);
+    }
+    let b = jitter.bounds;
+    for (row, &f) in out.chunks_exact_mut(dims).zip(&*factor) {
+        row[jitter.strength] = b.clamp_strength(row[jitter.strength] * f);
+    }
+}
+
+/// Each new row: its parent's positions moved by a normal each and reflected into the
+/// bounds, the strength's log-normal factor's exponent into `factor` (the strength itself
+/// is scaled after, in one vectorised pass), later columns copied. `P` positions, `D`
+/// columns in all, the strength at `P`.
+#[inline(always)]
+fn move_rows<const P: usize, const D: usize>(
+    jitter: &Jitter,
+    params: &[f64],
+    parents: &[usize],
+    out: &mut [f64],
+    noise: &[f64],
+    factor: &mut [f64],
+) {
+    let b = jitter.bounds;
+    let (lo, hi): ([f64; P], [f64; P]) = (
+        std::array::from_fn(|d| b.min[d]),
+        std::array::from_fn(|d| b.max[d]),
+    );
+    for (((row, &k), f), noise) in out
+        .chunks_exact_mut(D)
+        .zip(parents)
+        .zip(factor.iter_mut())
+        .zip(noise.chunks_exact(P + 1))
+    {
+        let parent = &params[k * D..(k + 1) * D];
+        for d in 0..P {
+            row[d] = reflect(parent[d] + jitter.position_m * noise[d], lo[d], hi[d]);
+        }
+        *f = jitter.strength_rel * noise[P];
+        row[P..].copy_from_slice(&parent[P..]);
+    }
+}
+
+/// `move_rows` for any shape.
+#[inline(always)]
+fn move_rows_any(
+    jitter: &Jitter,
+    params: &[f64],
+    dims: usize,
+    parents: &[usize],
+    out: &mut [f64],
+    noise: &[f64],
+    factor: &mut [f64],
+) {
+    let b = jitter.bounds;
+    let per = jitter.positions + 1;
     for (((row, &k), f), noise) in out
         .chunks_exact_mut(dims)
         .zip(parents)
@@ -317,12 +412,6 @@ fn jitter_block(
         }
         *f = jitter.strength_rel * noise[jitter.positions];
         row[jitter.strength..].copy_from_slice(&parent[jitter.strength..]);
-    }
-    for f in factor.iter_mut() {
-        *f = fastmath::exp(*f);
-    }
-    for (row, &f) in out.chunks_exact_mut(dims).zip(&*factor) {
-        row[jitter.strength] = b.clamp_strength(row[jitter.strength] * f);
     }
 }
 

@@ -19,6 +19,9 @@ pub const BATCH: usize = 2 * LANES;
 #[derive(Debug, Clone)]
 pub struct Normals {
     s: [[u64; LANES]; 4],
+    /// xoshiro's two rotations as shift pairs, `[23, 41, 45, 19]`, hidden from the
+    /// optimiser (`Normals::new`).
+    shifts: [u32; 4],
 }
 
 impl Normals {
@@ -39,26 +42,29 @@ impl Normals {
                 word[lane] = split_mix();
             }
         }
-        Normals { s }
+        // A rotation the compiler can see (`rotate_left`, or shifts whose amounts add up to
+        // 64) becomes one `rol` per lane below AVX-512, each moved out of its vector register
+        // and back: 32 a batch. With the amounts opaque, the shifts stay in vector registers.
+        let shifts = std::hint::black_box([23, 41, 45, 19]);
+        Normals { s, shifts }
     }
 
     /// One xoshiro256++ step of every stream.
     #[inline(always)]
     fn next_u64s(&mut self) -> [u64; LANES] {
         let [s0, s1, s2, s3] = &mut self.s;
+        let [a, b, c, d] = self.shifts;
         let mut out = [0u64; LANES];
         for l in 0..LANES {
-            out[l] = s0[l]
-                .wrapping_add(s3[l])
-                .rotate_left(23)
-                .wrapping_add(s0[l]);
+            let sum = s0[l].wrapping_add(s3[l]);
+            out[l] = ((sum << a) | (sum >> b)).wrapping_add(s0[l]);
             let t = s1[l] << 17;
             s2[l] ^= s0[l];
             s3[l] ^= s1[l];
             s1[l] ^= s2[l];
             s0[l] ^= s3[l];
             s2[l] ^= t;
-            s3[l] = s3[l].rotate_left(45);
+            s3[l] = (s3[l] << c) | (s3[l] >> d);
         }
         out
     }
@@ -76,8 +82,8 @@ impl Normals {
         let (first, second) = out.split_at_mut(LANES);
         for l in 0..LANES {
             // 53 bits each: u1 in (0, 1], so ln u1 is finite; u2 in [0, 1).
-            let u1 = ((a[l] >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64);
-            let u2 = (b[l] >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+            let u1 = (exact_f64(a[l] >> 11) + 1.0) * (1.0 / (1u64 << 53) as f64);
+            let u2 = exact_f64(b[l] >> 11) * (1.0 / (1u64 << 53) as f64);
             let r = (-2.0 * fastmath::ln(u1)).sqrt();
             // The quarter-circle angle is phi + pi/4, phi in [-pi/4, pi/4).
             let phi = (u2 - 0.5) * std::f64::consts::FRAC_PI_2;
@@ -104,6 +110,19 @@ impl Normals {
             part.copy_from_slice(&batch[..part.len()]);
         }
     }
+}
+
+/// `v as f64` for `v < 2^53`, exactly, in vector instructions: below AVX-512 there is no
+/// vector u64-to-f64 conversion, and the compiler's per-lane sequence for `as f64` was a
+/// tenth of the filter update on an AVX2 machine (measured). Each half is placed in the
+/// mantissa of 2^52 and the 2^52 taken off; both steps are exact.
+#[inline(always)]
+fn exact_f64(v: u64) -> f64 {
+    const TWO_52_BITS: u64 = 0x4330_0000_0000_0000;
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let half = f64::from_bits(TWO_52_BITS | (v >> 1)) - TWO_52;
+    let low = f64::from_bits(TWO_52_BITS | (v & 1)) - TWO_52;
+    2.0 * half + low
 }
 
 /// `(sin x, cos x)` for `|x| <= pi/4`: Taylor series to `x^15` and `x^16` (Horner in
@@ -150,6 +169,26 @@ mod tests {
             let (s, c) = sin_cos_quarter(x);
             assert!((s - x.sin()).abs() < 2e-16, "sin {x}: {s} vs {}", x.sin());
             assert!((c - x.cos()).abs() < 2e-16, "cos {x}: {c} vs {}", x.cos());
+        }
+    }
+
+    #[test]
+    fn integers_below_2_pow_53_convert_exactly() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2);
+        let edges = [
+            0,
+            1,
+            2,
+            3,
+            (1 << 52) - 1,
+            1 << 52,
+            (1 << 52) + 1,
+            (1 << 53) - 1,
+        ];
+        let random = (0..10_000).map(|_| rng.next_u64() >> 11);
+        for v in edges.into_iter().chain(random) {
+            assert_eq!(exact_f64(v), v as f64, "{v}");
         }
     }
 

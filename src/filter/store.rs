@@ -49,6 +49,12 @@ impl ParticleStore {
         &self.columns[d]
     }
 
+    /// The parameter columns, the weights and the ids at once, to write a particle's
+    /// fields in one pass.
+    pub fn parts_mut(&mut self) -> (&mut [Vec<f64>], &mut [f64], &mut [u32]) {
+        (&mut self.columns, &mut self.weights, &mut self.ids)
+    }
+
     pub fn weights(&self) -> &[f64] {
         &self.weights
     }

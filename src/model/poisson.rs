@@ -136,6 +136,11 @@ impl LnFactorial {
         TABLE.get_or_init(|| LnFactorial::new(1 << 14))
     }
 
+    /// `ln k!` for `k` in `0..len`.
+    pub fn table(&self) -> &[f64] {
+        &self.table
+    }
+
     #[inline]
     pub fn get(&self, n: f64) -> f64 {
         if n < self.table.len() as f64 {
@@ -168,11 +173,17 @@ pub fn ln_pstar_given_ln_mean(
     ((m - mode) * ln_mean - ln_m_factorial + ln_fact.get(mode)).min(0.0)
 }
 
-/// `x.floor()` for `x > 0` as a truncating cast: on baseline x86-64 (no SSE4.1) `floor` is
-/// a libm call, 4 % of the filter's time at 1e6 particles. Above 2^52 every f64 is whole.
-#[inline]
+/// `x.floor()` for `x > 0`, in float operations only: on baseline x86-64 (no SSE4.1)
+/// `floor` is a libm call (4 % of the filter's time at 1e6 particles), and a truncating
+/// cast through `u64` has no vector form below AVX-512 (it kept the weighing's last loop
+/// scalar). Adding 2^52 rounds to the nearest integer, one less if that is above `x`.
+/// From 2^52 on every f64 is whole.
+#[inline(always)]
 pub fn floor_positive(x: f64) -> f64 {
-    if x < 4.5e15 { (x as u64) as f64 } else { x }
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let nearest = (x + TWO_52) - TWO_52;
+    let floor = nearest - if nearest > x { 1.0 } else { 0.0 };
+    if x < TWO_52 { floor } else { x }
 }
 
 /// Poisson deviance of a count `y` against its mean `mu`: `2 (y ln(y / mu) - (y - mu))`,
@@ -186,6 +197,34 @@ pub fn deviance(y: f64, mu: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_positive_is_the_floor_of_every_positive_float() {
+        let mut x = MIN_EXPECTED;
+        let mut cases = vec![0.5, 1.0, 1.5, 2.5, 3.0 - 1e-15, 1e6 + 0.5, 4.5e15, 1e300];
+        for k in [
+            1.0,
+            2.0,
+            1e3,
+            16383.0,
+            16384.0,
+            2f64.powi(51),
+            2f64.powi(52),
+        ] {
+            cases.extend([
+                k,
+                f64::from_bits(k.to_bits() - 1),
+                f64::from_bits(k.to_bits() + 1),
+            ]);
+        }
+        while x < 1e17 {
+            cases.push(x);
+            x *= 1.37;
+        }
+        for x in cases {
+            assert_eq!(floor_positive(x), x.floor(), "{x:e}");
+        }
+    }
 
     fn ln_poisson_direct(m: u64, mean: f64) -> f64 {
         m as f64 * mean.ln() - mean - statrs::function::factorial::ln_factorial(m)
