@@ -532,6 +532,55 @@ mod tests {
     }
 
     #[test]
+    fn means_past_the_ln_factorial_table_are_weighed_exactly() {
+        // Right under the detector (1 m), 37 cps per uCi: means of 7,400 to 44,000 counts,
+        // most past the 16,384-row table, around a count of 20,000.
+        let table = LnFactorial::new(1 << 14);
+        let mut store = ParticleStore::new(3);
+        // The table's last row (a mean of 16,383.5) and the first past it (16,384.5), in a
+        // block of 64 whose other means are in the table.
+        for (i, mean) in [(0, 16_383.5), (1, 16_384.5)] {
+            store.push(&[4.0, 6.0, (mean - 2.0) / 37.0], 1.0, i);
+        }
+        for i in 2..300 {
+            let strength = if i < 64 {
+                200.0 + i as f64
+            } else {
+                4.0 * i as f64
+            };
+            store.push(&[4.0, 6.0, strength], 1.0, i);
+        }
+        let lik = Likelihood {
+            position: [4.0, 6.0, 1.0],
+            counts: 20_000.0,
+            ln_m_factorial: table.get(20_000.0),
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+            alpha2: 0.0,
+            ln_fact: &table,
+            strength: 2,
+            height: None,
+        };
+        let subset: Vec<u32> = (0..300).collect();
+        let mut scratch = Scratch::default();
+        let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
+        let ln_p = |i: usize| {
+            let mean = 2.0 + source_rate(1e-3, store.get(2, i), 1.0);
+            ln_pstar_fast(20_000.0, lik.ln_m_factorial, mean, &table)
+        };
+        let best = (0..300).map(ln_p).fold(f64::NEG_INFINITY, f64::max);
+        for i in 0..300 {
+            let want = (ln_p(i) - best).exp();
+            let got = scratch.weight(i) * (totals.max - best).exp();
+            // Relative: most of these weights are tiny, and a wrong row is a factor of e^9.7.
+            // (The weighing's `exp` gives 0 below e^-708, where the standard one is subnormal.)
+            let tolerance = if want < 1e-300 { 1e-300 } else { 1e-9 * want };
+            assert!((got - want).abs() <= tolerance, "{i}: {got:e} vs {want:e}");
+        }
+    }
+
+    #[test]
     fn systematic_resampling_copies_each_member_by_its_weight() {
         let table = LnFactorial::new(1 << 12);
         let (store, subset, mut scratch, totals, _) = weighed(&table);
