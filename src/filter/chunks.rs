@@ -187,15 +187,14 @@ impl Scratch {
             &mut self.members,
             |c, rows, members| {
                 let slots = &subset[c * CHUNK..];
-                for ((row, member), &slot) in
-                    rows.chunks_exact_mut(dims).zip(&mut *members).zip(slots)
-                {
-                    let i = slot as usize;
-                    for (v, column) in row.iter_mut().zip(&columns) {
-                        *v = column[i];
-                    }
-                    member.prior = priors[i];
-                    member.id = ids[i];
+                match dims {
+                    3 => gather_rows::<3>(&columns, slots, rows),
+                    4 => gather_rows::<4>(&columns, slots, rows),
+                    _ => gather_rows_any(&columns, slots, rows),
+                }
+                for (member, &slot) in members.iter_mut().zip(slots) {
+                    member.prior = priors[slot as usize];
+                    member.id = ids[slot as usize];
                 }
                 weigh_chunk(rows, dims, members, lik)
             },
@@ -264,12 +263,15 @@ impl Scratch {
             let first = c * CHUNK;
             let mut k = this.first_reaching((u + first as f64) * step);
             let mut parents = [0usize; BLOCK];
+            let mut j = first as f64;
             let blocks = rows.chunks_mut(BLOCK * dims).zip(out_ids.chunks_mut(BLOCK));
-            for (b, (rows, out_ids)) in blocks.enumerate() {
+            for (rows, out_ids) in blocks {
                 let parents = &mut parents[..out_ids.len()];
-                for (j, (parent, id)) in (first + b * BLOCK..).zip(parents.iter_mut().zip(out_ids))
-                {
-                    let target = (u + j as f64) * step;
+                for (parent, id) in parents.iter_mut().zip(out_ids) {
+                    // `j as f64` counted in a float (exact below 2^53): a usize has no
+                    // one-instruction conversion before AVX-512.
+                    let target = (u + j) * step;
+                    j += 1.0;
                     while k + 1 < n && this.cumulative(k) < target {
                         k += 1;
                     }
@@ -281,6 +283,28 @@ impl Scratch {
         });
         self.drawn = drawn;
         self.drawn_ids = drawn_ids;
+    }
+}
+
+/// Rows of `D` parameters for `slots` from the store's columns. With the column count known
+/// the row is a few loads and stores (read at run time, the gather's inner loop was a third
+/// of its cost, measured at 1e5 particles).
+#[inline]
+fn gather_rows<const D: usize>(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
+    let columns: [&[f64]; D] = std::array::from_fn(|d| columns[d]);
+    for (row, &slot) in rows.chunks_exact_mut(D).zip(slots) {
+        for d in 0..D {
+            row[d] = columns[d][slot as usize];
+        }
+    }
+}
+
+/// `gather_rows` for any column count.
+fn gather_rows_any(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
+    for (row, &slot) in rows.chunks_exact_mut(columns.len()).zip(slots) {
+        for (v, column) in row.iter_mut().zip(columns) {
+            *v = column[slot as usize];
+        }
     }
 }
 
