@@ -105,13 +105,9 @@ impl GridIndex {
                     out.append(members);
                     continue;
                 }
-                members.retain(|&i| {
+                split_off_within(members, out, |i| {
                     let (dx, dy) = (xs[i as usize] - x, ys[i as usize] - y);
-                    let taken = dx * dx + dy * dy <= r2;
-                    if taken {
-                        out.push(i);
-                    }
-                    !taken
+                    dx * dx + dy * dy <= r2
                 });
             }
         }
@@ -167,6 +163,27 @@ impl GridIndex {
     }
 }
 
+/// Move the members for which `taken` holds to the end of `out`, keeping the others: both in
+/// their order, as `retain` with a push would, but without a branch on the test. Each member
+/// is written to both places and only the cursor of the one it belongs to advances; on a
+/// cell the circle's edge crosses the test goes either way about half the time, and the
+/// branch mispredicted accordingly (`retain` was 8 % of a replay at 1e5 particles).
+fn split_off_within(members: &mut Vec<u32>, out: &mut Vec<u32>, taken: impl Fn(u32) -> bool) {
+    let start = out.len();
+    out.resize(start + members.len(), 0);
+    let (mut next_out, mut kept) = (start, 0);
+    for at in 0..members.len() {
+        let i = members[at];
+        let t = taken(i);
+        out[next_out] = i;
+        members[kept] = i;
+        next_out += usize::from(t);
+        kept += usize::from(!t);
+    }
+    out.truncate(next_out);
+    members.truncate(kept);
+}
+
 /// Sort particle slots below `bound` ascending: a least-significant-digit radix sort, two
 /// or three passes of 11 bits, 3x faster than `sort_unstable` on a 17k-particle subset
 /// (measured); `spare` is scratch.
@@ -212,6 +229,17 @@ mod tests {
         (0..xs.len() as u32)
             .filter(|&i| (xs[i as usize] - x).hypot(ys[i as usize] - y) <= r)
             .collect()
+    }
+
+    #[test]
+    fn splitting_a_cell_keeps_both_parts_in_their_order() {
+        let mut members: Vec<u32> = (0..40).collect();
+        let mut out = vec![100, 101];
+        split_off_within(&mut members, &mut out, |i| i % 3 == 0 || i > 35);
+        let taken: Vec<u32> = (0..40).filter(|i| i % 3 == 0 || *i > 35).collect();
+        let kept: Vec<u32> = (0..40).filter(|i| !(i % 3 == 0 || *i > 35)).collect();
+        assert_eq!(out, [vec![100, 101], taken].concat());
+        assert_eq!(members, kept);
     }
 
     #[test]
