@@ -68,10 +68,10 @@ impl GridIndex {
     fn cell_coords(&self, x: f64, y: f64) -> (usize, usize) {
         let cx = (x - self.origin[0]) * self.per_metre;
         let cy = (y - self.origin[1]) * self.per_metre;
-        // Truncation is floor here (negatives and NaN go to 0), without libm's floor call.
-        let clamp = |v: f64, n: usize| {
-            if v >= 0.0 { (v as usize).min(n - 1) } else { 0 }
-        };
+        // Truncation is floor here (negatives and NaN go to 0), without libm's floor call;
+        // through `i32` (a grid has at most 4e6 cells), which is one instruction, where a
+        // float-to-`usize` cast is a sequence below AVX-512 (a third of filing a particle).
+        let clamp = |v: f64, n: usize| (v as i32).clamp(0, n as i32 - 1) as usize;
         (clamp(cx, self.nx), clamp(cy, self.ny))
     }
 
