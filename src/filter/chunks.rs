@@ -637,6 +637,70 @@ mod tests {
     }
 
     #[test]
+    fn the_jitter_moves_each_parameter_by_its_own_independent_noise() {
+        // 6,000 copies of one particle in the middle of the area: every new particle is the
+        // parent plus its jitter, which must be N(0, 0.1 m) on x and y and a log-normal
+        // factor of sigma 0.05 on the strength, the three uncorrelated.
+        let table = LnFactorial::new(1 << 12);
+        let mut store = ParticleStore::new(3);
+        for i in 0..6_000 {
+            store.push(&[5.0, 5.0, 50.0], 1.0, i);
+        }
+        let lik = Likelihood {
+            position: [5.0, 5.0, 1.0],
+            counts: 1_850.0,
+            ln_m_factorial: table.get(1_850.0),
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+            alpha2: 0.0,
+            ln_fact: &table,
+            strength: 2,
+            height: None,
+        };
+        let subset: Vec<u32> = (0..6_000).collect();
+        let mut scratch = Scratch::default();
+        let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
+        let b = bounds();
+        let jitter = Jitter {
+            bounds: &b,
+            positions: 2,
+            strength: 2,
+            position_m: 0.1,
+            strength_rel: 0.05,
+        };
+        scratch.resample(totals.sum, 0.5, 3, &jitter);
+        let n = 6_000.0;
+        let column = |d: usize| -> Vec<f64> {
+            let values = scratch.drawn.chunks_exact(3).map(|row| row[d]);
+            if d == 2 {
+                values.map(|a| (a / 50.0).ln()).collect()
+            } else {
+                values.map(|v| v - 5.0).collect()
+            }
+        };
+        let moves = [column(0), column(1), column(2)];
+        let sd = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
+        for (d, want) in [(0, 0.1), (1, 0.1), (2, 0.05)] {
+            let got = sd(&moves[d]);
+            assert!(
+                (got / want - 1.0).abs() < 0.05,
+                "column {d}: sd {got}, want {want}"
+            );
+        }
+        for (a, c) in [(0, 1), (0, 2), (1, 2)] {
+            let cov = moves[a]
+                .iter()
+                .zip(&moves[c])
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
+                / n;
+            let corr = cov / (sd(&moves[a]) * sd(&moves[c]));
+            assert!(corr.abs() < 0.05, "columns {a} and {c} correlate: {corr}");
+        }
+    }
+
+    #[test]
     fn reflect_keeps_values_inside() {
         assert_eq!(reflect(-0.5, 0.0, 10.0), 0.5);
         assert_eq!(reflect(10.5, 0.0, 10.0), 9.5);
