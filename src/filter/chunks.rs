@@ -187,10 +187,12 @@ impl Scratch {
             &mut self.members,
             |c, rows, members| {
                 let slots = &subset[c * CHUNK..];
+                // The two geometries' row lengths as constants: `gather_rows` (inlined)
+                // unrolls for them.
                 match dims {
-                    3 => gather_rows::<3>(&columns, slots, rows),
-                    4 => gather_rows::<4>(&columns, slots, rows),
-                    _ => gather_rows_any(&columns, slots, rows),
+                    3 => gather_rows(&columns[..3], slots, rows),
+                    4 => gather_rows(&columns[..4], slots, rows),
+                    _ => gather_rows(&columns, slots, rows),
                 }
                 for (member, &slot) in members.iter_mut().zip(slots) {
                     member.prior = priors[slot as usize];
@@ -286,21 +288,11 @@ impl Scratch {
     }
 }
 
-/// Rows of `D` parameters for `slots` from the store's columns. With the column count known
-/// the row is a few loads and stores (read at run time, the gather's inner loop was a third
-/// of its cost, measured at 1e5 particles).
-#[inline]
-fn gather_rows<const D: usize>(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
-    let columns: [&[f64]; D] = std::array::from_fn(|d| columns[d]);
-    for (row, &slot) in rows.chunks_exact_mut(D).zip(slots) {
-        for d in 0..D {
-            row[d] = columns[d][slot as usize];
-        }
-    }
-}
-
-/// `gather_rows` for any column count.
-fn gather_rows_any(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
+/// Rows of one value per column for `slots`, from the store's columns. Inlined, so that a
+/// caller passing a fixed number of columns gets the row as a few loads and stores (with
+/// the count read at run time the inner loop was a third of the gather, measured at 1e5).
+#[inline(always)]
+fn gather_rows(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
     for (row, &slot) in rows.chunks_exact_mut(columns.len()).zip(slots) {
         for (v, column) in row.iter_mut().zip(columns) {
             *v = column[slot as usize];
@@ -361,13 +353,14 @@ fn jitter_block(
     normals.fill(noise);
     let mut factor = [0.0; BLOCK];
     let factor = &mut factor[..parents.len()];
-    // The geometries' shapes get loops of known length (unrolled, the bounds in registers):
-    // with the column count read at run time, the per-column loop was a fifth of the
-    // jitter (measured, 1e5 particles).
-    match (jitter.positions, dims) {
-        (2, 3) => move_rows::<2, 3>(jitter, params, parents, out, noise, factor),
-        (3, 4) => move_rows::<3, 4>(jitter, params, parents, out, noise, factor),
-        _ => move_rows_any(jitter, params, dims, parents, out, noise, factor),
+    // The geometries' shapes as constants, so that `move_rows` (inlined) gets loops of
+    // known length, unrolled, for them: with the column count read at run time the
+    // per-column loop was a fifth of the jitter (measured, 1e5 particles).
+    let (positions, strength) = (jitter.positions, jitter.strength);
+    match (positions, strength, dims) {
+        (2, 2, 3) => move_rows(jitter, 2, 3, params, parents, out, noise, factor),
+        (3, 3, 4) => move_rows(jitter, 3, 4, params, parents, out, noise, factor),
+        _ => move_rows(jitter, positions, dims, params, parents, out, noise, factor),
     }
     for f in factor.iter_mut() {
         *f = fastmath::exp(*f);
@@ -380,62 +373,33 @@ fn jitter_block(
 
 /// Each new row: its parent's positions moved by a normal each and reflected into the
 /// bounds, the strength's log-normal factor's exponent into `factor` (the strength itself
-/// is scaled after, in one vectorised pass), later columns copied. `P` positions, `D`
-/// columns in all, the strength at `P`.
+/// is scaled after, in one vectorised pass), later columns copied. `positions` columns of
+/// position, `dims` in all, the strength right after the positions.
 #[inline(always)]
-fn move_rows<const P: usize, const D: usize>(
+#[allow(clippy::too_many_arguments)]
+fn move_rows(
     jitter: &Jitter,
-    params: &[f64],
-    parents: &[usize],
-    out: &mut [f64],
-    noise: &[f64],
-    factor: &mut [f64],
-) {
-    let b = jitter.bounds;
-    let (lo, hi): ([f64; P], [f64; P]) = (
-        std::array::from_fn(|d| b.min[d]),
-        std::array::from_fn(|d| b.max[d]),
-    );
-    for (((row, &k), f), noise) in out
-        .chunks_exact_mut(D)
-        .zip(parents)
-        .zip(factor.iter_mut())
-        .zip(noise.chunks_exact(P + 1))
-    {
-        let parent = &params[k * D..(k + 1) * D];
-        for d in 0..P {
-            row[d] = reflect(parent[d] + jitter.position_m * noise[d], lo[d], hi[d]);
-        }
-        *f = jitter.strength_rel * noise[P];
-        row[P..].copy_from_slice(&parent[P..]);
-    }
-}
-
-/// `move_rows` for any shape.
-#[inline(always)]
-fn move_rows_any(
-    jitter: &Jitter,
-    params: &[f64],
+    positions: usize,
     dims: usize,
+    params: &[f64],
     parents: &[usize],
     out: &mut [f64],
     noise: &[f64],
     factor: &mut [f64],
 ) {
     let b = jitter.bounds;
-    let per = jitter.positions + 1;
     for (((row, &k), f), noise) in out
         .chunks_exact_mut(dims)
         .zip(parents)
         .zip(factor.iter_mut())
-        .zip(noise.chunks_exact(per))
+        .zip(noise.chunks_exact(positions + 1))
     {
         let parent = &params[k * dims..(k + 1) * dims];
-        for d in 0..jitter.positions {
+        for d in 0..positions {
             row[d] = reflect(parent[d] + jitter.position_m * noise[d], b.min[d], b.max[d]);
         }
-        *f = jitter.strength_rel * noise[jitter.positions];
-        row[jitter.strength..].copy_from_slice(&parent[jitter.strength..]);
+        *f = jitter.strength_rel * noise[positions];
+        row[positions..].copy_from_slice(&parent[positions..]);
     }
 }
 
@@ -504,6 +468,27 @@ mod tests {
         }
     }
 
+    /// A ground reading at `(x, y)` (detector at 1 m) of `counts`, the tests' detector.
+    fn ground_reading(
+        table: &LnFactorial,
+        [x, y]: [f64; 2],
+        counts: f64,
+        alpha2: f64,
+    ) -> Likelihood<'_> {
+        Likelihood {
+            position: [x, y, 1.0],
+            counts,
+            ln_m_factorial: table.get(counts),
+            dwell_s: 1.0,
+            efficiency: 1e-3,
+            known_rate_cps: 2.0,
+            alpha2,
+            ln_fact: table,
+            strength: 2,
+            height: None,
+        }
+    }
+
     /// 5,000 particles: three chunks, so the per-chunk scales are exercised.
     fn weighed(table: &LnFactorial) -> (ParticleStore, Vec<u32>, Scratch, Totals, Likelihood<'_>) {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -511,18 +496,7 @@ mod tests {
         for (i, w) in store.weights_mut().iter_mut().enumerate() {
             *w = 1.0 + (i % 7) as f64;
         }
-        let lik = Likelihood {
-            position: [4.0, 6.0, 1.0],
-            counts: 140.0,
-            ln_m_factorial: table.get(140.0),
-            dwell_s: 1.0,
-            efficiency: 1e-3,
-            known_rate_cps: 2.0,
-            alpha2: 0.01,
-            ln_fact: table,
-            strength: 2,
-            height: None,
-        };
+        let lik = ground_reading(table, [4.0, 6.0], 140.0, 0.01);
         let subset: Vec<u32> = (0..5_000).collect();
         let mut scratch = Scratch::default();
         let totals = scratch
@@ -574,18 +548,7 @@ mod tests {
             };
             store.push(&[4.0, 6.0, strength], 1.0, i);
         }
-        let lik = Likelihood {
-            position: [4.0, 6.0, 1.0],
-            counts: 20_000.0,
-            ln_m_factorial: table.get(20_000.0),
-            dwell_s: 1.0,
-            efficiency: 1e-3,
-            known_rate_cps: 2.0,
-            alpha2: 0.0,
-            ln_fact: &table,
-            strength: 2,
-            height: None,
-        };
+        let lik = ground_reading(&table, [4.0, 6.0], 20_000.0, 0.0);
         let subset: Vec<u32> = (0..300).collect();
         let mut scratch = Scratch::default();
         let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
@@ -646,18 +609,7 @@ mod tests {
         for i in 0..6_000 {
             store.push(&[5.0, 5.0, 50.0], 1.0, i);
         }
-        let lik = Likelihood {
-            position: [5.0, 5.0, 1.0],
-            counts: 1_850.0,
-            ln_m_factorial: table.get(1_850.0),
-            dwell_s: 1.0,
-            efficiency: 1e-3,
-            known_rate_cps: 2.0,
-            alpha2: 0.0,
-            ln_fact: &table,
-            strength: 2,
-            height: None,
-        };
+        let lik = ground_reading(&table, [5.0, 5.0], 1_850.0, 0.0);
         let subset: Vec<u32> = (0..6_000).collect();
         let mut scratch = Scratch::default();
         let totals = scratch.weigh(&store, &subset, &lik).expect("usable");

@@ -232,6 +232,21 @@ mod tests {
     }
 
     #[test]
+    fn positions_off_the_grid_and_nan_go_to_its_border_cells() {
+        // 20 m square, 1.5 m cells: 14 x 14.
+        let index = GridIndex::build(&[], &[], [0.0, 0.0], [20.0, 20.0], 1.5);
+        let last = index.cell_count() - 1;
+        assert_eq!(index.cell_of(0.0, 0.0), 0);
+        assert_eq!(index.cell_of(1.6, 0.0), 1);
+        assert_eq!(index.cell_of(0.0, 1.6), 14);
+        assert_eq!(index.cell_of(-0.5, -1e30), 0);
+        assert_eq!(index.cell_of(f64::NAN, f64::NAN), 0);
+        assert_eq!(index.cell_of(20.0, 20.0), last);
+        assert_eq!(index.cell_of(1e30, f64::INFINITY), last);
+        assert_eq!(index.cell_of(1e12, -1e12), 13);
+    }
+
+    #[test]
     fn splitting_a_cell_keeps_both_parts_in_their_order() {
         let mut members: Vec<u32> = (0..40).collect();
         let mut out = vec![100, 101];
