@@ -8,8 +8,6 @@
 //! Neighbour search: points sorted into a grid of unit cells over the first two scaled
 //! dimensions (compressed rows, contiguous memory); a query scans the 3x3 cells around it.
 
-use std::collections::BTreeMap;
-
 use rayon::prelude::*;
 
 /// Where the mean-shift iterations start.
@@ -138,8 +136,9 @@ impl ScaledGrid {
         }
     }
 
-    /// Weighted sum and total weight of the points within distance 1 of `q`, and their count.
-    fn ball_sum(&self, q: &[f64], sum: &mut [f64]) -> (f64, usize) {
+    /// Weighted sum and total weight of the points within distance 1 of `q` (weights are
+    /// positive, so a total of zero means no point).
+    fn ball_sum(&self, q: &[f64], sum: &mut [f64]) -> f64 {
         sum.iter_mut().for_each(|s| *s = 0.0);
         let dims = self.dims;
         let q0 = q[0];
@@ -156,7 +155,7 @@ impl ScaledGrid {
             cell_range(q0, self.origin[0], self.nx),
             cell_range(q1, self.origin[1], self.ny),
         ) else {
-            return (0.0, 0);
+            return 0.0;
         };
         // The point sizes of the ground (x, y, strength) and of a volume get loops of a known
         // length, which the compiler unrolls (mean shift 16-18 % faster at 1e4-1e5 points,
@@ -177,49 +176,70 @@ impl ScaledGrid {
         q: &[f64],
         sum: &mut [f64],
         ((x0, x1), (y0, y1)): ((usize, usize), (usize, usize)),
-    ) -> (f64, usize) {
+    ) -> f64 {
         let dims = if D == 0 { self.dims } else { D };
         let (q, sum) = (&q[..dims], &mut sum[..dims]);
-        let (mut total, mut count) = (0.0, 0usize);
+        let mut total = 0.0;
         for cy in y0..=y1 {
             let row = cy * self.nx;
             let (start, end) = (self.cell_start[row + x0], self.cell_start[row + x1 + 1]);
             let points = &self.points[start * dims..end * dims];
+            // Without a branch: a point outside the ball adds a weight of zero, which leaves
+            // every sum as it was to the bit (`s + 0.0 * v == s` for finite `v`), in the same
+            // order. The branch went either way about as often near a mode: mispredicted,
+            // it was most of the scan.
             for (p, &w) in points.chunks_exact(dims).zip(&self.weights[start..end]) {
                 let d2: f64 = p.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
-                if d2 <= 1.0 {
-                    total += w;
-                    count += 1;
-                    for (s, &v) in sum.iter_mut().zip(p) {
-                        *s += w * v;
-                    }
+                let w = if d2 <= 1.0 { w } else { 0.0 };
+                total += w;
+                for (s, &v) in sum.iter_mut().zip(p) {
+                    *s += w * v;
                 }
             }
         }
-        (total, count)
+        total
     }
 }
 
 /// Seeds from binning: bins of `bin_size` per dimension, kept when they hold at least
 /// `min_bin_freq` points, returned as bin centres in ascending order. When every point has a
-/// bin of its own, the points themselves are returned (as scikit-learn does).
-pub fn bin_seeds(points: &[Vec<f64>], bin_size: &[f64], min_bin_freq: usize) -> Vec<Vec<f64>> {
-    let mut bins: BTreeMap<Vec<i64>, usize> = BTreeMap::new();
-    for p in points {
-        let key = p
-            .iter()
-            .zip(bin_size)
-            .map(|(v, b)| (v / b).round_ties_even() as i64)
-            .collect();
-        *bins.entry(key).or_insert(0) += 1;
+/// bin of its own, the points themselves are returned (as scikit-learn does). `points` are
+/// row-major, `bin_size.len()` values each.
+///
+/// The bins are runs of a sort by key rather than a map: a `BTreeMap` keyed by a `Vec` per
+/// point (and a `Vec` per point to read from) was a tenth of an estimate at 1,000 particles.
+pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<Vec<f64>> {
+    let dims = bin_size.len();
+    if dims == 0 {
+        return Vec::new();
     }
-    if bins.len() == points.len() {
-        return points.to_vec();
+    let keys: Vec<i64> = points
+        .chunks_exact(dims)
+        .flat_map(|p| {
+            p.iter()
+                .zip(bin_size)
+                .map(|(v, b)| (v / b).round_ties_even() as i64)
+        })
+        .collect();
+    let key = |i: usize| &keys[i * dims..(i + 1) * dims];
+    let mut order: Vec<usize> = (0..keys.len() / dims).collect();
+    order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)));
+    // (first member in `order`, count) per bin, bins ascending.
+    let mut bins: Vec<(usize, usize)> = Vec::new();
+    for (at, &i) in order.iter().enumerate() {
+        match bins.last_mut() {
+            Some((first, count)) if key(order[*first]) == key(i) => *count += 1,
+            _ => bins.push((at, 1)),
+        }
+    }
+    if bins.len() == order.len() {
+        return points.chunks_exact(dims).map(<[f64]>::to_vec).collect();
     }
     bins.into_iter()
-        .filter(|(_, count)| *count >= min_bin_freq)
-        .map(|(key, _)| {
-            key.iter()
+        .filter(|&(_, count)| count >= min_bin_freq)
+        .map(|(first, _)| {
+            key(order[first])
+                .iter()
                 .zip(bin_size)
                 .map(|(&k, b)| k as f64 * b)
                 .collect()
@@ -306,10 +326,7 @@ pub fn mean_shift(
     let unit = vec![1.0; dims];
     let seeds: Vec<Vec<f64>> = match &params.seeding {
         Seeding::AllPoints => (0..m).map(point).collect(),
-        Seeding::Bins { min_bin_freq } => {
-            let pts: Vec<Vec<f64>> = (0..m).map(point).collect();
-            bin_seeds(&pts, &unit, *min_bin_freq)
-        }
+        Seeding::Bins { min_bin_freq } => bin_seeds(&work, &unit, *min_bin_freq),
         Seeding::Given(seeds) => seeds
             .iter()
             .map(|s| s.iter().zip(bw).map(|(v, b)| v / b).collect())
@@ -327,9 +344,9 @@ pub fn mean_shift(
             let mut iterations = 0;
             let mut intensity;
             loop {
-                let (total, count) = grid.ball_sum(&mean, &mut sum);
-                intensity = if count == 0 { 0.0 } else { total };
-                if count == 0 || total <= 0.0 {
+                let total = grid.ball_sum(&mean, &mut sum);
+                intensity = total;
+                if total.is_nan() || total <= 0.0 {
                     break;
                 }
                 let new: Vec<f64> = sum.iter().map(|s| s / total).collect();
@@ -544,15 +561,15 @@ mod tests {
             vec![0.0, 0.0],
         ];
         assert_eq!(
-            bin_seeds(&x, &[1.0, 1.0], 1),
+            bin_seeds(&x.concat(), &[1.0, 1.0], 1),
             vec![vec![0.0, 0.0], vec![1.0, 1.0], vec![2.0, 1.0]]
         );
         assert_eq!(
-            bin_seeds(&x, &[1.0, 1.0], 2),
+            bin_seeds(&x.concat(), &[1.0, 1.0], 2),
             vec![vec![1.0, 1.0], vec![2.0, 1.0]]
         );
         // Bins so small that every point has its own: the points themselves are the seeds.
-        assert_eq!(bin_seeds(&x, &[0.01, 0.01], 1), x);
+        assert_eq!(bin_seeds(&x.concat(), &[0.01, 0.01], 1), x);
     }
 
     #[test]
