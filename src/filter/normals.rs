@@ -6,8 +6,11 @@
 //! a few vector instructions, and the uniforms become normals by Box-Muller, whose `ln`,
 //! `sqrt` and polynomials vectorise too. There are no branches and no fused multiply-adds,
 //! so every CPU gives the same bits.
-
-use crate::model::fastmath;
+//!
+//! Choice: Box-Muller in `f32`. A jitter needs no more: 24-bit uniforms cut the tails at
+//! 5.8 sigma (a draw beyond it has odds of 7e-9), and the normals are good to 1e-7. One
+//! 64-bit step gives both uniforms of a pair, and the `ln`, `sqrt` and polynomials run on
+//! twice the lanes a register holds in `f64`: the draws took about half the jitter in `f64`.
 
 /// Streams stepped together: one AVX-512 register of u64, two AVX2 ones.
 const LANES: usize = 8;
@@ -77,25 +80,27 @@ impl Normals {
     /// needs only the polynomials of `sin` and `cos` on `[-pi/4, pi/4]`, no reduction.
     #[inline(always)]
     pub fn next_batch(&mut self) -> [f64; BATCH] {
-        let (a, b) = (self.next_u64s(), self.next_u64s());
+        let words = self.next_u64s();
         let mut out = [0.0; BATCH];
         let (first, second) = out.split_at_mut(LANES);
         for l in 0..LANES {
-            // 53 bits each: u1 in (0, 1], so ln u1 is finite; u2 in [0, 1).
-            let u1 = (exact_f64(a[l] >> 11) + 1.0) * (1.0 / (1u64 << 53) as f64);
-            let u2 = exact_f64(b[l] >> 11) * (1.0 / (1u64 << 53) as f64);
-            let r = (-2.0 * fastmath::ln(u1)).sqrt();
+            // 24 bits each, from the two halves: u1 in (0, 1], so ln u1 is finite; u2 in
+            // [0, 1). Through `i32`, whose conversion to `f32` is one vector instruction.
+            let (high, low) = ((words[l] >> 32) as u32, words[l] as u32);
+            let u1 = ((high >> 8) as i32 + 1) as f32 * (1.0 / (1u32 << 24) as f32);
+            let u2 = (low >> 8) as i32 as f32 * (1.0 / (1u32 << 24) as f32);
+            let r = (-2.0 * ln_unit(u1)).sqrt();
             // The quarter-circle angle is phi + pi/4, phi in [-pi/4, pi/4).
-            let phi = (u2 - 0.5) * std::f64::consts::FRAC_PI_2;
+            let phi = (u2 - 0.5) * std::f32::consts::FRAC_PI_2;
             let (sin, cos) = sin_cos_quarter(phi);
             let (cos_q, sin_q) = (
-                (cos - sin) * std::f64::consts::FRAC_1_SQRT_2,
-                (cos + sin) * std::f64::consts::FRAC_1_SQRT_2,
+                (cos - sin) * std::f32::consts::FRAC_1_SQRT_2,
+                (cos + sin) * std::f32::consts::FRAC_1_SQRT_2,
             );
-            // Signs from the two low bits of b, which u2 does not use.
-            let sign = |bit: u64| f64::from_bits(((b[l] >> bit) & 1) << 63 | 1f64.to_bits());
-            first[l] = sign(0) * r * cos_q;
-            second[l] = sign(1) * r * sin_q;
+            // Signs from the two low bits of the low half, which u2 does not use.
+            let sign = |bit: u32| f32::from_bits(((low >> bit) & 1) << 31 | 1f32.to_bits());
+            first[l] = f64::from(sign(0) * r * cos_q);
+            second[l] = f64::from(sign(1) * r * sin_q);
         }
         out
     }
@@ -112,47 +117,33 @@ impl Normals {
     }
 }
 
-/// `v as f64` for `v < 2^53`, exactly, in vector instructions: below AVX-512 there is no
-/// vector u64-to-f64 conversion, and the compiler's per-lane sequence for `as f64` was a
-/// tenth of the filter update on an AVX2 machine (measured). Each half is placed in the
-/// mantissa of 2^52 and the 2^52 taken off; both steps are exact.
+/// `ln u` for `u` in `[2^-24, 1]` (the uniforms above), branch-free in `f32`: `u = 2^e m`
+/// with `m` in `[sqrt(1/2), sqrt(2))`, then `2 atanh((m-1)/(m+1))` as an odd series in
+/// `s`, `|s| < 0.172`, whose first omitted term is below 3e-9 of the sum.
 #[inline(always)]
-fn exact_f64(v: u64) -> f64 {
-    const TWO_52_BITS: u64 = 0x4330_0000_0000_0000;
-    const TWO_52: f64 = 4_503_599_627_370_496.0;
-    let half = f64::from_bits(TWO_52_BITS | (v >> 1)) - TWO_52;
-    let low = f64::from_bits(TWO_52_BITS | (v & 1)) - TWO_52;
-    2.0 * half + low
+fn ln_unit(u: f32) -> f32 {
+    let bits = u.to_bits();
+    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = mantissa > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * mantissa } else { mantissa };
+    let e = ((bits >> 23) as i32 - 127 + i32::from(big)) as f32;
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series = 1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0)));
+    e * std::f32::consts::LN_2 + 2.0 * s * series
 }
 
-/// `(sin x, cos x)` for `|x| <= pi/4`: Taylor series to `x^15` and `x^16` (Horner in
-/// `x^2`), whose first omitted terms are below 5e-17 there.
+/// `(sin x, cos x)` for `|x| <= pi/4` in `f32`: Taylor series to `x^9` and `x^10` (Horner
+/// in `x^2`), whose first omitted terms are below 2e-9 there.
 #[inline(always)]
-fn sin_cos_quarter(x: f64) -> (f64, f64) {
+fn sin_cos_quarter(x: f32) -> (f32, f32) {
     let y = x * x;
-    let mut s = -1.0 / 1_307_674_368_000.0;
-    for k in [
-        1.0 / 6_227_020_800.0,
-        -1.0 / 39_916_800.0,
-        1.0 / 362_880.0,
-        -1.0 / 5_040.0,
-        1.0 / 120.0,
-        -1.0 / 6.0,
-        1.0,
-    ] {
+    let mut s = 1.0 / 362_880.0;
+    for k in [-1.0 / 5_040.0, 1.0 / 120.0, -1.0 / 6.0, 1.0] {
         s = s * y + k;
     }
-    let mut c = 1.0 / 20_922_789_888_000.0;
-    for k in [
-        -1.0 / 87_178_291_200.0,
-        1.0 / 479_001_600.0,
-        -1.0 / 3_628_800.0,
-        1.0 / 40_320.0,
-        -1.0 / 720.0,
-        1.0 / 24.0,
-        -0.5,
-        1.0,
-    ] {
+    let mut c = -1.0 / 3_628_800.0;
+    for k in [1.0 / 40_320.0, -1.0 / 720.0, 1.0 / 24.0, -0.5, 1.0] {
         c = c * y + k;
     }
     (x * s, c)
@@ -165,30 +156,34 @@ mod tests {
     #[test]
     fn sin_and_cos_match_the_standard_library_on_the_quarter() {
         for i in 0..=1000 {
-            let x = -std::f64::consts::FRAC_PI_4 + i as f64 * std::f64::consts::FRAC_PI_2 / 1000.0;
+            let x = -std::f32::consts::FRAC_PI_4 + i as f32 * std::f32::consts::FRAC_PI_2 / 1000.0;
             let (s, c) = sin_cos_quarter(x);
-            assert!((s - x.sin()).abs() < 2e-16, "sin {x}: {s} vs {}", x.sin());
-            assert!((c - x.cos()).abs() < 2e-16, "cos {x}: {c} vs {}", x.cos());
+            let exact = f64::from(x);
+            assert!((f64::from(s) - exact.sin()).abs() < 2e-7, "sin {x}: {s}");
+            assert!((f64::from(c) - exact.cos()).abs() < 2e-7, "cos {x}: {c}");
         }
     }
 
     #[test]
-    fn integers_below_2_pow_53_convert_exactly() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2);
-        let edges = [
-            0,
-            1,
-            2,
-            3,
-            (1 << 52) - 1,
-            1 << 52,
-            (1 << 52) + 1,
-            (1 << 53) - 1,
-        ];
-        let random = (0..10_000).map(|_| rng.next_u64() >> 11);
-        for v in edges.into_iter().chain(random) {
-            assert_eq!(exact_f64(v), v as f64, "{v}");
+    fn ln_matches_the_standard_library_over_the_uniforms() {
+        // Every power of two the uniforms reach, the points either side of the sqrt(2)
+        // switch, and a sweep.
+        let switch = std::f32::consts::SQRT_2 / 2.0;
+        let mut cases: Vec<f32> = (0..=24).map(|k| 0.5f32.powi(k)).collect();
+        cases.extend([
+            switch.next_down(),
+            switch,
+            switch.next_up(),
+            1.0f32.next_down(),
+        ]);
+        cases.extend((1..=100_000).map(|i| i as f32 / 100_000.0));
+        for u in cases {
+            let exact = f64::from(u).ln();
+            let got = f64::from(ln_unit(u));
+            assert!(
+                (got - exact).abs() <= 2e-7 * exact.abs().max(1.0),
+                "ln {u}: {got} vs {exact}"
+            );
         }
     }
 

@@ -125,13 +125,22 @@ mod tests {
     use ratatui::backend::TestBackend;
 
     fn render(width: u16, height: u16, ui: &UiState, theme: &Theme) -> Terminal<TestBackend> {
-        let view = sample_view();
+        render_view(&sample_view(), width, height, ui, theme)
+    }
+
+    fn render_view(
+        view: &EngineView,
+        width: u16,
+        height: u16,
+        ui: &UiState,
+        theme: &Theme,
+    ) -> Terminal<TestBackend> {
         let mut terminal = Terminal::new(TestBackend::new(width, height)).unwrap();
         terminal
             .draw(|f| {
                 f.render_widget(
                     &App {
-                        view: &view,
+                        view,
                         ui,
                         theme,
                         fps: 25.0,
@@ -249,9 +258,22 @@ mod tests {
     #[test]
     fn x_lists_the_rejected_candidates() {
         use ratatui::crossterm::event::KeyCode;
+        // An engine seed whose run leaves rejected candidates (the sample's leaves none).
+        let view = crate::tui::testing::view_with_seed(2000, 8);
+        let rejected = view
+            .candidates
+            .iter()
+            .filter(|c| c.status == crate::estimate::labeling::Status::Rejected)
+            .count();
+        assert!(
+            rejected > 0,
+            "the fixture has no rejected candidate to list"
+        );
         let mut ui = UiState::default();
         let rows = |ui: &UiState| {
-            let screen = render(80, 24, ui, &theme()).backend().to_string();
+            let screen = render_view(&view, 80, 24, ui, &theme())
+                .backend()
+                .to_string();
             screen
                 .lines()
                 .filter(|l| l.contains(" rejected    "))

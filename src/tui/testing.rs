@@ -22,6 +22,11 @@ pub fn fig5_truth() -> Vec<Source> {
 
 /// The Fig. 5 engine (not run yet) with `particles` particles, and its readings.
 pub fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
+    fig5_seeded(particles, 7)
+}
+
+/// The same with the engine seeded by `seed` (the readings stay those of seed 7).
+pub fn fig5_seeded(particles: usize, seed: u64) -> (Localizer, Vec<Reading>) {
     let detector = Detector {
         efficiency: 1e-3,
         background_cps: 2.0,
@@ -50,7 +55,7 @@ pub fn fig5(particles: usize) -> (Localizer, Vec<Reading>) {
         area_max: vec![10.0, 10.0],
         detector,
         params,
-        seed: 7,
+        seed,
         prior: None,
     };
     (Localizer::new(config), readings)
@@ -108,7 +113,12 @@ pub fn solved_fig5_with(particles: usize) -> (Localizer, Vec<Reading>) {
 
 /// The view after the Fig. 5 survey ran to the end, with `particles` particles.
 pub fn view_with(particles: usize) -> EngineView {
-    let (mut engine, readings) = fig5(particles);
+    view_with_seed(particles, 7)
+}
+
+/// The same with the engine seeded by `seed`.
+pub fn view_with_seed(particles: usize, seed: u64) -> EngineView {
+    let (mut engine, readings) = fig5_seeded(particles, seed);
     let passes = group_into_passes(readings.clone());
     engine.solve(&passes);
     let events = vec![Event {
