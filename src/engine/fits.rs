@@ -25,6 +25,24 @@ impl Localizer {
     pub(super) fn candidate_fits(&self) -> Vec<CandidateFit> {
         let det = self.detector();
         let radius = self.params.fusion_range_m;
+        // The evidence once, with its positions and the counts the model in force expects
+        // there: every candidate scans all of it (a paper-mode estimate keeps a hundred
+        // candidates), and walking the evidence and the model again per candidate (outlier
+        // flags, folded sites made into readings) was a fifth of the estimate.
+        let readings: Vec<_> = self.evidence_readings().collect();
+        let positions: Vec<[f64; 3]> = readings.iter().map(|r| r.position()).collect();
+        let efficiencies: Vec<f64> = readings
+            .iter()
+            .map(|r| r.efficiency.unwrap_or(det.efficiency))
+            .collect();
+        let known: Vec<f64> = readings
+            .iter()
+            .zip(&positions)
+            .zip(&efficiencies)
+            .map(|((r, &p), &e)| {
+                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p))
+            })
+            .collect();
         self.candidates
             .iter()
             .map(|c| {
@@ -33,8 +51,8 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                for r in self.evidence_readings() {
-                    let p = r.position();
+                let evidence = readings.iter().zip(&positions).zip(&efficiencies);
+                for (((r, &p), &e), &known) in evidence.zip(&known) {
                     let d2: f64 = c
                         .source
                         .position
@@ -45,9 +63,6 @@ impl Localizer {
                     if d2 > radius * radius {
                         continue;
                     }
-                    let e = r.efficiency.unwrap_or(det.efficiency);
-                    let known =
-                        r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p));
                     // `known` holds the candidate already when it is in the model.
                     let own = r.dwell_s * c.source.rate_at(e, p);
                     let without = if in_model { known - own } else { known };

@@ -266,12 +266,15 @@ fn label_paper(
         let c = &c;
         let conf = confidence(&c.source, &resolved, sites, detector, &params.confidence);
         let mut candidate = c.candidate(id, conf, Status::Candidate);
-        let mut others = resolved.clone();
-        others.extend(other_clusters(clusters, k, params));
-        if duplicate
-            || !supported(c, params)
-            || !params.reportable(&c.source, &others, sites, detector)
-        {
+        // What else explains the counts near it, made only for a cluster that gets that far:
+        // a paper-mode estimate has a hundred clusters, most below the support, and making
+        // the list for each was quadratic in them.
+        let reportable = || {
+            let mut others = resolved.clone();
+            others.extend(other_clusters(clusters, k, params));
+            params.reportable(&c.source, &others, sites, detector)
+        };
+        if duplicate || !supported(c, params) || !reportable() {
             candidate.status = Status::Rejected;
         } else if conf >= params.confidence_thresh {
             accept(&mut candidate, params, &mut resolved);

@@ -68,27 +68,34 @@ pub fn pool_onto(mut sites: Vec<Site>, readings: &[&Reading], detector: Detector
     sites
 }
 
-/// Indices of the `k` sites nearest to a source (3-D distance to the detector), nearest first.
+/// Indices of the `k` sites nearest to a source (3-D distance to the detector), nearest first;
+/// ties go to the lower index.
+///
+/// One pass keeping the best `k` in order, without allocating per site: labelling asks this
+/// two or three times per cluster, for a hundred clusters in paper mode, and sorting a list
+/// of every site each time was a tenth of the estimate.
 pub fn nearest(sites: &[Site], source: &Source, k: usize) -> Vec<usize> {
-    let mut order: Vec<(f64, usize)> = sites
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let p = s.position;
-            let d2 = (p[0] - source.x()).powi(2)
-                + (p[1] - source.y()).powi(2)
-                + (p[2] - source.z()).powi(2);
-            (d2, i)
-        })
-        .collect();
-    let k = k.min(order.len());
+    let k = k.min(sites.len());
     if k == 0 {
         return Vec::new();
     }
-    order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    order.truncate(k);
-    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    order.into_iter().map(|(_, i)| i).collect()
+    let (x, y, z) = (source.x(), source.y(), source.z());
+    let before = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    let mut best: Vec<(f64, usize)> = Vec::with_capacity(k + 1);
+    for (i, s) in sites.iter().enumerate() {
+        let p = s.position;
+        let entry = (
+            (p[0] - x).powi(2) + (p[1] - y).powi(2) + (p[2] - z).powi(2),
+            i,
+        );
+        if best.len() == k && before(&entry, &best[k - 1]).is_ge() {
+            continue;
+        }
+        let at = best.partition_point(|b| before(b, &entry).is_lt());
+        best.insert(at, entry);
+        best.truncate(k);
+    }
+    best.into_iter().map(|(_, i)| i).collect()
 }
 
 /// Test fixture: readings of a 10 x 10 grid (2 m spacing, 1 s dwell) at `height_m` over
@@ -199,5 +206,43 @@ mod tests {
         let near = nearest(&sites, &Source::ground(0.2, 0.0, 1.0), 3);
         let xs: Vec<f64> = near.iter().map(|&i| sites[i].position[0]).collect();
         assert_eq!(xs, vec![0.0, 1.0, 3.0]);
+    }
+
+    #[test]
+    fn nearest_sites_are_the_first_k_of_a_full_sort_ties_to_the_lower_index() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        // Positions on a coarse grid, so that many distances tie.
+        let rs: Vec<Reading> = (0..300)
+            .map(|_| {
+                let mut r = reading(rng.random_range(0..8) as f64, 1);
+                r.y = rng.random_range(0..8) as f64;
+                r
+            })
+            .collect();
+        let refs: Vec<&Reading> = rs.iter().collect();
+        let detector = Detector {
+            efficiency: 1e-3,
+            background_cps: 1.0,
+        };
+        let mut sites = pool(&refs, detector);
+        // Duplicated positions as separate sites: exact ties.
+        sites.extend(sites.clone());
+        let source = Source::ground(3.0, 4.0, 1.0);
+        let mut all: Vec<(f64, usize)> = sites
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let d2 = (s.position[0] - 3.0).powi(2)
+                    + (s.position[1] - 4.0).powi(2)
+                    + (s.position[2] - source.z()).powi(2);
+                (d2, i)
+            })
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for k in [0, 1, 3, 7, 40, sites.len(), sites.len() + 5] {
+            let want: Vec<usize> = all.iter().take(k).map(|&(_, i)| i).collect();
+            assert_eq!(nearest(&sites, &source, k), want, "k = {k}");
+        }
     }
 }
