@@ -29,18 +29,12 @@ impl Localizer {
         // there: every candidate scans all of it (a paper-mode estimate keeps a hundred
         // candidates), and walking the evidence and the model again per candidate (outlier
         // flags, folded sites made into readings) was a fifth of the estimate.
-        let readings: Vec<_> = self.evidence_readings().collect();
-        let positions: Vec<[f64; 3]> = readings.iter().map(|r| r.position()).collect();
-        let efficiencies: Vec<f64> = readings
-            .iter()
-            .map(|r| r.efficiency.unwrap_or(det.efficiency))
-            .collect();
-        let known: Vec<f64> = readings
-            .iter()
-            .zip(&positions)
-            .zip(&efficiencies)
-            .map(|((r, &p), &e)| {
-                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p))
+        let evidence: Vec<_> = self
+            .evidence_readings()
+            .map(|r| {
+                let (p, e) = (r.position(), r.efficiency.unwrap_or(det.efficiency));
+                let known = r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p));
+                (r, p, e, known)
             })
             .collect();
         self.candidates
@@ -51,8 +45,7 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                let evidence = readings.iter().zip(&positions).zip(&efficiencies);
-                for (((r, &p), &e), &known) in evidence.zip(&known) {
+                for &(ref r, p, e, known) in &evidence {
                     let d2: f64 = c
                         .source
                         .position
