@@ -356,10 +356,10 @@ fn jitter_block(
     // The geometries' shapes as constants, so that `move_rows` (inlined) gets loops of
     // known length, unrolled, for them: with the column count read at run time the
     // per-column loop was a fifth of the jitter (measured, 1e5 particles).
-    let (positions, strength) = (jitter.positions, jitter.strength);
-    match (positions, strength, dims) {
-        (2, 2, 3) => move_rows(jitter, 2, 3, params, parents, out, noise, factor),
-        (3, 3, 4) => move_rows(jitter, 3, 4, params, parents, out, noise, factor),
+    let positions = jitter.positions;
+    match (positions, dims) {
+        (2, 3) => move_rows(jitter, 2, 3, params, parents, out, noise, factor),
+        (3, 4) => move_rows(jitter, 3, 4, params, parents, out, noise, factor),
         _ => move_rows(jitter, positions, dims, params, parents, out, noise, factor),
     }
     for f in factor.iter_mut() {
@@ -489,6 +489,17 @@ mod tests {
         }
     }
 
+    /// The jitter of ground particles (x, y, strength) within `b`.
+    fn ground_jitter(b: &ParamBounds, position_m: f64, strength_rel: f64) -> Jitter<'_> {
+        Jitter {
+            bounds: b,
+            positions: 2,
+            strength: 2,
+            position_m,
+            strength_rel,
+        }
+    }
+
     /// 5,000 particles: three chunks, so the per-chunk scales are exercised.
     fn weighed(table: &LnFactorial) -> (ParticleStore, Vec<u32>, Scratch, Totals, Likelihood<'_>) {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -572,14 +583,7 @@ mod tests {
         let table = LnFactorial::new(1 << 12);
         let (store, subset, mut scratch, totals, _) = weighed(&table);
         let b = bounds();
-        let still = Jitter {
-            bounds: &b,
-            positions: 2,
-            strength: 2,
-            position_m: 0.0,
-            strength_rel: 0.0,
-        };
-        scratch.resample(totals.sum, 0.37, 11, &still);
+        scratch.resample(totals.sum, 0.37, 11, &ground_jitter(&b, 0.0, 0.0));
         let n = subset.len();
         let mut copies = vec![0usize; n];
         for (j, &id) in scratch.drawn_ids.iter().enumerate() {
@@ -614,14 +618,7 @@ mod tests {
         let mut scratch = Scratch::default();
         let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
         let b = bounds();
-        let jitter = Jitter {
-            bounds: &b,
-            positions: 2,
-            strength: 2,
-            position_m: 0.1,
-            strength_rel: 0.05,
-        };
-        scratch.resample(totals.sum, 0.5, 3, &jitter);
+        scratch.resample(totals.sum, 0.5, 3, &ground_jitter(&b, 0.1, 0.05));
         let n = 6_000.0;
         let column = |d: usize| -> Vec<f64> {
             let values = scratch.drawn.chunks_exact(3).map(|row| row[d]);

@@ -12,6 +12,8 @@
 //! 64-bit step gives both uniforms of a pair, and the `ln`, `sqrt` and polynomials run on
 //! twice the lanes a register holds in `f64`: the draws took about half the jitter in `f64`.
 
+use crate::model::fastmath;
+
 /// Streams stepped together: one AVX-512 register of u64, two AVX2 ones.
 const LANES: usize = 8;
 
@@ -89,7 +91,7 @@ impl Normals {
             let (high, low) = ((words[l] >> 32) as u32, words[l] as u32);
             let u1 = ((high >> 8) as i32 + 1) as f32 * (1.0 / (1u32 << 24) as f32);
             let u2 = (low >> 8) as i32 as f32 * (1.0 / (1u32 << 24) as f32);
-            let r = (-2.0 * ln_unit(u1)).sqrt();
+            let r = (-2.0 * fastmath::ln_f32(u1)).sqrt();
             // The quarter-circle angle is phi + pi/4, phi in [-pi/4, pi/4).
             let phi = (u2 - 0.5) * std::f32::consts::FRAC_PI_2;
             let (sin, cos) = sin_cos_quarter(phi);
@@ -115,22 +117,6 @@ impl Normals {
             part.copy_from_slice(&batch[..part.len()]);
         }
     }
-}
-
-/// `ln u` for `u` in `[2^-24, 1]` (the uniforms above), branch-free in `f32`: `u = 2^e m`
-/// with `m` in `[sqrt(1/2), sqrt(2))`, then `2 atanh((m-1)/(m+1))` as an odd series in
-/// `s`, `|s| < 0.172`, whose first omitted term is below 3e-9 of the sum.
-#[inline(always)]
-fn ln_unit(u: f32) -> f32 {
-    let bits = u.to_bits();
-    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
-    let big = mantissa > std::f32::consts::SQRT_2;
-    let m = if big { 0.5 * mantissa } else { mantissa };
-    let e = ((bits >> 23) as i32 - 127 + i32::from(big)) as f32;
-    let s = (m - 1.0) / (m + 1.0);
-    let s2 = s * s;
-    let series = 1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0)));
-    e * std::f32::consts::LN_2 + 2.0 * s * series
 }
 
 /// `(sin x, cos x)` for `|x| <= pi/4` in `f32`: Taylor series to `x^9` and `x^10` (Horner
@@ -161,29 +147,6 @@ mod tests {
             let exact = f64::from(x);
             assert!((f64::from(s) - exact.sin()).abs() < 2e-7, "sin {x}: {s}");
             assert!((f64::from(c) - exact.cos()).abs() < 2e-7, "cos {x}: {c}");
-        }
-    }
-
-    #[test]
-    fn ln_matches_the_standard_library_over_the_uniforms() {
-        // Every power of two the uniforms reach, the points either side of the sqrt(2)
-        // switch, and a sweep.
-        let switch = std::f32::consts::SQRT_2 / 2.0;
-        let mut cases: Vec<f32> = (0..=24).map(|k| 0.5f32.powi(k)).collect();
-        cases.extend([
-            switch.next_down(),
-            switch,
-            switch.next_up(),
-            1.0f32.next_down(),
-        ]);
-        cases.extend((1..=100_000).map(|i| i as f32 / 100_000.0));
-        for u in cases {
-            let exact = f64::from(u).ln();
-            let got = f64::from(ln_unit(u));
-            assert!(
-                (got - exact).abs() <= 2e-7 * exact.abs().max(1.0),
-                "ln {u}: {got} vs {exact}"
-            );
         }
     }
 

@@ -66,6 +66,23 @@ pub fn exp(x: f64) -> f64 {
     if x < -708.0 { 0.0 } else { p * two_k }
 }
 
+/// `ln u` in `f32` for positive, finite, normal `u` (the jitter's uniforms, `2^-24..=1`),
+/// as `ln` above: `u = 2^e m` with `m` in `[sqrt(1/2), sqrt(2))`, then
+/// `2 atanh((m-1)/(m+1))` as an odd series in `s`, `|s| < 0.172`, whose first omitted term
+/// is below 3e-9 of the sum. Twice the lanes of `ln` per register, for draws that need no more.
+#[inline(always)]
+pub fn ln_f32(u: f32) -> f32 {
+    let bits = u.to_bits();
+    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = mantissa > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * mantissa } else { mantissa };
+    let e = ((bits >> 23) as i32 - 127 + i32::from(big)) as f32;
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series = 1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0)));
+    e * std::f32::consts::LN_2 + 2.0 * s * series
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,5 +122,28 @@ mod tests {
         assert_eq!(exp(-709.5), 0.0);
         assert_eq!(exp(-1e9), 0.0);
         assert_eq!(exp(f64::NEG_INFINITY), 0.0);
+    }
+
+    #[test]
+    fn ln_f32_matches_the_standard_library_over_the_jitters_uniforms() {
+        // Every power of two the uniforms reach, the points either side of the sqrt(2)
+        // switch, and a sweep.
+        let switch = std::f32::consts::SQRT_2 / 2.0;
+        let mut cases: Vec<f32> = (0..=24).map(|k| 0.5f32.powi(k)).collect();
+        cases.extend([
+            switch.next_down(),
+            switch,
+            switch.next_up(),
+            1.0f32.next_down(),
+        ]);
+        cases.extend((1..=100_000).map(|i| i as f32 / 100_000.0));
+        for u in cases {
+            let exact = f64::from(u).ln();
+            let got = f64::from(ln_f32(u));
+            assert!(
+                (got - exact).abs() <= 2e-7 * exact.abs().max(1.0),
+                "ln {u}: {got} vs {exact}"
+            );
+        }
     }
 }
