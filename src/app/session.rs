@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 pub use super::command::Command;
 use super::command::speed_label;
 use super::drive::Drive;
-use super::feed::{LiveFeed, ReadingFeed};
+use super::feed::{LiveFeed, ReadingFeed, Work};
 use super::inputs::Inputs;
 use super::live::Live;
 use super::map_fit::{MapPlan, describe};
@@ -123,6 +123,12 @@ pub enum Ending {
 /// How long an idle headless session waits between looks at its commands: it never
 /// publishes a view (`Runner::publish`), nobody draws it.
 pub const HEADLESS_PUBLISH: Duration = Duration::from_secs(3600);
+
+/// How long a replay at full speed runs readings back to back between looks at the
+/// operator's commands, the stop flag and the view (`Runner::work`). Looking after every
+/// reading read the clock about eight times a reading: 2 % of a Table I run (measured).
+/// Two milliseconds is well inside a frame, so keys answer as fast.
+const REPLAY_BATCH: Duration = Duration::from_millis(2);
 
 /// How a replay session starts.
 pub struct ReplaySetup {
@@ -478,16 +484,34 @@ impl Runner {
         true
     }
 
-    /// One piece of the feed's work, with its events; returns whether more input may be
-    /// waiting, and how long a replay waits before its next reading.
+    /// The feed's next work, with its events; returns whether more input may be waiting,
+    /// and how long a replay waits before its next reading. A replay with no wait between
+    /// readings takes them back to back for up to `REPLAY_BATCH`, until one ends a time
+    /// step, and only then looks at the commands and the view again.
     fn work(&mut self, wait: Duration) -> (bool, Duration) {
-        let started = Instant::now();
-        let work = self.feed.work(wait);
-        // The processing speed a replay's status line shows (a live feed shows its arrival
-        // rate instead, and its time includes waiting for input).
-        if !self.feed.is_live() {
-            self.busy += started.elapsed();
+        if self.feed.is_live() {
+            let work = self.feed.work(wait);
+            return self.take(work);
         }
+        let started = Instant::now();
+        loop {
+            let work = self.feed.work(wait);
+            let readings_only =
+                !work.estimated && work.events.is_empty() && work.closing.is_empty();
+            let (busy, pause) = self.take(work);
+            let elapsed = started.elapsed();
+            if !readings_only || !pause.is_zero() || self.feed.finished() || elapsed >= REPLAY_BATCH
+            {
+                // The processing speed a replay's status line shows (a live feed shows its
+                // arrival rate instead, and its time includes waiting for input).
+                self.busy += elapsed;
+                return (busy, pause);
+            }
+        }
+    }
+
+    /// One piece of the feed's work: its readings into the path, its events into the log.
+    fn take(&mut self, work: Work) -> (bool, Duration) {
         self.busy_readings += work.readings.len();
         if !work.readings.is_empty() || work.estimated {
             self.map_fresh = false;

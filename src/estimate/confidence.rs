@@ -26,6 +26,19 @@ pub fn confidence(
     params: &ConfidenceParams,
 ) -> f64 {
     let near = nearest(sites, candidate, params.k);
+    confidence_at(candidate, others, sites, &near, detector, params)
+}
+
+/// `confidence` at sites already found: `near`, the `params.k` nearest to the candidate,
+/// nearest first (labelling finds them once for `local_strength_at` and this).
+pub fn confidence_at(
+    candidate: &Source,
+    others: &[Source],
+    sites: &[Site],
+    near: &[usize],
+    detector: Detector,
+    params: &ConfidenceParams,
+) -> f64 {
     if near.is_empty() {
         return 0.0;
     }
@@ -59,24 +72,24 @@ pub fn confidence(
     }
 }
 
-/// The Poisson maximum-likelihood strength of `candidate` at its `k` nearest distinct sites,
-/// its position held and the background and `others` known (Newton's method on the one
-/// strength; the log-likelihood is concave in it).
-pub fn local_strength(
+/// The Poisson maximum-likelihood strength of `candidate` at `near`, its k nearest distinct
+/// sites (`nearest`), its position held and the background and `others` known (Newton's
+/// method on the one strength; the log-likelihood is concave in it).
+pub fn local_strength_at(
     candidate: &Source,
     others: &[Source],
     sites: &[Site],
+    near: &[usize],
     detector: Detector,
-    k: usize,
 ) -> f64 {
     let unit = Source {
         strength_uci: 1.0,
         ..candidate.clone()
     };
     // Per site: counts, what others and background explain, counts per uCi of the candidate.
-    let terms: Vec<(f64, f64, f64)> = nearest(sites, candidate, k)
-        .into_iter()
-        .map(|i| {
+    let terms: Vec<(f64, f64, f64)> = near
+        .iter()
+        .map(|&i| {
             let site = &sites[i];
             let per_uci = site.expected(detector, std::slice::from_ref(&unit))
                 - site.dwell_s * detector.background_cps;
@@ -173,10 +186,11 @@ mod tests {
         // A cluster mode between the two, inflated as the filter leaves it.
         let inflated = Source::ground(8.0, 10.0, 74.0);
         // Alone, the three nearest sites still hold some of the neighbour's tail.
-        let local = local_strength(&inflated, &[], &sites, DET, 3);
+        let near = nearest(&sites, &inflated, 3);
+        let local = local_strength_at(&inflated, &[], &sites, &near, DET);
         assert!(local < 64.0 && local > 54.0, "{local}");
         // With the neighbour known, it comes out at the truth.
-        let known = local_strength(&inflated, &[b], &sites, DET, 3);
+        let known = local_strength_at(&inflated, &[b], &sites, &near, DET);
         assert!((known - 54.0).abs() < 0.01 * 54.0, "{known}");
     }
 

@@ -14,8 +14,16 @@ pub fn carry_ids(
     next_id: &mut usize,
 ) {
     let mut pairs: Vec<(bool, f64, usize, usize)> = Vec::new();
+    // Squared distances rule out the far pairs first: libm's `hypot` for each of a paper
+    // estimate's hundred-by-hundred pairs was 2 % of a Table I run. The bound is a
+    // millionth wider than the radius, far beyond rounding, so `hypot` still decides.
+    let reach_sq = (radius_m * (1.0 + 1e-6)).powi(2);
     for (i, c) in new.iter().enumerate() {
         for (j, p) in previous.iter().enumerate() {
+            let (dx, dy) = (c.source.x() - p.source.x(), c.source.y() - p.source.y());
+            if dx * dx + dy * dy > reach_sq {
+                continue;
+            }
             let d = c.source.distance(&p.source);
             if d <= radius_m {
                 // Resolved sources claim their ids first: the operator tracks those.
@@ -93,5 +101,20 @@ mod tests {
         ];
         carry_ids(&mut second, &first, 1.0, &mut next);
         assert_eq!((second[0].id, second[1].id), (2, 1));
+    }
+
+    #[test]
+    fn a_number_carries_up_to_the_radius_and_not_past_it() {
+        // Moved diagonally (both coordinates count) to just inside and just outside 2 m.
+        let step = |d: f64| d / 2f64.sqrt();
+        for (moved, keeps) in [(1.999, true), (2.001, false), (1.2, true)] {
+            let mut next = 1;
+            let mut first = vec![cand(3.0, 3.0, Status::Candidate)];
+            carry_ids(&mut first, &[], 2.0, &mut next);
+            let (x, y) = (3.0 + step(moved), 3.0 - step(moved));
+            let mut second = vec![cand(x, y, Status::Candidate)];
+            carry_ids(&mut second, &first, 2.0, &mut next);
+            assert_eq!(second[0].id == 1, keeps, "moved {moved} m");
+        }
     }
 }

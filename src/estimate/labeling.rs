@@ -2,10 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::confidence::{ConfidenceParams, confidence, local_strength};
+use super::confidence::{ConfidenceParams, confidence, confidence_at, local_strength_at};
 use super::detectability::detectable;
 use super::refit::{RefitParams, fit_and_select};
-use super::sites::Site;
+use super::sites::{Site, nearest};
 use crate::model::{Detector, Source};
 
 /// Which localization method runs.
@@ -260,11 +260,19 @@ fn label_paper(
         // a cluster mode next to another source carries an inflated strength (single-source
         // particles explain both), and c_k of an inflated strength is ~0. Its strength is
         // re-estimated where c_k looks, at its k nearest sites, position held.
+        // Both look at the same k nearest sites: the strength moves, the position does not.
+        let near = nearest(sites, &c.source, params.confidence.k);
         let mut c = c.clone();
-        c.source.strength_uci =
-            local_strength(&c.source, &resolved, sites, detector, params.confidence.k);
+        c.source.strength_uci = local_strength_at(&c.source, &resolved, sites, &near, detector);
         let c = &c;
-        let conf = confidence(&c.source, &resolved, sites, detector, &params.confidence);
+        let conf = confidence_at(
+            &c.source,
+            &resolved,
+            sites,
+            &near,
+            detector,
+            &params.confidence,
+        );
         let mut candidate = c.candidate(id, conf, Status::Candidate);
         // What else explains the counts near it, made only for a cluster that gets that far:
         // a paper-mode estimate has a hundred clusters, most below the support, and making

@@ -222,8 +222,20 @@ pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<V
         })
         .collect();
     let key = |i: usize| &keys[i * dims..(i + 1) * dims];
-    let mut order: Vec<usize> = (0..keys.len() / dims).collect();
-    order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)));
+    let order = match packed_keys(&keys, dims) {
+        // Sorting (key, point) integers instead of points by their key slices: the slice
+        // comparisons were most of the seeding, 3 % of a paper-mode Table I run (measured).
+        Some(packed) => {
+            let mut pairs: Vec<(u64, usize)> = packed.into_iter().zip(0..).collect();
+            pairs.sort_unstable();
+            pairs.into_iter().map(|(_, i)| i).collect()
+        }
+        None => {
+            let mut order: Vec<usize> = (0..keys.len() / dims).collect();
+            order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)));
+            order
+        }
+    };
     // (first member in `order`, count) per bin, bins ascending.
     let mut bins: Vec<(usize, usize)> = Vec::new();
     for (at, &i) in order.iter().enumerate() {
@@ -245,6 +257,41 @@ pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<V
                 .collect()
         })
         .collect()
+}
+
+/// Each point's bin keys (`dims` a point) as one integer that sorts as they do
+/// lexicographically: digits over each dimension's range of keys, the first dimension most
+/// significant. `None` when the ranges' product passes 64 bits.
+fn packed_keys(keys: &[i64], dims: usize) -> Option<Vec<u64>> {
+    let mut low = vec![i64::MAX; dims];
+    let mut high = vec![i64::MIN; dims];
+    for point in keys.chunks_exact(dims) {
+        for ((l, h), &k) in low.iter_mut().zip(&mut high).zip(point) {
+            (*l, *h) = ((*l).min(k), (*h).max(k));
+        }
+    }
+    // Digit weights, the last dimension's 1.
+    let mut weight = vec![0u64; dims];
+    let mut next: u128 = 1;
+    for d in (0..dims).rev() {
+        weight[d] = u64::try_from(next).ok()?;
+        let range = (i128::from(high[d]) - i128::from(low[d]) + 1).max(1) as u128;
+        next = next
+            .checked_mul(range)
+            .filter(|&n| n <= u128::from(u64::MAX) + 1)?;
+    }
+    Some(
+        keys.chunks_exact(dims)
+            .map(|point| {
+                point
+                    .iter()
+                    .zip(&low)
+                    .zip(&weight)
+                    .map(|((&k, &l), &w)| (k.abs_diff(l)) * w)
+                    .sum()
+            })
+            .collect(),
+    )
 }
 
 /// Above this many points, mean shift runs on points merged into bins of a quarter
@@ -570,6 +617,35 @@ mod tests {
         );
         // Bins so small that every point has its own: the points themselves are the seeds.
         assert_eq!(bin_seeds(&x.concat(), &[0.01, 0.01], 1), x);
+    }
+
+    #[test]
+    fn packed_bin_keys_sort_as_the_keys_do() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        use rand::RngExt;
+        for dims in 1..=4 {
+            // Negative and positive keys, narrow and wide ranges, many exact repeats.
+            let keys: Vec<i64> = (0..dims * 300)
+                .map(|i| rng.random_range(-7..=7) * [1, 1_000, 3, 50_000][i % dims])
+                .collect();
+            let packed = packed_keys(&keys, dims).expect("the ranges fit 64 bits");
+            let key = |i: usize| &keys[i * dims..(i + 1) * dims];
+            for a in 0..300 {
+                for b in [0, 7, 150, 299] {
+                    assert_eq!(
+                        packed[a].cmp(&packed[b]),
+                        key(a).cmp(key(b)),
+                        "{dims} {a} {b}"
+                    );
+                }
+            }
+        }
+        // Ranges past 64 bits: the caller sorts by the keys themselves, with the same seeds.
+        assert_eq!(packed_keys(&[i64::MIN, 0, i64::MAX, 1], 2), None);
+        let far = [-1e300, 0.0, 1e300, 1.0, 1e300, 1.0, 5.0, 5.0];
+        let seeds = bin_seeds(&far, &[1.0, 1.0], 1);
+        assert_eq!(seeds.len(), 3);
+        assert!(seeds.windows(2).all(|w| w[0] < w[1]), "{seeds:?}");
     }
 
     #[test]

@@ -164,6 +164,8 @@ pub struct Scratch {
     /// The resampled particles (`dims` each) and their parents' ids.
     pub drawn: Vec<f64>,
     pub drawn_ids: Vec<u32>,
+    /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
+    chunk_totals: Vec<Totals>,
 }
 
 impl Scratch {
@@ -179,12 +181,13 @@ impl Scratch {
         self.dims = dims;
         self.params.resize(subset.len() * dims, 0.0);
         self.members.resize(subset.len(), Member::default());
-        let (priors, ids) = (store.weights(), store.ids());
-        let columns: Vec<&[f64]> = (0..dims).map(|d| store.column(d)).collect();
-        let per = per_chunk2(
+        let (priors, ids, columns) = (store.weights(), store.ids(), store.columns());
+        let mut per = std::mem::take(&mut self.chunk_totals);
+        per_chunk2(
             &mut self.params,
             dims,
             &mut self.members,
+            &mut per,
             |c, rows, members| {
                 let slots = &subset[c * CHUNK..];
                 // The two geometries' row lengths as constants: `gather_rows` (inlined)
@@ -192,7 +195,7 @@ impl Scratch {
                 match dims {
                     3 => gather_rows(&columns[..3], slots, rows),
                     4 => gather_rows(&columns[..4], slots, rows),
-                    _ => gather_rows(&columns, slots, rows),
+                    _ => gather_rows(columns, slots, rows),
                 }
                 for (member, &slot) in members.iter_mut().zip(slots) {
                     member.prior = priors[slot as usize];
@@ -203,6 +206,7 @@ impl Scratch {
         );
         // Chunks were weighed each on its own scale: bring them to the largest.
         let max = per.iter().map(|t| t.max).fold(f64::NEG_INFINITY, f64::max);
+        self.chunk_totals = per;
         if !max.is_finite() {
             return None;
         }
@@ -212,7 +216,7 @@ impl Scratch {
             max,
             ..Totals::EMPTY
         };
-        for t in per {
+        for t in &self.chunk_totals {
             let scale = (t.max - max).exp();
             self.scales.push(scale);
             self.offsets.push(total.sum);
@@ -260,29 +264,35 @@ impl Scratch {
         drawn.resize(n * dims, 0.0);
         drawn_ids.resize(n, 0);
         let this = &*self;
-        per_chunk2(&mut drawn, dims, &mut drawn_ids, |c, rows, out_ids| {
-            let mut normals = chunk_normals(seed, c);
-            let first = c * CHUNK;
-            let mut k = this.first_reaching((u + first as f64) * step);
-            let mut parents = [0usize; BLOCK];
-            let mut j = first as f64;
-            let blocks = rows.chunks_mut(BLOCK * dims).zip(out_ids.chunks_mut(BLOCK));
-            for (rows, out_ids) in blocks {
-                let parents = &mut parents[..out_ids.len()];
-                for (parent, id) in parents.iter_mut().zip(out_ids) {
-                    // `j as f64` counted in a float (exact below 2^53): a usize has no
-                    // one-instruction conversion before AVX-512.
-                    let target = (u + j) * step;
-                    j += 1.0;
-                    while k + 1 < n && this.cumulative(k) < target {
-                        k += 1;
+        per_chunk2(
+            &mut drawn,
+            dims,
+            &mut drawn_ids,
+            &mut Vec::new(),
+            |c, rows, out_ids| {
+                let mut normals = chunk_normals(seed, c);
+                let first = c * CHUNK;
+                let mut k = this.first_reaching((u + first as f64) * step);
+                let mut parents = [0usize; BLOCK];
+                let mut j = first as f64;
+                let blocks = rows.chunks_mut(BLOCK * dims).zip(out_ids.chunks_mut(BLOCK));
+                for (rows, out_ids) in blocks {
+                    let parents = &mut parents[..out_ids.len()];
+                    for (parent, id) in parents.iter_mut().zip(out_ids) {
+                        // `j as f64` counted in a float (exact below 2^53): a usize has no
+                        // one-instruction conversion before AVX-512.
+                        let target = (u + j) * step;
+                        j += 1.0;
+                        while k + 1 < n && this.cumulative(k) < target {
+                            k += 1;
+                        }
+                        *parent = k;
+                        *id = this.members[k].id;
                     }
-                    *parent = k;
-                    *id = this.members[k].id;
+                    jitter_block(jitter, &this.params, dims, parents, rows, &mut normals);
                 }
-                jitter_block(jitter, &this.params, dims, parents, rows, &mut normals);
-            }
-        });
+            },
+        );
         self.drawn = drawn;
         self.drawn_ids = drawn_ids;
     }
@@ -292,7 +302,7 @@ impl Scratch {
 /// caller passing a fixed number of columns gets the row as a few loads and stores (with
 /// the count read at run time the inner loop was a third of the gather, measured at 1e5).
 #[inline(always)]
-fn gather_rows(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
+fn gather_rows(columns: &[Vec<f64>], slots: &[u32], rows: &mut [f64]) {
     for (row, &slot) in rows.chunks_exact_mut(columns.len()).zip(slots) {
         for (v, column) in row.iter_mut().zip(columns) {
             *v = column[slot as usize];
@@ -307,29 +317,46 @@ fn gather_rows(columns: &[&[f64]], slots: &[u32], rows: &mut [f64]) {
 /// No fused multiply-add is ever formed, so every variant gives the same bits.
 #[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
 fn weigh_chunk(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> Totals {
-    let mut ln_w = vec![0.0; members.len()];
-    for (rows, ln_w) in rows.chunks(BLOCK * dims).zip(ln_w.chunks_mut(BLOCK)) {
+    // Each member's `ln p*` waits in its `weight` until the chunk's largest is known, and a
+    // block's values pass through a stack array for the vectorised loops (a buffer the
+    // chunk's length was an allocation a reading).
+    let mut block = [0.0; BLOCK];
+    let mut max = f64::NEG_INFINITY;
+    for (rows, members) in rows.chunks(BLOCK * dims).zip(members.chunks_mut(BLOCK)) {
+        let ln_w = &mut block[..members.len()];
         lik.ln_weights(rows, dims, ln_w);
+        for (m, &l) in members.iter_mut().zip(&*ln_w) {
+            m.weight = l;
+        }
+        max = ln_w.iter().copied().fold(max, f64::max);
     }
-    let max = ln_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let mut t = Totals {
         max,
         ..Totals::EMPTY
     };
     if !max.is_finite() {
+        // No usable weight: the chunk adds nothing, and keeps no `ln p*` in its weights.
+        for m in members.iter_mut() {
+            m.weight = 0.0;
+            m.running = 0.0;
+        }
         return t;
     }
-    for ln_w in ln_w.chunks_mut(BLOCK) {
-        for w in ln_w.iter_mut() {
-            *w = fastmath::exp(*w - max);
+    for members in members.chunks_mut(BLOCK) {
+        let factor = &mut block[..members.len()];
+        for (f, m) in factor.iter_mut().zip(&*members) {
+            *f = m.weight;
         }
-    }
-    for (m, f) in members.iter_mut().zip(ln_w) {
-        t.mass += m.prior;
-        m.weight = m.prior * f;
-        t.sum += m.weight;
-        t.sum2 += m.weight * m.weight;
-        m.running = t.sum;
+        for f in factor.iter_mut() {
+            *f = fastmath::exp(*f - max);
+        }
+        for (m, &f) in members.iter_mut().zip(&*factor) {
+            t.mass += m.prior;
+            m.weight = m.prior * f;
+            t.sum += m.weight;
+            t.sum2 += m.weight * m.weight;
+            m.running = t.sum;
+        }
     }
     t
 }
@@ -427,26 +454,25 @@ pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
 }
 
 /// `f(chunk, a_rows, b_rows)` over `a` (`per_a` items a row) and `b` (one a row), cut alike
-/// into chunks of `CHUNK` rows; results in chunk order.
+/// into chunks of `CHUNK` rows; results into `out`, in chunk order.
 fn per_chunk2<A: Send, B: Send, R: Send>(
     a: &mut [A],
     per_a: usize,
     b: &mut [B],
+    out: &mut Vec<R>,
     f: impl Fn(usize, &mut [A], &mut [B]) -> R + Sync,
-) -> Vec<R> {
+) {
     let size = CHUNK * per_a.max(1);
     if b.len() >= PARALLEL_FROM {
         a.par_chunks_mut(size)
             .zip(b.par_chunks_mut(CHUNK))
             .enumerate()
             .map(|(c, (x, y))| f(c, x, y))
-            .collect()
+            .collect_into_vec(out);
     } else {
-        a.chunks_mut(size)
-            .zip(b.chunks_mut(CHUNK))
-            .enumerate()
-            .map(|(c, (x, y))| f(c, x, y))
-            .collect()
+        out.clear();
+        let chunks = a.chunks_mut(size).zip(b.chunks_mut(CHUNK)).enumerate();
+        out.extend(chunks.map(|(c, (x, y))| f(c, x, y)));
     }
 }
 

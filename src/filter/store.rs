@@ -49,6 +49,11 @@ impl ParticleStore {
         &self.columns[d]
     }
 
+    /// Every parameter column, in order.
+    pub fn columns(&self) -> &[Vec<f64>] {
+        &self.columns
+    }
+
     /// The parameter columns, the weights and the ids at once, to write a particle's
     /// fields in one pass.
     pub fn parts_mut(&mut self) -> (&mut [Vec<f64>], &mut [f64], &mut [u32]) {
