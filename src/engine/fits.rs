@@ -37,6 +37,9 @@ impl Localizer {
                 (r, p, e, known)
             })
             .collect();
+        // The positions alone for the distance test, which turns most readings away: a
+        // scan of the tuples above (a reading each) ran through five times the memory.
+        let positions: Vec<[f64; 3]> = evidence.iter().map(|e| e.1).collect();
         self.candidates
             .iter()
             .map(|c| {
@@ -45,7 +48,7 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                for &(ref r, p, e, known) in &evidence {
+                for (i, p) in positions.iter().enumerate() {
                     let d2: f64 = c
                         .source
                         .position
@@ -56,6 +59,7 @@ impl Localizer {
                     if d2 > radius * radius {
                         continue;
                     }
+                    let (r, p, e, known) = (&evidence[i].0, *p, evidence[i].2, evidence[i].3);
                     // `known` holds the candidate already when it is in the model.
                     let own = r.dwell_s * c.source.rate_at(e, p);
                     let without = if in_model { known - own } else { known };

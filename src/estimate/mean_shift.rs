@@ -213,34 +213,39 @@ pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<V
     if dims == 0 {
         return Vec::new();
     }
-    let keys: Vec<i64> = points
-        .chunks_exact(dims)
-        .flat_map(|p| {
+    // A loop, not `flat_map`: collecting that (no length known ahead) was a fifth of it.
+    let mut keys: Vec<i64> = Vec::with_capacity(points.len());
+    for p in points.chunks_exact(dims) {
+        keys.extend(
             p.iter()
                 .zip(bin_size)
-                .map(|(v, b)| (v / b).round_ties_even() as i64)
-        })
-        .collect();
+                .map(|(v, b)| (v / b).round_ties_even() as i64),
+        );
+    }
     let key = |i: usize| &keys[i * dims..(i + 1) * dims];
-    let order = match packed_keys(&keys, dims) {
+    // Points in bin order, and whether two consecutive ones share a bin.
+    let (order, same_bin): (Vec<usize>, Vec<bool>) = match packed_keys(&keys, dims) {
         // Sorting (key, point) integers instead of points by their key slices: the slice
         // comparisons were most of the seeding, 3 % of a paper-mode Table I run (measured).
         Some(packed) => {
             let mut pairs: Vec<(u64, usize)> = packed.into_iter().zip(0..).collect();
             pairs.sort_unstable();
-            pairs.into_iter().map(|(_, i)| i).collect()
+            let same = pairs.windows(2).map(|w| w[0].0 == w[1].0).collect();
+            (pairs.into_iter().map(|(_, i)| i).collect(), same)
         }
         None => {
             let mut order: Vec<usize> = (0..keys.len() / dims).collect();
             order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)));
-            order
+            let same = order.windows(2).map(|w| key(w[0]) == key(w[1])).collect();
+            (order, same)
         }
     };
     // (first member in `order`, count) per bin, bins ascending.
     let mut bins: Vec<(usize, usize)> = Vec::new();
-    for (at, &i) in order.iter().enumerate() {
+    for at in 0..order.len() {
         match bins.last_mut() {
-            Some((first, count)) if key(order[*first]) == key(i) => *count += 1,
+            Some((_, count)) if same_bin[at - 1] => *count += 1,
+            // The first point (no bin yet), or one whose bin differs from the last.
             _ => bins.push((at, 1)),
         }
     }
