@@ -28,18 +28,16 @@ impl Localizer {
         // The evidence once, with its positions and the counts the model in force expects
         // there: every candidate scans all of it (a paper-mode estimate keeps a hundred
         // candidates), and walking the evidence and the model again per candidate (outlier
-        // flags, folded sites made into readings) was a fifth of the estimate.
-        let evidence: Vec<_> = self
+        // flags, folded sites made into readings) was a fifth of the estimate. The positions
+        // apart, for the distance test that turns most readings away.
+        let (positions, evidence): (Vec<[f64; 3]>, Vec<_>) = self
             .evidence_readings()
             .map(|r| {
                 let (p, e) = (r.position(), r.efficiency.unwrap_or(det.efficiency));
                 let known = r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, p));
-                (r, p, e, known)
+                (p, (r, e, known))
             })
-            .collect();
-        // The positions alone for the distance test, which turns most readings away: a
-        // scan of the tuples above (a reading each) ran through five times the memory.
-        let positions: Vec<[f64; 3]> = evidence.iter().map(|e| e.1).collect();
+            .unzip();
         self.candidates
             .iter()
             .map(|c| {
@@ -48,18 +46,18 @@ impl Localizer {
                     ..CandidateFit::default()
                 };
                 let in_model = self.resolved.contains(&c.source);
-                for (i, p) in positions.iter().enumerate() {
+                for (&p, (r, e, known)) in positions.iter().zip(&evidence) {
                     let d2: f64 = c
                         .source
                         .position
                         .iter()
-                        .zip(p)
+                        .zip(&p)
                         .map(|(a, b)| (a - b) * (a - b))
                         .sum();
                     if d2 > radius * radius {
                         continue;
                     }
-                    let (r, p, e, known) = (&evidence[i].0, *p, evidence[i].2, evidence[i].3);
+                    let (e, known) = (*e, *known);
                     // `known` holds the candidate already when it is in the model.
                     let own = r.dwell_s * c.source.rate_at(e, p);
                     let without = if in_model { known - own } else { known };

@@ -223,23 +223,7 @@ pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<V
         );
     }
     let key = |i: usize| &keys[i * dims..(i + 1) * dims];
-    // Points in bin order, and whether two consecutive ones share a bin.
-    let (order, same_bin): (Vec<usize>, Vec<bool>) = match packed_keys(&keys, dims) {
-        // Sorting (key, point) integers instead of points by their key slices: the slice
-        // comparisons were most of the seeding, 3 % of a paper-mode Table I run (measured).
-        Some(packed) => {
-            let mut pairs: Vec<(u64, usize)> = packed.into_iter().zip(0..).collect();
-            pairs.sort_unstable();
-            let same = pairs.windows(2).map(|w| w[0].0 == w[1].0).collect();
-            (pairs.into_iter().map(|(_, i)| i).collect(), same)
-        }
-        None => {
-            let mut order: Vec<usize> = (0..keys.len() / dims).collect();
-            order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)));
-            let same = order.windows(2).map(|w| key(w[0]) == key(w[1])).collect();
-            (order, same)
-        }
-    };
+    let (order, same_bin) = bin_order(&keys, dims);
     // (first member in `order`, count) per bin, bins ascending.
     let mut bins: Vec<(usize, usize)> = Vec::new();
     for at in 0..order.len() {
@@ -262,6 +246,29 @@ pub fn bin_seeds(points: &[f64], bin_size: &[f64], min_bin_freq: usize) -> Vec<V
                 .collect()
         })
         .collect()
+}
+
+/// Points in order of their bin keys (`dims` a point, compared lexicographically; points of
+/// one bin in index order), and for each consecutive pair whether it shares a bin.
+///
+/// Sorting (key, point) integers instead of points by their key slices: the slice
+/// comparisons were most of the seeding, 3 % of a paper-mode Table I run (measured).
+fn bin_order(keys: &[i64], dims: usize) -> (Vec<usize>, Vec<bool>) {
+    match packed_keys(keys, dims) {
+        Some(packed) => {
+            let mut pairs: Vec<(u64, usize)> = packed.into_iter().zip(0..).collect();
+            pairs.sort_unstable();
+            let same = pairs.windows(2).map(|w| w[0].0 == w[1].0).collect();
+            (pairs.into_iter().map(|(_, i)| i).collect(), same)
+        }
+        None => {
+            let key = |i: usize| &keys[i * dims..(i + 1) * dims];
+            let mut order: Vec<usize> = (0..keys.len() / dims).collect();
+            order.sort_unstable_by(|&a, &b| key(a).cmp(key(b)).then(a.cmp(&b)));
+            let same = order.windows(2).map(|w| key(w[0]) == key(w[1])).collect();
+            (order, same)
+        }
+    }
 }
 
 /// Each point's bin keys (`dims` a point) as one integer that sorts as they do
@@ -310,21 +317,18 @@ const AGGREGATE_BIN: f64 = 0.25;
 /// Merge scaled points (row-major) into bins of `AGGREGATE_BIN`: centroids and weights, in
 /// a deterministic order (sorted by bin).
 fn aggregate(scaled: &[f64], weights: &[f64], dims: usize) -> (Vec<f64>, Vec<f64>) {
-    let n = weights.len();
-    let key = |i: usize| -> Vec<i64> {
-        (0..dims)
-            .map(|d| (scaled[i * dims + d] / AGGREGATE_BIN).floor() as i64)
-            .collect()
-    };
-    let keys: Vec<Vec<i64>> = (0..n).map(key).collect();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| keys[a].cmp(&keys[b]).then(a.cmp(&b)));
+    // The bins' members summed in index order, as a stable sort by key gives them.
+    let keys: Vec<i64> = scaled
+        .iter()
+        .map(|v| (v / AGGREGATE_BIN).floor() as i64)
+        .collect();
+    let (order, same_bin) = bin_order(&keys, dims);
     let (mut points, mut out_w) = (Vec::new(), Vec::new());
     let mut k = 0;
     while k < order.len() {
         let mut j = k;
         let (mut w, mut sum) = (0.0, vec![0.0; dims]);
-        while j < order.len() && keys[order[j]] == keys[order[k]] {
+        while j < order.len() && (j == k || same_bin[j - 1]) {
             let i = order[j];
             w += weights[i];
             for (d, s) in sum.iter_mut().enumerate() {
@@ -622,6 +626,27 @@ mod tests {
         );
         // Bins so small that every point has its own: the points themselves are the seeds.
         assert_eq!(bin_seeds(&x.concat(), &[0.01, 0.01], 1), x);
+    }
+
+    #[test]
+    fn aggregation_merges_each_quarter_bandwidth_bin_into_its_weighted_centroid() {
+        // Bins of 0.25: (0.1, 0.1) and (0.2, 0.05) share one, the others have their own.
+        let scaled = [0.1, 0.1, 0.3, 0.1, 0.2, 0.05, -0.1, 0.1];
+        let weights = [1.0, 2.0, 3.0, 1.0];
+        let (points, w) = aggregate(&scaled, &weights, 2);
+        assert_eq!(w, vec![1.0, 4.0, 2.0]);
+        let want = [
+            -0.1,
+            0.1,
+            (0.1 + 3.0 * 0.2) / 4.0,
+            (0.1 + 3.0 * 0.05) / 4.0,
+            0.3,
+            0.1,
+        ];
+        for (got, want) in points.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{points:?}");
+        }
+        assert_eq!(points.len(), want.len());
     }
 
     #[test]

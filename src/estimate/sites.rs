@@ -71,9 +71,9 @@ pub fn pool_onto(mut sites: Vec<Site>, readings: &[&Reading], detector: Detector
 /// Indices of the `k` sites nearest to a source (3-D distance to the detector), nearest first;
 /// ties go to the lower index.
 ///
-/// One pass keeping the best `k` in order, without allocating per site: labelling asks this
-/// two or three times per cluster, for a hundred clusters in paper mode, and sorting a list
-/// of every site each time was a tenth of the estimate.
+/// One pass keeping the best `k` in order, without allocating per site: paper labelling asks
+/// this once per cluster (and again for a cluster's detectability), for a hundred clusters,
+/// and sorting a list of every site each time was a tenth of the estimate.
 pub fn nearest(sites: &[Site], source: &Source, k: usize) -> Vec<usize> {
     let k = k.min(sites.len());
     if k == 0 {
