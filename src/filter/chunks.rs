@@ -166,6 +166,10 @@ pub struct Scratch {
     pub drawn_ids: Vec<u32>,
     /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
     chunk_totals: Vec<Totals>,
+    /// Member k's cumulative posterior weight on the subset's scale, for resampling's
+    /// parent search: one flat list read in order, where working it out per step (its
+    /// chunk's offset and scale looked up, bounds-checked) was half of that search.
+    cumulative: Vec<f64>,
 }
 
 impl Scratch {
@@ -233,24 +237,18 @@ impl Scratch {
         self.members[j].weight * self.scales[j / CHUNK]
     }
 
-    /// Sum of the posterior weights of members `0..=k`.
-    #[inline]
-    fn cumulative(&self, k: usize) -> f64 {
-        self.offsets[k / CHUNK] + self.members[k].running * self.scales[k / CHUNK]
-    }
-
-    /// The first member whose cumulative weight reaches `target` (the last if none does).
-    fn first_reaching(&self, target: f64) -> usize {
-        let (mut lo, mut hi) = (0, self.members.len());
-        while lo < hi {
-            let mid = (lo + hi) / 2;
-            if self.cumulative(mid) < target {
-                lo = mid + 1;
-            } else {
-                hi = mid;
-            }
+    /// Sum of the posterior weights of members `0..=k`, for every k, into `cumulative`.
+    fn fill_cumulative(&mut self) {
+        self.cumulative.clear();
+        let chunks = self
+            .members
+            .chunks(CHUNK)
+            .zip(&self.scales)
+            .zip(&self.offsets);
+        for ((members, &scale), &offset) in chunks {
+            let sums = members.iter().map(|m| offset + m.running * scale);
+            self.cumulative.extend(sums);
         }
-        lo.min(self.members.len().saturating_sub(1))
     }
 
     /// Systematic resampling after `weigh` (weights summing to `total`): new particle j
@@ -259,11 +257,15 @@ impl Scratch {
     pub fn resample(&mut self, total: f64, u: f64, seed: u64, jitter: &Jitter) {
         let (n, dims) = (self.members.len(), self.dims);
         let step = total / n as f64;
+        self.fill_cumulative();
         let mut drawn = std::mem::take(&mut self.drawn);
         let mut drawn_ids = std::mem::take(&mut self.drawn_ids);
         drawn.resize(n * dims, 0.0);
         drawn_ids.resize(n, 0);
-        let this = &*self;
+        let (params, members) = (&self.params[..], &self.members[..]);
+        let cumulative = &self.cumulative[..n];
+        // The last member takes every target past the total (rounding).
+        let last = n.saturating_sub(1);
         per_chunk2(
             &mut drawn,
             dims,
@@ -272,7 +274,8 @@ impl Scratch {
             |c, rows, out_ids| {
                 let mut normals = chunk_normals(seed, c);
                 let first = c * CHUNK;
-                let mut k = this.first_reaching((u + first as f64) * step);
+                let target = (u + first as f64) * step;
+                let mut k = cumulative.partition_point(|&w| w < target).min(last);
                 let mut parents = [0usize; BLOCK];
                 let mut j = first as f64;
                 let blocks = rows.chunks_mut(BLOCK * dims).zip(out_ids.chunks_mut(BLOCK));
@@ -283,13 +286,13 @@ impl Scratch {
                         // one-instruction conversion before AVX-512.
                         let target = (u + j) * step;
                         j += 1.0;
-                        while k + 1 < n && this.cumulative(k) < target {
+                        while k < last && cumulative[k] < target {
                             k += 1;
                         }
                         *parent = k;
-                        *id = this.members[k].id;
+                        *id = members[k].id;
                     }
-                    jitter_block(jitter, &this.params, dims, parents, rows, &mut normals);
+                    jitter_block(jitter, params, dims, parents, rows, &mut normals);
                 }
             },
         );

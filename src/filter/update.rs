@@ -7,7 +7,7 @@ use super::chunks::{Jitter as ChunkJitter, Likelihood, Scratch};
 use super::index::GridIndex;
 use super::init::ParamBounds;
 use super::init::PriorSampler;
-use super::store::ParticleStore;
+use super::store::{ParticleStore, PermuteSpare};
 use crate::model::Geometry;
 use crate::model::poisson::LnFactorial;
 
@@ -58,6 +58,9 @@ pub struct ParticleFilter {
     subset: Vec<u32>,
     spare_slots: Vec<u32>,
     scratch: Scratch,
+    /// Buffers of the time step's re-sort, kept: allocated anew they were fresh pages
+    /// every time step.
+    sort_scratch: SortScratch,
     /// Where re-injected particles are drawn from: the same prior as the initial ones (guided
     /// initialization), or uniformly over the bounds.
     prior: Option<std::sync::Arc<super::init::PositionPrior>>,
@@ -85,6 +88,7 @@ impl ParticleFilter {
             subset: Vec::new(),
             spare_slots: Vec::new(),
             scratch: Scratch::default(),
+            sort_scratch: SortScratch::default(),
             prior: None,
             next_id,
         };
@@ -111,25 +115,35 @@ impl ParticleFilter {
     /// contiguous memory instead of scattered cache misses (3x faster at 1e6 particles,
     /// measured). Resampling moves particles between cells, so this is redone per time step.
     pub fn sort_spatially(&mut self) {
+        let SortScratch {
+            cells,
+            start,
+            order,
+            spare,
+        } = &mut self.sort_scratch;
         let (xs, ys) = (self.store.column(0), self.store.column(1));
-        let cells: Vec<usize> = xs
+        cells.clear();
+        // Cell numbers fit in `u32`: a grid has at most 4e6 cells.
+        let numbers = xs
             .iter()
             .zip(ys)
-            .map(|(&x, &y)| self.index.cell_of(x, y))
-            .collect();
-        let mut start = vec![0u32; self.index.cell_count() + 1];
-        for &c in &cells {
-            start[c + 1] += 1;
+            .map(|(&x, &y)| self.index.cell_of(x, y) as u32);
+        cells.extend(numbers);
+        start.clear();
+        start.resize(self.index.cell_count() + 1, 0);
+        for &c in cells.iter() {
+            start[c as usize + 1] += 1;
         }
         for c in 0..self.index.cell_count() {
             start[c + 1] += start[c];
         }
-        let mut order = vec![0u32; cells.len()];
+        order.clear();
+        order.resize(cells.len(), 0);
         for (i, &c) in cells.iter().enumerate() {
-            order[start[c] as usize] = i as u32;
-            start[c] += 1;
+            order[start[c as usize] as usize] = i as u32;
+            start[c as usize] += 1;
         }
-        self.store.permute(&order);
+        self.store.permute(order, spare);
         self.index
             .refile_all(self.store.column(0), self.store.column(1));
     }
@@ -296,6 +310,16 @@ impl ParticleFilter {
     }
 }
 
+/// What `ParticleFilter::sort_spatially` works in: each particle's cell, the cells' first
+/// places, the new order, and the permutation's buffers.
+#[derive(Debug, Clone, Default)]
+struct SortScratch {
+    cells: Vec<u32>,
+    start: Vec<u32>,
+    order: Vec<u32>,
+    spare: PermuteSpare,
+}
+
 /// Write the resampled particles into their slots, a column at a time: one pass per column
 /// over the subset (with the dimensions as the inner loop, the slot loop's bounds checks and
 /// index arithmetic were 9 % of a replay at 1e5 particles, measured).
@@ -303,14 +327,32 @@ fn scatter(store: &mut ParticleStore, subset: &[u32], scratch: &Scratch, new_wei
     let dims = store.dims();
     let (columns, weights, ids) = store.parts_mut();
     for (d, column) in columns.iter_mut().enumerate() {
-        let drawn = scratch.drawn.iter().skip(d).step_by(dims);
-        for (&slot, &v) in subset.iter().zip(drawn) {
-            column[slot as usize] = v;
+        // As a slice: writing through the `Vec`, each store read its length back (the
+        // store might have changed it, as far as the compiler knew).
+        let column = column.as_mut_slice();
+        match dims {
+            3 => scatter_column::<3>(column, subset, &scratch.drawn, d),
+            4 => scatter_column::<4>(column, subset, &scratch.drawn, d),
+            _ => {
+                let drawn = scratch.drawn.iter().skip(d).step_by(dims);
+                for (&slot, &v) in subset.iter().zip(drawn) {
+                    column[slot as usize] = v;
+                }
+            }
         }
     }
     for (&slot, &id) in subset.iter().zip(&scratch.drawn_ids) {
         ids[slot as usize] = id;
         weights[slot as usize] = new_weight;
+    }
+}
+
+/// Value `d` of each drawn row of `DIMS` values into its slot of `column`: rows of a known
+/// length, so the row's offset is a constant step.
+#[inline(always)]
+fn scatter_column<const DIMS: usize>(column: &mut [f64], subset: &[u32], drawn: &[f64], d: usize) {
+    for (&slot, row) in subset.iter().zip(drawn.chunks_exact(DIMS)) {
+        column[slot as usize] = row[d];
     }
 }
 
