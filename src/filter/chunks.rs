@@ -48,20 +48,50 @@ pub struct Likelihood<'a> {
 }
 
 impl Likelihood<'_> {
+    /// Each row's squared distance from the reading and its strength: rows of `dims`
+    /// values, the height (if any) and the strength in the columns given.
+    #[inline(always)]
+    fn distances(
+        &self,
+        rows: &[f64],
+        dims: usize,
+        height: Option<usize>,
+        strength: usize,
+        (r2, a): (&mut [f64; BLOCK], &mut [f64; BLOCK]),
+    ) {
+        let [px, py, pz] = self.position;
+        for ((r, a), row) in r2.iter_mut().zip(a).zip(rows.chunks_exact(dims)) {
+            let sz = height.map_or(0.0, |d| row[d]);
+            *r = distance_sq(px, py, pz, row[0], row[1], sz);
+            *a = row[strength];
+        }
+    }
+
     /// `ln p*` of a block of particles (`rows`, `dims` values each) into `out`. The means
     /// are made first, then their logarithms in one vectorised loop, then the rest.
     #[inline(always)]
     fn ln_weights(&self, rows: &[f64], dims: usize, out: &mut [f64]) {
-        let [px, py, pz] = self.position;
-        let mut mean = [0.0; BLOCK];
-        let mut ln_mean = [0.0; BLOCK];
         let n = out.len();
-        for (m, row) in mean.iter_mut().zip(rows.chunks_exact(dims)) {
-            let sz = self.height.map_or(0.0, |d| row[d]);
-            let r2 = distance_sq(px, py, pz, row[0], row[1], sz);
-            let rate = self.known_rate_cps + source_rate(self.efficiency, row[self.strength], r2);
+        // The squared distances and strengths out of the rows first, then the means in a
+        // loop of their own, which vectorises its division (as one loop over the rows it
+        // ran a lane at a time: the division was most of the weighing's first loop).
+        let mut r2 = [0.0; BLOCK];
+        let mut strength = [0.0; BLOCK];
+        // The geometries' row shapes as constants, so the row loop (inlined) knows its
+        // stride and whether there is a height (it tested the height column's `Option`
+        // every row).
+        let at = (&mut r2, &mut strength);
+        match (dims, self.height, self.strength) {
+            (3, None, 2) => self.distances(rows, 3, None, 2, at),
+            (4, Some(2), 3) => self.distances(rows, 4, Some(2), 3, at),
+            (d, h, a) => self.distances(rows, d, h, a, at),
+        }
+        let mut mean = [0.0; BLOCK];
+        for ((m, &r), &a) in mean[..n].iter_mut().zip(&r2[..n]).zip(&strength[..n]) {
+            let rate = self.known_rate_cps + source_rate(self.efficiency, a, r);
             *m = (self.dwell_s * rate).max(MIN_EXPECTED);
         }
+        let mut ln_mean = [0.0; BLOCK];
         for (l, &m) in ln_mean[..n].iter_mut().zip(&mean[..n]) {
             *l = fastmath::ln(m);
         }
@@ -194,11 +224,11 @@ impl Scratch {
             &mut per,
             |c, rows, members| {
                 let slots = &subset[c * CHUNK..];
-                // The two geometries' row lengths as constants: `gather_rows` (inlined)
+                // The two geometries' row lengths as constants: the gather (inlined)
                 // unrolls for them.
                 match dims {
-                    3 => gather_rows(&columns[..3], slots, rows),
-                    4 => gather_rows(&columns[..4], slots, rows),
+                    3 => gather_fixed::<3>(columns, slots, rows),
+                    4 => gather_fixed::<4>(columns, slots, rows),
                     _ => gather_rows(columns, slots, rows),
                 }
                 for (member, &slot) in members.iter_mut().zip(slots) {
@@ -308,6 +338,19 @@ impl Scratch {
 fn gather_rows(columns: &[Vec<f64>], slots: &[u32], rows: &mut [f64]) {
     for (row, &slot) in rows.chunks_exact_mut(columns.len()).zip(slots) {
         for (v, column) in row.iter_mut().zip(columns) {
+            *v = column[slot as usize];
+        }
+    }
+}
+
+/// `gather_rows` for rows of `N` values, from the columns taken as slices first: through
+/// the `Vec`s, each load read its column's pointer and length back (a seventh of the
+/// gather, measured at 1e5).
+#[inline(always)]
+fn gather_fixed<const N: usize>(columns: &[Vec<f64>], slots: &[u32], rows: &mut [f64]) {
+    let columns: [&[f64]; N] = std::array::from_fn(|d| columns[d].as_slice());
+    for (row, &slot) in rows.chunks_exact_mut(N).zip(slots) {
+        for (v, column) in row.iter_mut().zip(&columns) {
             *v = column[slot as usize];
         }
     }
@@ -545,6 +588,19 @@ mod tests {
         (store, subset, scratch, totals, lik)
     }
 
+    /// Each member's weight, normalised, equals `exact`'s, normalised, to ~1e-9.
+    fn assert_normalised_weights_are(scratch: &Scratch, totals: &Totals, exact: &[f64]) {
+        let exact_sum: f64 = exact.iter().sum();
+        for (j, &e) in exact.iter().enumerate() {
+            let got = scratch.weight(j) / totals.sum;
+            assert!(
+                (got - e / exact_sum).abs() <= 1e-12 + 1e-9 * e / exact_sum,
+                "member {j}: {got} vs {}",
+                e / exact_sum
+            );
+        }
+    }
+
     #[test]
     fn weights_are_prior_times_pstar_across_chunks() {
         let table = LnFactorial::new(1 << 12);
@@ -557,16 +613,49 @@ mod tests {
                 store.weights()[i] * (ln_p / (1.0 + 0.01 * mean)).exp()
             })
             .collect();
-        let exact_sum: f64 = exact.iter().sum();
-        for (j, &e) in exact.iter().enumerate() {
-            let got = scratch.weight(j) / totals.sum;
-            assert!(
-                (got - e / exact_sum).abs() <= 1e-12 + 1e-9 * e / exact_sum,
-                "member {j}: {got} vs {}",
-                e / exact_sum
-            );
-        }
+        assert_normalised_weights_are(&scratch, &totals, &exact);
         assert!((totals.mass - store.total_weight()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_volume_reading_weighs_each_particle_by_its_distance_in_three_dimensions() {
+        // Particles (x, y, z, strength) in a 6 m tall room, the detector at 1.5 m: those
+        // right under or above it differ only in height, so a weighing that dropped the
+        // height column would give them the same weight.
+        let table = LnFactorial::new(1 << 12);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let b = ParamBounds {
+            min: vec![0.0, 0.0, 0.0],
+            max: vec![10.0, 10.0, 6.0],
+            strength_min: 1.0,
+            strength_max: 200.0,
+        };
+        let store = uniform(3_000, Geometry::Volume, &b, &mut rng);
+        let lik = Likelihood {
+            position: [4.0, 6.0, 1.5],
+            height: Some(2),
+            strength: 3,
+            ..ground_reading(&table, [4.0, 6.0], 90.0, 0.01)
+        };
+        let subset: Vec<u32> = (0..3_000).collect();
+        let mut scratch = Scratch::default();
+        let totals = scratch
+            .weigh(&store, &subset, &lik)
+            .expect("usable weights");
+        let exact: Vec<f64> = (0..store.len())
+            .map(|i| {
+                let (dx, dy, dz) = (
+                    store.get(0, i) - 4.0,
+                    store.get(1, i) - 6.0,
+                    store.get(2, i) - 1.5,
+                );
+                let r2 = (dx * dx + dy * dy + dz * dz).max(crate::model::physics::MIN_DISTANCE_SQ);
+                let mean = 2.0 + source_rate(1e-3, store.get(3, i), r2);
+                let ln_p = ln_pstar_fast(90.0, lik.ln_m_factorial, mean, &table);
+                store.weights()[i] * (ln_p / (1.0 + 0.01 * mean)).exp()
+            })
+            .collect();
+        assert_normalised_weights_are(&scratch, &totals, &exact);
     }
 
     #[test]
