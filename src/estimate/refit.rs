@@ -365,6 +365,7 @@ fn fit_with(
     let mut last_fisher = None;
     let mut lambda = 1e-3;
     let mut row = vec![0.0; p];
+    let mut row_over_expected = vec![0.0; p];
     let mut iterations = 0;
     for _ in 0..params.max_iter {
         iterations += 1;
@@ -390,11 +391,20 @@ fn fit_with(
             }
             let expected = expected.max(MIN_EXPECTED);
             let residual = 1.0 - site.counts / expected;
-            for a in 0..p {
-                grad[a] += residual * row[a];
-                let ra = row[a] / expected;
-                for b in a..p {
-                    fisher[(a, b)] += ra * row[b];
+            for (g, &r) in grad.iter_mut().zip(&row) {
+                *g += residual * r;
+            }
+            for (r_over, &r) in row_over_expected.iter_mut().zip(&row) {
+                *r_over = r / expected;
+            }
+            // The upper triangle a column at a time, on the matrix's column-major storage:
+            // contiguous runs without bounds checks (element by element through its index
+            // the triangle was most of a survey's refit). Each entry gets the same terms in
+            // the same order as before, so the same sums.
+            let upper = fisher.as_mut_slice().chunks_exact_mut(p);
+            for (b, (column, &rb)) in upper.zip(&row).enumerate() {
+                for (f, &ra) in column[..=b].iter_mut().zip(&row_over_expected) {
+                    *f += ra * rb;
                 }
             }
         }
