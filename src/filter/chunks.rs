@@ -460,7 +460,12 @@ fn move_rows(
     noise: &[f64],
     factor: &mut [f64],
 ) {
-    let b = jitter.bounds;
+    // The bounds as slices of the positions' length, taken once: read through their `Vec`s
+    // each row loaded the pointers again and checked the index.
+    let (lo, hi) = (
+        &jitter.bounds.min[..positions],
+        &jitter.bounds.max[..positions],
+    );
     for (((row, &k), f), noise) in out
         .chunks_exact_mut(dims)
         .zip(parents)
@@ -469,7 +474,7 @@ fn move_rows(
     {
         let parent = &params[k * dims..(k + 1) * dims];
         for d in 0..positions {
-            row[d] = reflect(parent[d] + jitter.position_m * noise[d], b.min[d], b.max[d]);
+            row[d] = reflect(parent[d] + jitter.position_m * noise[d], lo[d], hi[d]);
         }
         *f = jitter.strength_rel * noise[positions];
         row[positions..].copy_from_slice(&parent[positions..]);
