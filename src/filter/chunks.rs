@@ -57,10 +57,10 @@ impl Likelihood<'_> {
         dims: usize,
         height: Option<usize>,
         strength: usize,
-        (r2, a): (&mut [f64; BLOCK], &mut [f64; BLOCK]),
+        (r2, strengths): (&mut [f64; BLOCK], &mut [f64; BLOCK]),
     ) {
         let [px, py, pz] = self.position;
-        for ((r, a), row) in r2.iter_mut().zip(a).zip(rows.chunks_exact(dims)) {
+        for ((r, a), row) in r2.iter_mut().zip(strengths).zip(rows.chunks_exact(dims)) {
             let sz = height.map_or(0.0, |d| row[d]);
             *r = distance_sq(px, py, pz, row[0], row[1], sz);
             *a = row[strength];

@@ -435,6 +435,56 @@ mod tests {
     }
 
     #[test]
+    fn a_subset_left_unresampled_keeps_its_particles_and_takes_posterior_weights() {
+        // Never resampling (`resample_below_ess` 0): the particles in range stay where they
+        // are, and their weights become prior x p*, scaled to the subset's prior mass.
+        let (mut f, mut rng) = setup(2000);
+        let before = f.store().clone();
+        let settings = UpdateSettings {
+            resample_below_ess: 0.0,
+            ..SETTINGS
+        };
+        let reading = obs(5.0, 5.0, 900.0);
+        let mut in_range = Vec::new();
+        f.in_range(reading.position, 3.0, &mut in_range);
+        assert_eq!(f.assimilate(&reading, &settings, &mut rng), in_range.len());
+        for d in 0..3 {
+            assert_eq!(f.store().column(d), before.column(d), "column {d} moved");
+        }
+        let table = LnFactorial::shared();
+        let ln_p: Vec<f64> = in_range
+            .iter()
+            .map(|&i| {
+                let i = i as usize;
+                let r2 = (before.get(0, i) - 5.0).powi(2) + (before.get(1, i) - 5.0).powi(2) + 1.0;
+                let mean = 2.0 + crate::model::physics::source_rate(1e-3, before.get(2, i), r2);
+                crate::model::poisson::ln_pstar_fast(900.0, table.get(900.0), mean, table)
+            })
+            .collect();
+        let max = ln_p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let posterior: Vec<f64> = in_range
+            .iter()
+            .zip(&ln_p)
+            .map(|(&i, &l)| before.weights()[i as usize] * (l - max).exp())
+            .collect();
+        let (mass, sum): (f64, f64) = (
+            in_range.iter().map(|&i| before.weights()[i as usize]).sum(),
+            posterior.iter().sum(),
+        );
+        for (&i, &p) in in_range.iter().zip(&posterior) {
+            let (got, want) = (f.store().weights()[i as usize], mass * p / sum);
+            assert!(
+                (got - want).abs() <= 1e-15 + 1e-9 * want,
+                "particle {i}: {got} vs {want}"
+            );
+        }
+        let outside = (0..before.len()).filter(|i| !in_range.contains(&(*i as u32)));
+        for i in outside {
+            assert_eq!(f.store().weights()[i], before.weights()[i], "particle {i}");
+        }
+    }
+
+    #[test]
     fn repeated_readings_pull_particles_towards_the_true_source() {
         // Source of 50 uCi at (10, 10); readings around it with exact expected counts.
         let (mut f, mut rng) = setup(4000);
