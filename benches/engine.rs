@@ -64,23 +64,32 @@ fn survey_40m(z: f64, rng: &mut ChaCha8Rng) -> Vec<Observation> {
 
 /// `readings` assimilated into clones of `f`, each batch from the same start: repeated on
 /// one filter, the readings would drain their ranges (jitter carries particles out to where
-/// nothing reads).
+/// nothing reads). With `on_worker`, each batch runs on one of rayon's workers, as a
+/// replay's runner does (`app::session`), where subsets of two chunks and more fork.
 fn bench_survey(
     g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     id: BenchmarkId,
     f: &ParticleFilter,
     readings: &[Observation],
     rng: &ChaCha8Rng,
+    on_worker: bool,
 ) {
+    let assimilate_all = |mut f: ParticleFilter, mut rng: ChaCha8Rng| {
+        for obs in readings {
+            f.assimilate(black_box(obs), &settings(), &mut rng);
+        }
+        f
+    };
     g.throughput(Throughput::Elements(readings.len() as u64));
     g.bench_function(id, |b| {
         b.iter_batched(
             || (f.clone(), rng.clone()),
-            |(mut f, mut rng)| {
-                for obs in readings {
-                    f.assimilate(black_box(obs), &settings(), &mut rng);
+            |(f, rng)| {
+                if on_worker {
+                    rayon::scope(|_| assimilate_all(f, rng))
+                } else {
+                    assimilate_all(f, rng)
                 }
-                f
             },
             BatchSize::LargeInput,
         )
@@ -119,8 +128,17 @@ fn filter_update(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let readings = survey_40m(1.0, &mut rng);
     for n in [100_000usize, 1_000_000] {
-        let id = BenchmarkId::from_parameter(n);
-        bench_survey(&mut g, id, &filter(n, 40.0), &readings, &rng);
+        let f = filter(n, 40.0);
+        bench_survey(
+            &mut g,
+            BenchmarkId::from_parameter(n),
+            &f,
+            &readings,
+            &rng,
+            false,
+        );
+        let on_worker = BenchmarkId::new("on_a_worker", n);
+        bench_survey(&mut g, on_worker, &f, &readings, &rng, true);
     }
     g.finish();
 }
@@ -140,7 +158,14 @@ fn filter_update_by_dimension(c: &mut Criterion) {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let readings = survey_40m(z, &mut rng);
         let f = filter_over(100_000, geometry, &extent);
-        bench_survey(&mut g, BenchmarkId::new(name, 100_000), &f, &readings, &rng);
+        bench_survey(
+            &mut g,
+            BenchmarkId::new(name, 100_000),
+            &f,
+            &readings,
+            &rng,
+            false,
+        );
     }
     g.finish();
 }

@@ -178,6 +178,8 @@ struct Start {
     events: Vec<Event>,
     publish_every: Duration,
     ending: Ending,
+    /// Run on one of rayon's workers (`on_pool_worker`).
+    on_pool: bool,
 }
 
 /// How often a finished session republishes its view (for the clock in the status line).
@@ -225,6 +227,8 @@ struct Runner {
     first_arrival: Option<Instant>,
     started: Instant,
     ending: Ending,
+    /// Whether it runs on one of rayon's workers (`on_pool_worker`).
+    on_pool: bool,
     /// Said once, at once, and again in the report: the log stopped being written.
     log_failure: Option<String>,
     /// The resolved sources the event log has described (`describe_resolved`).
@@ -681,6 +685,23 @@ fn empty_view(
     }
 }
 
+/// Run `work` on one of rayon's workers while this thread waits: from there the filter forks
+/// a reading's chunks in a few microseconds, where from any other thread each fork waited
+/// for a worker to wake and to be woken back (`filter::chunks::PARALLEL_FROM`). The 1e6
+/// survey replay: 1.16-1.22x (two rounds of 4 interleaved runs), the same bits.
+///
+/// Only when `on_pool`: for a replay whose engine has particles enough for a subset to fork
+/// at all (the hop there and back cost a Table-I-size replay, 1,000 particles in 8 ms,
+/// about 2 %, measured; an engine re-filtered with more particles later keeps the thread
+/// it started on), not for a live stream (`Session::start_live` says why).
+fn on_pool_worker<R: Send>(on_pool: bool, work: impl FnOnce() -> R + Send) -> R {
+    if on_pool {
+        rayon::scope(|_| work())
+    } else {
+        work()
+    }
+}
+
 impl Session {
     fn spawn(start: Start) -> Session {
         let (feed, _) = start.feed.status(start.speed);
@@ -723,6 +744,7 @@ impl Session {
             first_arrival: None,
             started: Instant::now(),
             ending: start.ending,
+            on_pool: start.on_pool,
             log_failure: None,
             resolved_seen: Vec::new(),
         };
@@ -736,7 +758,10 @@ impl Session {
         }
         let handle = std::thread::Builder::new()
             .name("radloc-engine".into())
-            .spawn(move || runner.run(rx, None).0)
+            .spawn(move || {
+                let on_pool = runner.on_pool;
+                on_pool_worker(on_pool, || runner.run(rx, None).0)
+            })
             .ok();
         Session {
             commands: tx,
@@ -749,6 +774,7 @@ impl Session {
     /// Start replaying on a new thread; a headless replay runs when `wait_headless` is called.
     pub fn start_replay(setup: ReplaySetup) -> Session {
         let log_path = setup.recorder.as_ref().map(Recorder::path_display);
+        let on_pool = setup.engine.particles().len() >= crate::filter::chunks::PARALLEL_FROM;
         let drive =
             Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
         Session::spawn(Start {
@@ -763,6 +789,7 @@ impl Session {
             events: setup.events,
             publish_every: setup.publish_every,
             ending: setup.ending,
+            on_pool,
         })
     }
 
@@ -783,6 +810,12 @@ impl Session {
             events: setup.events,
             publish_every: setup.publish_every,
             ending: setup.ending,
+            // A live stream's runner stays on its own thread: its estimates run beside it
+            // on the second core, where a chunk forked to a worker sharing that core could
+            // wait a scheduler's time slice; and it measured no faster (at 1e5 particles,
+            // two rounds of interleaved runs: 1,717 against 1,570 readings/s, then 1,389
+            // against 1,498, the spreads overlapping).
+            on_pool: false,
         })
     }
 
@@ -797,7 +830,10 @@ impl Session {
         let (runner, commands) = *pending;
         // A panic in the engine is a bug; as on its own thread, it ends the session with no
         // engine to hand back (the panic has been printed).
-        let run = std::panic::AssertUnwindSafe(|| runner.run(commands, Some(stop)));
+        let run = std::panic::AssertUnwindSafe(|| {
+            let on_pool = runner.on_pool;
+            on_pool_worker(on_pool, || runner.run(commands, Some(stop)))
+        });
         match std::panic::catch_unwind(run) {
             Ok((finished, stopped)) => (Some(finished), stopped),
             Err(_) => (None, false),
@@ -849,6 +885,12 @@ impl Session {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_runner_that_forks_runs_on_a_pool_worker_and_one_that_cannot_stays_on_its_thread() {
+        assert!(on_pool_worker(true, rayon::current_thread_index).is_some());
+        assert_eq!(on_pool_worker(false, rayon::current_thread_index), None);
+    }
 
     #[test]
     fn the_closed_flag_wakes_its_waiter_and_times_out_when_unset() {

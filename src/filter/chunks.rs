@@ -7,7 +7,8 @@
 //! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads.
 
 use multiversion::multiversion;
-use rayon::prelude::*;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::init::ParamBounds;
 use super::normals::Normals;
@@ -20,12 +21,32 @@ use crate::model::poisson::{LnFactorial, MIN_EXPECTED, floor_positive, ln_pstar_
 /// enough that a dense subset (1e4-1e5 particles) splits over every core.
 pub const CHUNK: usize = 2048;
 
-/// Subsets at least this large run their chunks on all cores; smaller ones on the calling
-/// thread. The chunks, and so the results, are the same either way. Measured on the 2-core
-/// machine, forking each pass of the update never paid for the wake-up of rayon's workers:
-/// 0.98x at 17k particles a reading and 1.02x at 70k against one thread, so the second core
-/// is better spent elsewhere until subsets reach this size.
-const PARALLEL_FROM: usize = 32 * CHUNK;
+/// Subsets at least this large run their chunks on all cores, when the caller is one of
+/// rayon's workers (a replay's runner is one: `app::session`); smaller ones on the calling
+/// thread. The chunks, and so the results, are the same either way. Inside the pool a fork
+/// costs a few microseconds, and the caller works through the chunks itself meanwhile
+/// (`per_chunk2`). Not from two chunks: on this VM the second vCPU sleeps through a
+/// reading's serial part and can wake later than a 7,000-particle reading lasts, and the
+/// filter alone on such readings measured 0.92-0.95x in the pool (medians; the 1e6 survey
+/// replay, 18,000 a reading, 1.16-1.22x).
+pub const PARALLEL_FROM: usize = 8 * CHUNK;
+
+/// The same from a thread outside the pool, where a fork hands the work over to a worker
+/// and sleeps until it is done: on this 2-core VM each of those wake-ups took 20-150 us
+/// (two halves of 50 us of work, after 200 us of serial work, took 121 us against 61 us
+/// inside the pool, measured), which cancelled the gain (0.98x at 17,000 particles a
+/// reading, 1.02x at 70,000).
+const PARALLEL_OUTSIDE_POOL_FROM: usize = 32 * CHUNK;
+
+/// Whether a subset of `len` particles is worth forking for, from this thread.
+pub fn forks_for(len: usize) -> bool {
+    let from = if rayon::current_thread_index().is_some() {
+        PARALLEL_FROM
+    } else {
+        PARALLEL_OUTSIDE_POOL_FROM
+    };
+    len >= from
+}
 
 /// Rows per block inside a chunk: the vectorised loops run over stack arrays this long.
 const BLOCK: usize = 64;
@@ -514,12 +535,47 @@ fn per_chunk2<A: Send, B: Send, R: Send>(
     f: impl Fn(usize, &mut [A], &mut [B]) -> R + Sync,
 ) {
     let size = CHUNK * per_a.max(1);
-    if b.len() >= PARALLEL_FROM {
-        a.par_chunks_mut(size)
-            .zip(b.par_chunks_mut(CHUNK))
-            .enumerate()
-            .map(|(c, (x, y))| f(c, x, y))
-            .collect_into_vec(out);
+    if forks_for(b.len()) {
+        // The chunks are claimed one at a time by whichever thread is free, so a worker that
+        // wakes late takes fewer of them. (Split as rayon's iterators split, a thief takes
+        // half of what is left at once; on this VM a second vCPU that woke late then held
+        // the reading until it had done that half.)
+        type Piece<'p, A, B> = Mutex<Option<(&'p mut [A], &'p mut [B])>>;
+        let pieces: Vec<Piece<A, B>> = a
+            .chunks_mut(size)
+            .zip(b.chunks_mut(CHUNK))
+            .map(|piece| Mutex::new(Some(piece)))
+            .collect();
+        let results: Vec<Mutex<Option<R>>> = pieces.iter().map(|_| Mutex::new(None)).collect();
+        let next = AtomicUsize::new(0);
+        let claim_until_done = || {
+            loop {
+                let c = next.fetch_add(1, Ordering::Relaxed);
+                let Some(piece) = pieces.get(c) else {
+                    break;
+                };
+                let taken = piece.lock().ok().and_then(|mut p| p.take());
+                if let (Some((x, y)), Ok(mut result)) = (taken, results[c].lock()) {
+                    *result = Some(f(c, x, y));
+                }
+            }
+        };
+        // A claimer on every other thread of the pool; one that finds nothing left ends.
+        let helpers = rayon::current_num_threads()
+            .min(pieces.len())
+            .saturating_sub(1);
+        rayon::scope(|s| {
+            for _ in 0..helpers {
+                s.spawn(|_| claim_until_done());
+            }
+            claim_until_done();
+        });
+        out.clear();
+        out.extend(
+            results
+                .into_iter()
+                .filter_map(|r| r.into_inner().ok().flatten()),
+        );
     } else {
         out.clear();
         let chunks = a.chunks_mut(size).zip(b.chunks_mut(CHUNK)).enumerate();
@@ -770,6 +826,23 @@ mod tests {
             let corr = cov / (sd(&moves[a]) * sd(&moves[c]));
             assert!(corr.abs() < 0.05, "columns {a} and {c} correlate: {corr}");
         }
+    }
+
+    #[test]
+    fn a_subset_forks_from_eight_chunks_on_a_pool_worker_and_from_thirty_two_elsewhere() {
+        // This test's thread is not one of rayon's workers.
+        assert!(!forks_for(PARALLEL_FROM));
+        assert!(!forks_for(PARALLEL_OUTSIDE_POOL_FROM - 1));
+        assert!(forks_for(PARALLEL_OUTSIDE_POOL_FROM));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("a thread pool");
+        pool.install(|| {
+            assert!(!forks_for(PARALLEL_FROM - 1));
+            assert!(forks_for(PARALLEL_FROM));
+        });
+        assert_eq!(PARALLEL_FROM, 8 * CHUNK);
     }
 
     #[test]

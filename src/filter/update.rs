@@ -515,31 +515,58 @@ mod tests {
         );
     }
 
+    /// The store after three readings on `particles` on a 10 m square, and the readings'
+    /// subset sizes.
+    fn three_readings(particles: usize) -> (ParticleStore, Vec<usize>) {
+        let (mut f, mut rng) = setup_on(particles, 10.0);
+        let mut sizes = Vec::new();
+        for (x, y, counts) in [(5.0, 5.0, 300.0), (5.5, 5.0, 280.0), (6.0, 5.5, 150.0)] {
+            sizes.push(f.assimilate(&obs(x, y, counts), &SETTINGS, &mut rng));
+        }
+        (f.store().clone(), sizes)
+    }
+
+    /// `three_readings` on a worker of a pool of `threads`.
+    fn three_readings_in_a_pool(particles: usize, threads: usize) -> (ParticleStore, Vec<usize>) {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool");
+        pool.install(|| three_readings(particles))
+    }
+
     #[test]
     fn a_dense_update_gives_the_same_bits_on_any_number_of_threads() {
         // 300,000 particles on a 10 m square: ~85,000 in each 3 m range, past the size at
-        // which the chunks run on all cores.
-        let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("a thread pool");
-            pool.install(|| {
-                let (mut f, mut rng) = setup_on(300_000, 10.0);
-                let mut sizes = Vec::new();
-                for (x, y, counts) in [(5.0, 5.0, 300.0), (5.5, 5.0, 280.0), (6.0, 5.5, 150.0)] {
-                    sizes.push(f.assimilate(&obs(x, y, counts), &SETTINGS, &mut rng));
-                }
-                (f.store().clone(), sizes)
-            })
-        };
-        let (one, sizes) = run(1);
+        // which the chunks run on all cores from any thread.
+        let (one, sizes) = three_readings_in_a_pool(300_000, 1);
         assert!(
             sizes.iter().all(|&n| n > 65_536),
             "{sizes:?}: not the parallel path"
         );
-        let (three, _) = run(3);
+        let (three, _) = three_readings_in_a_pool(300_000, 3);
         assert!(one == three, "1 and 3 threads differ");
+    }
+
+    #[test]
+    fn a_subset_of_a_few_chunks_gives_the_same_bits_forked_or_not_on_any_number_of_threads() {
+        // 80,000 particles: ~22,600 in each range, eleven or twelve chunks, which fork when
+        // the filter runs on a pool worker (as a replay's runner does).
+        let (one, sizes) = three_readings_in_a_pool(80_000, 1);
+        assert!(
+            sizes
+                .iter()
+                .all(|&n| (super::super::chunks::PARALLEL_FROM..65_536).contains(&n)),
+            "{sizes:?}: not a subset of a few chunks"
+        );
+        for threads in [2, 3] {
+            let (other, _) = three_readings_in_a_pool(80_000, threads);
+            assert!(one == other, "1 and {threads} threads differ");
+        }
+        // Outside a pool such subsets are not forked: the chunks one after another on this
+        // thread give the same bits as the chunks claimed by the pool's threads.
+        let (serial, _) = three_readings(80_000);
+        assert!(one == serial, "forked and unforked differ");
     }
 
     #[test]
