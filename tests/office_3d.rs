@@ -69,6 +69,45 @@ fn more_particles_never_merge_the_two_office_sources() {
 }
 
 #[test]
+fn a_paper_run_that_resolves_nothing_in_the_room_says_to_use_the_refit() {
+    // The paper's labelling at 20,000 particles: both sources are candidates, each biased by
+    // the other's counts, neither reaches c_k 0.3, so nothing is resolved. "More
+    // particles" was the advice, and more particles make it worse: the report must name
+    // the candidates and the method that finds them.
+    let paper = run(
+        &[
+            ("filter.particles", "20000"),
+            ("estimate.method", "\"paper\""),
+        ],
+        3,
+    );
+    assert_eq!(
+        paper.score.as_ref().expect("truth").f1,
+        0.0,
+        "{}",
+        paper.summary()
+    );
+    let advice = paper
+        .warnings
+        .iter()
+        .find(|w| w.starts_with("counts left unexplained"))
+        .unwrap_or_else(|| panic!("no warning of counts left: {}", paper.summary()));
+    assert!(advice.contains("estimate.method = \"refit\""), "{advice}");
+    assert!(advice.contains("c_k"), "{advice}");
+    assert!(!advice.contains("more particles"), "{advice}");
+    let summary = paper.summary();
+    assert!(summary.contains("estimate.method = \"refit\""), "{summary}");
+    // The advice holds: the refit at the same count finds both.
+    let refit = run(&[("filter.particles", "20000")], 3);
+    assert_eq!(
+        refit.score.as_ref().expect("truth").f1,
+        1.0,
+        "{}",
+        refit.summary()
+    );
+}
+
+#[test]
 fn the_cloud_prior_helps_the_filter_where_no_refit_covers_for_it() {
     // The filter alone, 1,000 particles: the posterior weight within 0.3 m of a true
     // source after the first time step, mean over 32 seeds, from the cloud's surfaces

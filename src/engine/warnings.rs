@@ -3,7 +3,7 @@
 //! One list feeds the report's `warnings`, the headless summary and the console's event log.
 
 use super::Localizer;
-use crate::estimate::labeling::Status;
+use crate::estimate::labeling::{Candidate, Status};
 
 /// Outlier lines named in a warning at most; the rest are counted.
 const NAMED_OUTLIERS: usize = 8;
@@ -83,22 +83,9 @@ impl Localizer {
         }
         // Confident candidates under source_thresh: the default threshold is what one
         // reading detects, and many readings together see weaker sources.
-        let under: Vec<String> = self
-            .candidates()
-            .iter()
-            .filter(|c| {
-                c.status == Status::Candidate
-                    && !c.at_boundary
-                    && c.confidence >= p.confidence_thresh
-                    && c.source.strength_uci < p.source_thresh_uci
-            })
-            .map(|c| {
-                format!(
-                    "#{} {:.1} uCi, c_k {:.2}",
-                    c.id, c.source.strength_uci, c.confidence
-                )
-            })
-            .collect();
+        let under = self.open_candidates(|c| {
+            c.confidence >= p.confidence_thresh && c.source.strength_uci < p.source_thresh_uci
+        });
         if !under.is_empty() {
             out.push(format!(
                 "{} candidate{} fit the readings (c_k over {}) but {} under estimate.source_thresh_uci {:.1} uCi, so not reported as sources ({}): if {} real, lower estimate.source_thresh_uci below {}",
@@ -131,8 +118,10 @@ impl Localizer {
         }
         if stats.estimates > 0 && stats.checksum > stats.bg_thresh {
             out.push(format!(
-                "counts left unexplained: checksum {:.1} against bg_thresh {:.1}; there may be sources not found yet (more passes, more particles) or a distributed source the point model does not fit",
-                stats.checksum, stats.bg_thresh
+                "counts left unexplained: checksum {:.1} against bg_thresh {:.1}; {}",
+                stats.checksum,
+                stats.bg_thresh,
+                self.unexplained_advice()
             ));
         }
         let (min, max) = (&self.config().area_min, &self.config().area_max);
@@ -165,6 +154,52 @@ impl Localizer {
     }
 }
 
+impl Localizer {
+    /// What to do about counts left unexplained. The paper's labelling scores each candidate
+    /// alone, beside the sources already resolved; single-source particles near a source
+    /// that is not resolved yet also explain its neighbour's counts, so a candidate there
+    /// sits off its source and scores a low `c_k`, and when every candidate does, nothing
+    /// is ever resolved. More particles then make it worse, not better (the office room:
+    /// paper-mode F1 0.67-1.00 at 2,000 particles, 0.00 at 20,000 and 50,000 on seeds 1-3,
+    /// where the refit finds both sources at every count), so the advice is the refit.
+    fn unexplained_advice(&self) -> String {
+        let p = self.params();
+        let unresolved = self.open_candidates(|c| c.confidence < p.confidence_thresh);
+        if p.method == crate::estimate::labeling::Method::Paper && !unresolved.is_empty() {
+            return format!(
+                "{} candidate{} passed every test but c_k, under confidence_thresh {} ({}): the paper's labelling scores each candidate alone, and one beside a source not yet resolved is pulled off its own by that source's counts; set estimate.method = \"refit\", which fits the candidates together",
+                unresolved.len(),
+                if unresolved.len() == 1 { "" } else { "s" },
+                p.confidence_thresh,
+                unresolved.join("; "),
+            );
+        }
+        let refit = if p.method == crate::estimate::labeling::Method::Refit {
+            ""
+        } else {
+            "; the refit (estimate.method = \"refit\") finds sources this method's labelling misses"
+        };
+        format!(
+            "there may be sources not found yet (more passes, more particles) or a distributed source the point model does not fit{refit}"
+        )
+    }
+
+    /// Candidates left open (neither resolved nor rejected) inside the area for which `keep`
+    /// holds, as "#id strength, c_k" for a warning.
+    fn open_candidates(&self, keep: impl Fn(&Candidate) -> bool) -> Vec<String> {
+        self.candidates()
+            .iter()
+            .filter(|c| c.status == Status::Candidate && !c.at_boundary && keep(c))
+            .map(|c| {
+                format!(
+                    "#{} {:.1} uCi, c_k {:.2}",
+                    c.id, c.source.strength_uci, c.confidence
+                )
+            })
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use crate::engine::{EngineConfig, Localizer, Params, SurveyShape};
@@ -190,6 +225,26 @@ mod tests {
             seed: 1,
             prior: None,
         })
+    }
+
+    #[test]
+    fn counts_left_unexplained_point_a_paper_run_to_the_refit_and_a_refit_run_to_more_data() {
+        use crate::estimate::labeling::Method;
+        let advice = |method| {
+            let mut e = engine(20.0, 1000);
+            let mut params = e.params().clone();
+            params.method = method;
+            e.set_params(params).expect("valid parameters");
+            e.unexplained_advice()
+        };
+        for method in [Method::Paper, Method::Naive] {
+            let a = advice(method);
+            assert!(a.contains("estimate.method = \"refit\""), "{method:?}: {a}");
+            assert!(a.contains("more passes"), "{method:?}: {a}");
+        }
+        let a = advice(Method::Refit);
+        assert!(!a.contains("estimate.method"), "{a}");
+        assert!(a.contains("more passes, more particles"), "{a}");
     }
 
     #[test]
