@@ -694,6 +694,12 @@ fn empty_view(
 /// at all (the hop there and back cost a Table-I-size replay, 1,000 particles in 8 ms,
 /// about 2 %, measured; an engine re-filtered with more particles later keeps the thread
 /// it started on), not for a live stream (`Session::start_live` says why).
+/// Whether a replay of `particles` runs on a pool worker: when a reading's subset can reach
+/// the size from which chunks fork there (a smaller engine's subsets never do).
+fn replay_forks(particles: usize) -> bool {
+    particles >= crate::filter::chunks::PARALLEL_FROM
+}
+
 fn on_pool_worker<R: Send>(on_pool: bool, work: impl FnOnce() -> R + Send) -> R {
     if on_pool {
         rayon::scope(|_| work())
@@ -774,7 +780,7 @@ impl Session {
     /// Start replaying on a new thread; a headless replay runs when `wait_headless` is called.
     pub fn start_replay(setup: ReplaySetup) -> Session {
         let log_path = setup.recorder.as_ref().map(Recorder::path_display);
-        let on_pool = setup.engine.particles().len() >= crate::filter::chunks::PARALLEL_FROM;
+        let on_pool = replay_forks(setup.engine.particles().len());
         let drive =
             Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
         Session::spawn(Start {
@@ -885,6 +891,18 @@ impl Session {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn replays_with_particles_enough_to_fork_go_to_the_pool_and_smaller_ones_stay() {
+        use crate::filter::chunks::{PARALLEL_FROM, forks_for};
+        // A subset can be as large as the engine: an engine of PARALLEL_FROM particles
+        // can fork on a worker, and one particle fewer never can.
+        assert!(replay_forks(PARALLEL_FROM) && replay_forks(1_000_000));
+        assert!(!replay_forks(PARALLEL_FROM - 1) && !replay_forks(1_000));
+        let forks_on_a_worker = |len| rayon::scope(|_| forks_for(len));
+        assert!(forks_on_a_worker(PARALLEL_FROM));
+        assert!(!forks_on_a_worker(PARALLEL_FROM - 1));
+    }
 
     #[test]
     fn a_runner_that_forks_runs_on_a_pool_worker_and_one_that_cannot_stays_on_its_thread() {
