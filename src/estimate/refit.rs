@@ -9,6 +9,7 @@
 //! every ghost look significant).
 
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 
 use super::sites::Site;
 use crate::filter::ParamBounds;
@@ -619,14 +620,41 @@ fn forward(
     (model, value)
 }
 
+/// Sites times model sources from which backward elimination fits its models without each
+/// source in parallel: the 40 m survey (400 sites, 8 sources) does, 1.03-1.05x on its
+/// replay at 1e5 particles (medians of three rounds of 15-25 interleaved runs; these fits
+/// are half of the refit there, and its filter leaves the second core idle); a Table-I
+/// scene (100 sites, 4 sources) does not, whose fits are shorter than a worker takes to
+/// wake on this VM.
+const PARALLEL_BACKWARD_FROM: usize = 2_000;
+
 /// Backward elimination: while removing some source (and refitting the rest) costs less than
 /// `min_gain` (per unit dispersion), remove the cheapest. Returns the model and its NLL.
 fn backward(
     sites: &[Site],
     detector: Detector,
+    model: Vec<Source>,
+    value: f64,
+    params: &RefitParams,
+) -> (Vec<Source>, f64) {
+    backward_forking_from(
+        sites,
+        detector,
+        model,
+        value,
+        params,
+        PARALLEL_BACKWARD_FROM,
+    )
+}
+
+/// `backward`, its fits in parallel when sites times sources reach `parallel_from`.
+fn backward_forking_from(
+    sites: &[Site],
+    detector: Detector,
     mut model: Vec<Source>,
     mut value: f64,
     params: &RefitParams,
+    parallel_from: usize,
 ) -> (Vec<Source>, f64) {
     let per = params.geometry.param_dims();
     loop {
@@ -640,14 +668,21 @@ fn backward(
             (model, value) = (kept.sources, kept.nll);
         }
         let phi = dispersion(sites, detector, &model, per);
-        let weakest = (0..model.len())
-            .map(|j| {
-                let mut without = model.clone();
-                without.remove(j);
-                let refit = fit(sites, detector, &without, params);
-                ((refit.nll - value) / phi, refit)
-            })
-            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let without = |j: usize| {
+            let mut without = model.clone();
+            without.remove(j);
+            let refit = fit(sites, detector, &without, params);
+            ((refit.nll - value) / phi, refit)
+        };
+        // The fits without each source are independent: on both cores when they are large
+        // enough to pay for a fork, in order either way (the same result, the first of equal
+        // minima).
+        let fits: Vec<(f64, Fit)> = if sites.len() * model.len() >= parallel_from {
+            (0..model.len()).into_par_iter().map(without).collect()
+        } else {
+            (0..model.len()).map(without).collect()
+        };
+        let weakest = fits.into_iter().min_by(|a, b| a.0.total_cmp(&b.0));
         match weakest {
             Some((gain, refit)) if gain < params.min_gain => {
                 (model, value) = (refit.sources, refit.nll)
@@ -806,6 +841,34 @@ mod tests {
         let start = nll(&sites, DET, &model);
         let (kept, _) = backward(&sites, DET, model, start, &params());
         assert_eq!(kept.len(), 1, "{kept:?}");
+    }
+
+    #[test]
+    fn backward_elimination_forked_drops_the_same_sources_as_in_order_on_any_threads() {
+        let truth = [
+            Source::ground(5.0, 5.0, 50.0),
+            Source::ground(14.0, 13.0, 30.0),
+        ];
+        let sites = noisy_sites(&truth, 2, 8);
+        let model = vec![
+            truth[0].clone(),
+            Source::ground(17.0, 3.0, 0.4),
+            truth[1].clone(),
+            Source::ground(3.0, 16.0, 0.3),
+        ];
+        let start = nll(&sites, DET, &model);
+        let run =
+            |from: usize| backward_forking_from(&sites, DET, model.clone(), start, &params(), from);
+        let in_order = run(usize::MAX);
+        assert_eq!(in_order.0.len(), 2, "{:?}", in_order.0);
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a pool");
+            let forked = pool.install(|| run(0));
+            assert_eq!(forked, in_order, "{threads} threads");
+        }
     }
 
     #[test]
