@@ -81,10 +81,11 @@ fn a_paper_run_that_resolves_nothing_in_the_room_says_to_use_the_refit() {
         ],
         3,
     );
-    assert_eq!(
-        paper.score.as_ref().expect("truth").f1,
-        0.0,
-        "{}",
+    // The scene this test needs: a paper run left with candidates and nothing resolved.
+    // (Should the paper's labelling resolve them one day, pick another scene for this test.)
+    assert!(
+        paper.sources.is_empty() && !paper.candidates.is_empty(),
+        "the paper run no longer gets stuck here: {}",
         paper.summary()
     );
     let advice = paper

@@ -694,18 +694,18 @@ fn empty_view(
 /// at all (the hop there and back cost a Table-I-size replay, 1,000 particles in 8 ms,
 /// about 2 %, measured; an engine re-filtered with more particles later keeps the thread
 /// it started on), not for a live stream (`Session::start_live` says why).
-/// Whether a replay of `particles` runs on a pool worker: when a reading's subset can reach
-/// the size from which chunks fork there (a smaller engine's subsets never do).
-fn replay_forks(particles: usize) -> bool {
-    particles >= crate::filter::chunks::PARALLEL_FROM
-}
-
 fn on_pool_worker<R: Send>(on_pool: bool, work: impl FnOnce() -> R + Send) -> R {
     if on_pool {
         rayon::scope(|_| work())
     } else {
         work()
     }
+}
+
+/// Whether a replay of `particles` runs on a pool worker: when a reading's subset can reach
+/// the size from which chunks fork there (a smaller engine's subsets never do).
+fn replay_forks(particles: usize) -> bool {
+    particles >= crate::filter::chunks::PARALLEL_FROM
 }
 
 impl Session {

@@ -3,7 +3,7 @@
 //! One list feeds the report's `warnings`, the headless summary and the console's event log.
 
 use super::Localizer;
-use crate::estimate::labeling::{Candidate, Status};
+use crate::estimate::labeling::{Candidate, Method, Status};
 
 /// Outlier lines named in a warning at most; the rest are counted.
 const NAMED_OUTLIERS: usize = 8;
@@ -165,7 +165,7 @@ impl Localizer {
     fn unexplained_advice(&self) -> String {
         let p = self.params();
         let unresolved = self.open_candidates(|c| c.confidence < p.confidence_thresh);
-        if p.method == crate::estimate::labeling::Method::Paper && !unresolved.is_empty() {
+        if p.method == Method::Paper && !unresolved.is_empty() {
             return format!(
                 "{} candidate{} passed every test but c_k, under confidence_thresh {} ({}): the paper's labelling scores each candidate alone, and one beside a source not yet resolved is pulled off its own by that source's counts; set estimate.method = \"refit\", which fits the candidates together",
                 unresolved.len(),
@@ -174,7 +174,7 @@ impl Localizer {
                 unresolved.join("; "),
             );
         }
-        let refit = if p.method == crate::estimate::labeling::Method::Refit {
+        let refit = if p.method == Method::Refit {
             ""
         } else {
             "; the refit (estimate.method = \"refit\") finds sources this method's labelling misses"

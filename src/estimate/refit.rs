@@ -860,7 +860,11 @@ mod tests {
         let run =
             |from: usize| backward_forking_from(&sites, DET, model.clone(), start, &params(), from);
         let in_order = run(usize::MAX);
-        assert_eq!(in_order.0.len(), 2, "{:?}", in_order.0);
+        assert_eq!(in_order.0.len(), 2, "the ghosts dropped: {:?}", in_order.0);
+        for t in &truth {
+            let kept = in_order.0.iter().any(|s| s.distance(t) < 0.3);
+            assert!(kept, "{t:?} missing in {:?}", in_order.0);
+        }
         for threads in [1, 3] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
