@@ -203,6 +203,7 @@ struct EstimateSection {
     min_gain: Option<f64>,
     fit_background: Option<bool>,
     outlier_screen: Option<bool>,
+    second_opinion: Option<bool>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -905,6 +906,7 @@ impl Mission {
         set!(e.min_gain => p.min_gain);
         set!(e.fit_background => p.fit_background);
         set!(e.outlier_screen => p.outlier_screen);
+        set!(e.second_opinion => p.second_opinion);
         if e.bg_thresh.is_some() {
             p.bg_thresh = e.bg_thresh;
         }

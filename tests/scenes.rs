@@ -48,6 +48,66 @@ fn every_scene_is_solved_by_the_default_method() {
     }
 }
 
+/// Whether a report carries the refit's second opinion (`engine::second_opinion`).
+fn second_opinion(r: &Report) -> bool {
+    warned(r, "the refit, fitting the candidates together")
+        || warned(r, "the refit explains the readings without")
+}
+
+#[test]
+fn a_paper_or_naive_run_that_misses_a_source_or_resolves_a_ghost_says_so_and_a_right_one_does_not()
+{
+    // On the suite's scenes the paper's labelling loses the weak source at 25:1 and 50:1
+    // and resolves ghosts for the source outside the area (naive too); on the others it is
+    // right. Fresh seeds 97-99 split the same way: a warning on each of the 15 runs under
+    // F1 1, none on the 27 at F1 1.
+    let mut wrong = 0;
+    for name in [
+        "weak-beside-strong",
+        "dynamic-range-50",
+        "source-outside",
+        "glitch",
+        "low-detector",
+    ] {
+        for method in ["paper", "naive"] {
+            let r = replay(&ReplayOptions {
+                mission: scene(name),
+                sets: vec![("estimate.method".into(), format!("\"{method}\""))],
+                ..ReplayOptions::default()
+            })
+            .expect("runs");
+            let right = f1(&r) == 1.0;
+            wrong += usize::from(!right);
+            assert_eq!(
+                second_opinion(&r),
+                !right,
+                "{name}, {method}: F1 {}, warnings {:?}",
+                f1(&r),
+                r.warnings
+            );
+        }
+    }
+    assert!(
+        wrong >= 4,
+        "the scenes no longer test the warning: {wrong} wrong runs"
+    );
+    // Switched off, the miss is silent again: the warning is the second opinion's.
+    let off = replay(&ReplayOptions {
+        mission: scene("weak-beside-strong"),
+        sets: vec![
+            ("estimate.method".into(), "\"paper\"".into()),
+            ("estimate.second_opinion".into(), "false".into()),
+        ],
+        ..ReplayOptions::default()
+    })
+    .expect("runs");
+    assert!(
+        f1(&off) < 1.0 && !second_opinion(&off),
+        "{:?}",
+        off.warnings
+    );
+}
+
 #[test]
 fn a_weak_source_beside_a_strong_one_is_kept_at_25_and_50_to_1() {
     for name in ["weak-beside-strong", "dynamic-range-50"] {

@@ -80,6 +80,8 @@ pub struct Trial {
     pub time_steps: usize,
     pub truth: Vec<Source>,
     pub found: Vec<Source>,
+    /// Whether the refit's second opinion differed (paper and naive runs; `None`: refit).
+    pub second_opinion_differs: Option<bool>,
 }
 
 /// The scene and readings of trial `seed` (the same for every method).
@@ -172,5 +174,6 @@ pub fn run(
         time_steps: outcome.stats.time_steps,
         truth: truth.to_vec(),
         found,
+        second_opinion_differs: engine.second_opinion_differs(),
     }
 }

@@ -88,6 +88,20 @@ pub struct MethodStats {
     pub paper_error: f64,
     /// Mean wall time of one run (milliseconds).
     pub runtime_ms: f64,
+    /// The refit's second opinion on a paper or naive run (`None` for the refit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub second_opinion: Option<OpinionStats>,
+}
+
+/// How well the second opinion's warning tells a wrong run from a right one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct OpinionStats {
+    /// Runs under F1 1, and how many of them it warned about.
+    pub wrong: usize,
+    pub wrong_warned: usize,
+    /// Runs at F1 1, and how many of them it warned about (false alarms).
+    pub right: usize,
+    pub right_warned: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -124,6 +138,8 @@ pub(crate) struct Sums {
     paper2: f64,
     matched: usize,
     runtime_s: f64,
+    /// Second opinions made, as [wrong, wrong warned, right, right warned] runs.
+    opinions: Option<[usize; 4]>,
 }
 
 impl Sums {
@@ -140,6 +156,12 @@ impl Sums {
         self.pos2 += t.score.position_rmse_m.unwrap_or(0.0).powi(2) * m;
         self.rel += t.score.strength_rel_error.unwrap_or(0.0) * m;
         self.paper2 += t.score.paper_error.unwrap_or(0.0).powi(2) * m;
+        if let Some(differs) = t.second_opinion_differs {
+            let o = self.opinions.get_or_insert([0; 4]);
+            let at = if t.score.f1 < 1.0 { 0 } else { 2 };
+            o[at] += 1;
+            o[at + 1] += usize::from(differs);
+        }
     }
 
     pub(crate) fn finish(&self) -> MethodStats {
@@ -155,6 +177,12 @@ impl Sums {
             strength_rel_error: self.rel / m,
             paper_error: (self.paper2 / m).sqrt(),
             runtime_ms: self.runtime_s * 1e3 / r,
+            second_opinion: self.opinions.map(|o| OpinionStats {
+                wrong: o[0],
+                wrong_warned: o[1],
+                right: o[2],
+                right_warned: o[3],
+            }),
         }
     }
 
@@ -169,6 +197,12 @@ impl Sums {
         self.paper2 += o.paper2;
         self.matched += o.matched;
         self.runtime_s += o.runtime_s;
+        if let Some(theirs) = o.opinions {
+            let mine = self.opinions.get_or_insert([0; 4]);
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                *m += t;
+            }
+        }
     }
 }
 
@@ -308,6 +342,29 @@ impl Table {
             );
         }
         let _ = writeln!(s);
+        for (name, pick) in [
+            (
+                "paper",
+                (|r: &Row| r.paper.second_opinion) as fn(&Row) -> Option<OpinionStats>,
+            ),
+            ("naive", |r: &Row| r.naive.second_opinion),
+        ] {
+            let all = self.rows.iter().filter_map(pick).fold([0; 4], |a, o| {
+                [
+                    a[0] + o.wrong,
+                    a[1] + o.wrong_warned,
+                    a[2] + o.right,
+                    a[3] + o.right_warned,
+                ]
+            });
+            if all != [0; 4] {
+                let _ = writeln!(
+                    s,
+                    "Second opinion on the {name} runs (the refit's selection beside their sources): warned on {} of {} runs under F1 1, and on {} of {} at F1 1.",
+                    all[1], all[0], all[3], all[2]
+                );
+            }
+        }
         let p = &self.protocol;
         let _ = writeln!(
             s,
@@ -399,6 +456,33 @@ mod tests {
         assert_eq!(a.rows[0].refit.runs, 4);
         assert!(a.rows[0].refit.f1 >= a.rows[0].naive.f1);
         assert!(a.render().contains("0.965"));
+    }
+
+    #[test]
+    fn the_table_counts_how_often_the_second_opinion_warns_on_wrong_and_right_runs() {
+        // 3 sources in 4 steps: the paper's and the naive labelling are wrong on some of
+        // 12 scenes (seed 1: F1 0.957 and 0.953 a row over 100).
+        let rows = [RowSpec {
+            sources: 3,
+            steps: 4,
+        }];
+        let t = run_table(&rows, 12, 1, &|| {});
+        let row = &t.rows[0];
+        assert_eq!(
+            row.refit.second_opinion, None,
+            "the refit has no second opinion"
+        );
+        for o in [row.paper.second_opinion, row.naive.second_opinion] {
+            let o = o.expect("made on paper and naive runs");
+            assert_eq!(o.wrong + o.right, 12);
+            assert!(o.wrong > 0, "no wrong run to warn about: {o:?}");
+            assert!(
+                o.wrong_warned * 2 > o.wrong,
+                "misses most wrong runs: {o:?}"
+            );
+            assert!(o.right_warned * 10 <= o.right, "false alarms: {o:?}");
+        }
+        assert!(t.render().contains("Second opinion on the paper runs"));
     }
 
     #[test]

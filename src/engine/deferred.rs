@@ -46,6 +46,7 @@ impl Localizer {
             provisional: None,
             cluster_points: Some((points.into_owned(), scale)),
             screened: self.screened,
+            second_opinion: None,
         }
     }
 
@@ -59,6 +60,7 @@ impl Localizer {
         self.resolved_records = done.resolved_records;
         self.next_id = done.next_id;
         self.fits = done.fits;
+        self.second_opinion = done.second_opinion;
         self.stats.background_cps = done.stats.background_cps;
         self.stats.background_sd_cps = done.stats.background_sd_cps;
         self.stats.candidates_left_out = done.stats.candidates_left_out;

@@ -11,6 +11,7 @@ mod evidence;
 mod fits;
 pub mod params;
 pub mod replay;
+mod second_opinion;
 mod warnings;
 
 pub use fits::CandidateFit;
@@ -150,6 +151,9 @@ pub struct Localizer {
     /// The evidence count and the screen that set the outlier flags: an estimate on the
     /// same evidence with the same screen (the next outer-loop iteration's) keeps them.
     screened: Option<(usize, outliers::Screen)>,
+    /// The refit's opinion on a paper or naive run's last estimate, once its outer loop
+    /// has stopped (`second_opinion`).
+    second_opinion: Option<second_opinion::SecondOpinion>,
 }
 
 impl Localizer {
@@ -173,6 +177,7 @@ impl Localizer {
             provisional: None,
             cluster_points: None,
             screened: None,
+            second_opinion: None,
             stats: Stats {
                 iteration: 1,
                 background_cps: config.detector.background_cps,
@@ -632,6 +637,7 @@ impl Localizer {
         self.resolved = resolved;
         self.stats.estimates += 1;
         self.update_checksum();
+        self.second_opinion = self.second_opinion_on(&clusters, &sites);
         self.fits = self.candidate_fits();
         self.provisional = None;
         &self.candidates
@@ -654,6 +660,7 @@ impl Localizer {
     /// Begin the next outer-loop iteration: fresh particles, resolved sources kept.
     pub fn next_iteration(&mut self) {
         self.filter = Self::fresh_filter(&self.config, &self.params, &mut self.rng);
+        self.second_opinion = None;
         self.stats.iteration += 1;
         self.stats.steps_in_iteration = 0;
     }

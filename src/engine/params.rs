@@ -71,6 +71,11 @@ pub struct Params {
     /// Screen out readings that no source configuration can explain before estimating.
     #[serde(default = "yes")]
     pub outlier_screen: bool,
+    /// In a paper or naive run, set the refit's selection beside the run's sources once the
+    /// outer loop stops, and warn where they differ (`engine::second_opinion`). Off only to
+    /// time the paper's algorithm alone (`benches/peer`).
+    #[serde(default = "yes")]
+    pub second_opinion: bool,
 }
 
 fn yes() -> bool {
@@ -205,6 +210,7 @@ impl Params {
             min_gain: 12.0,
             fit_background: true,
             outlier_screen: true,
+            second_opinion: true,
         }
     }
 

@@ -116,6 +116,7 @@ impl Localizer {
                 if capped == 1 { "it" } else { "them" },
             ));
         }
+        out.extend(self.second_opinion_warnings());
         if stats.estimates > 0 && stats.checksum > stats.bg_thresh {
             out.push(format!(
                 "counts left unexplained: checksum {:.1} against bg_thresh {:.1}; {}",
