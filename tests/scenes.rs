@@ -59,8 +59,8 @@ fn a_paper_or_naive_run_that_misses_a_source_or_resolves_a_ghost_says_so_and_a_r
 {
     // On the suite's scenes the paper's labelling loses the weak source at 25:1 and 50:1
     // and resolves ghosts for the source outside the area (naive too); on the others it is
-    // right. Fresh seeds 97-99 split the same way: a warning on each of the 15 runs under
-    // F1 1, none on the 27 at F1 1.
+    // right. Fresh seeds 97-99 split the same way: a warning on each of the 17 runs under
+    // F1 1, none on the 25 at F1 1.
     let mut wrong = 0;
     for name in [
         "weak-beside-strong",
@@ -68,6 +68,8 @@ fn a_paper_or_naive_run_that_misses_a_source_or_resolves_a_ghost_says_so_and_a_r
         "source-outside",
         "glitch",
         "low-detector",
+        "stuck-channel",
+        "wrong-background",
     ] {
         for method in ["paper", "naive"] {
             let r = replay(&ReplayOptions {

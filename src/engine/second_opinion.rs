@@ -15,6 +15,13 @@ use crate::estimate::labeling::{Cluster, LabelParams, Method, Status, label};
 use crate::estimate::sites::Site;
 use crate::model::Source;
 
+/// Clusters always in the second opinion's pool, the best-supported, whatever the
+/// run's sources explain near them. Table I (seed 1, 900 scenes a method), paper runs
+/// under F1 1 warned / runs at F1 1 warned, and the peer scene's paper replay: none,
+/// 187/197 and 6/703, 10.46 ms; 4, 191/197 and 6/703, 11.34 ms; 8, 191/197 and 4/703,
+/// 13.10 ms (without the opinion 9.94 ms). Naive runs: 184, 189 and 197 of 215 warned.
+const BEST_SUPPORTED: usize = 4;
+
 /// Where the refit disagrees with the run's own labelling.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(super) struct SecondOpinion {
@@ -49,23 +56,31 @@ impl Localizer {
             method: Method::Refit,
             ..self.label_params()
         };
-        // The pool: the run's sources first (each is then tested beside the rest), and the
-        // clusters with counts near them that those sources leave unexplained (over
-        // Currie's limit). A paper run's last iteration spreads its particles over
-        // ground with nothing left to explain; with every supported cluster in the pool
-        // the check took 23 ms on a Table-I scene whose paper run takes 11 (measured).
+        // The pool: the run's sources first (each is then tested beside the rest), the
+        // best-supported clusters, and those with counts near them that the run's sources
+        // leave unexplained (over Currie's limit). Not every supported cluster: a paper
+        // run's last iteration spreads its particles over ground with nothing left to
+        // explain, and with all of them the check took 23 ms on a Table-I scene whose paper
+        // run takes 11 (measured).
         let detector = self.detector();
         let k = self.params.k;
-        let unexplained: Vec<Cluster> = clusters
+        let mut by_support: Vec<&Cluster> = clusters
             .iter()
             .filter(|c| c.support >= self.params.min_support())
-            .filter(|c| {
-                let d = detection(&c.source, &self.resolved, sites, detector, k);
-                d.measured_excess >= d.limit
-            })
-            .cloned()
             .collect();
-        let refit = label(&unexplained, &self.resolved, sites, detector, &params);
+        by_support.sort_by_key(|c| std::cmp::Reverse(c.support));
+        let pool: Vec<Cluster> = by_support
+            .into_iter()
+            .enumerate()
+            .filter(|&(i, c)| {
+                i < BEST_SUPPORTED || {
+                    let d = detection(&c.source, &self.resolved, sites, detector, k);
+                    d.measured_excess >= d.limit
+                }
+            })
+            .map(|(_, c)| c.clone())
+            .collect();
+        let refit = label(&pool, &self.resolved, sites, detector, &params);
         let radius = self.params.same_source_radius_m();
         let near = |s: &Source, set: &[Source]| set.iter().any(|o| o.distance(s) < radius);
         let missed = refit
