@@ -17,9 +17,10 @@ use crate::model::Source;
 
 /// Clusters always in the second opinion's pool, the best-supported, whatever the
 /// run's sources explain near them. Table I (seed 1, 900 scenes a method), paper runs
-/// under F1 1 warned / runs at F1 1 warned, and the peer scene's paper replay: none,
-/// 187/197 and 6/703, 10.46 ms; 4, 191/197 and 6/703, 11.34 ms; 8, 191/197 and 4/703,
-/// 13.10 ms (without the opinion 9.94 ms). Naive runs: 184, 189 and 197 of 215 warned.
+/// under F1 1 warned / runs at F1 1 warned: none, 187/197 and 6/703; 4, 191/197 and 6/703;
+/// 8, 191/197 and 4/703. Naive runs: 184, 189 and 197 of 215 warned. The peer scene's
+/// paper replay (medians of 15, interleaved, nothing else running): 13.75, 16.91 and
+/// 20.07 ms, 11.17 ms without the opinion. A few milliseconds once a run, for the misses.
 const BEST_SUPPORTED: usize = 4;
 
 /// Where the refit disagrees with the run's own labelling.
