@@ -31,8 +31,8 @@ fn warned(r: &Report, what: &str) -> bool {
     r.warnings.iter().any(|w| w.contains(what))
 }
 
-#[test]
-fn every_scene_is_solved_by_the_default_method() {
+/// Every scene under `tests/scenes/`, by name, sorted.
+fn scene_names() -> Vec<String> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/scenes");
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .expect("tests/scenes exists")
@@ -42,7 +42,12 @@ fn every_scene_is_solved_by_the_default_method() {
         .collect();
     names.sort();
     assert!(names.len() >= 7, "{names:?}");
-    for name in names {
+    names
+}
+
+#[test]
+fn every_scene_is_solved_by_the_default_method() {
+    for name in scene_names() {
         let r = run(&name);
         assert_eq!(f1(&r), 1.0, "{name}: {:?}\n{}", r.sources, r.summary());
     }
@@ -62,18 +67,10 @@ fn a_paper_or_naive_run_that_misses_a_source_or_resolves_a_ghost_says_so_and_a_r
     // right. Fresh seeds 97-99 split the same way: a warning on each of the 17 runs under
     // F1 1, none on the 25 at F1 1.
     let mut wrong = 0;
-    for name in [
-        "weak-beside-strong",
-        "dynamic-range-50",
-        "source-outside",
-        "glitch",
-        "low-detector",
-        "stuck-channel",
-        "wrong-background",
-    ] {
+    for name in scene_names() {
         for method in ["paper", "naive"] {
             let r = replay(&ReplayOptions {
-                mission: scene(name),
+                mission: scene(&name),
                 sets: vec![("estimate.method".into(), format!("\"{method}\""))],
                 ..ReplayOptions::default()
             })

@@ -104,6 +104,34 @@ pub struct OpinionStats {
     pub right_warned: usize,
 }
 
+impl OpinionStats {
+    const NONE: OpinionStats = OpinionStats {
+        wrong: 0,
+        wrong_warned: 0,
+        right: 0,
+        right_warned: 0,
+    };
+
+    /// Count one run: whether it was wrong (F1 under 1), and whether the opinion warned.
+    fn count(&mut self, wrong: bool, warned: bool) {
+        let warned = usize::from(warned);
+        if wrong {
+            self.wrong += 1;
+            self.wrong_warned += warned;
+        } else {
+            self.right += 1;
+            self.right_warned += warned;
+        }
+    }
+
+    fn add(&mut self, o: &OpinionStats) {
+        self.wrong += o.wrong;
+        self.wrong_warned += o.wrong_warned;
+        self.right += o.right;
+        self.right_warned += o.right_warned;
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Row {
     pub sources: usize,
@@ -138,8 +166,8 @@ pub(crate) struct Sums {
     paper2: f64,
     matched: usize,
     runtime_s: f64,
-    /// Second opinions made, as [wrong, wrong warned, right, right warned] runs.
-    opinions: Option<[usize; 4]>,
+    /// The second opinions made (paper and naive runs).
+    opinions: Option<OpinionStats>,
 }
 
 impl Sums {
@@ -157,10 +185,8 @@ impl Sums {
         self.rel += t.score.strength_rel_error.unwrap_or(0.0) * m;
         self.paper2 += t.score.paper_error.unwrap_or(0.0).powi(2) * m;
         if let Some(differs) = t.second_opinion_differs {
-            let o = self.opinions.get_or_insert([0; 4]);
-            let at = if t.score.f1 < 1.0 { 0 } else { 2 };
-            o[at] += 1;
-            o[at + 1] += usize::from(differs);
+            let o = self.opinions.get_or_insert(OpinionStats::NONE);
+            o.count(t.score.f1 < 1.0, differs);
         }
     }
 
@@ -177,12 +203,7 @@ impl Sums {
             strength_rel_error: self.rel / m,
             paper_error: (self.paper2 / m).sqrt(),
             runtime_ms: self.runtime_s * 1e3 / r,
-            second_opinion: self.opinions.map(|o| OpinionStats {
-                wrong: o[0],
-                wrong_warned: o[1],
-                right: o[2],
-                right_warned: o[3],
-            }),
+            second_opinion: self.opinions,
         }
     }
 
@@ -197,11 +218,8 @@ impl Sums {
         self.paper2 += o.paper2;
         self.matched += o.matched;
         self.runtime_s += o.runtime_s;
-        if let Some(theirs) = o.opinions {
-            let mine = self.opinions.get_or_insert([0; 4]);
-            for (m, t) in mine.iter_mut().zip(theirs) {
-                *m += t;
-            }
+        if let Some(theirs) = &o.opinions {
+            self.opinions.get_or_insert(OpinionStats::NONE).add(theirs);
         }
     }
 }
@@ -349,19 +367,15 @@ impl Table {
             ),
             ("naive", |r: &Row| r.naive.second_opinion),
         ] {
-            let all = self.rows.iter().filter_map(pick).fold([0; 4], |a, o| {
-                [
-                    a[0] + o.wrong,
-                    a[1] + o.wrong_warned,
-                    a[2] + o.right,
-                    a[3] + o.right_warned,
-                ]
-            });
-            if all != [0; 4] {
+            let mut all = OpinionStats::NONE;
+            for o in self.rows.iter().filter_map(pick) {
+                all.add(&o);
+            }
+            if all != OpinionStats::NONE {
                 let _ = writeln!(
                     s,
                     "Second opinion on the {name} runs (the refit's selection beside their sources): warned on {} of {} runs under F1 1, and on {} of {} at F1 1.",
-                    all[1], all[0], all[3], all[2]
+                    all.wrong_warned, all.wrong, all.right_warned, all.right
                 );
             }
         }

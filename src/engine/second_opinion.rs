@@ -23,6 +23,11 @@ use crate::model::Source;
 /// 20.07 ms, 11.17 ms without the opinion. A few milliseconds once a run, for the misses.
 const BEST_SUPPORTED: usize = 4;
 
+/// "20.0 uCi at (x, y)", as the warnings name a source.
+fn strength_and_place(s: &Source) -> String {
+    format!("{:.1} uCi at ({})", s.strength_uci, s.position_text())
+}
+
 /// Where the refit disagrees with the run's own labelling.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(super) struct SecondOpinion {
@@ -57,31 +62,8 @@ impl Localizer {
             method: Method::Refit,
             ..self.label_params()
         };
-        // The pool: the run's sources first (each is then tested beside the rest), the
-        // best-supported clusters, and those with counts near them that the run's sources
-        // leave unexplained (over Currie's limit). Not every supported cluster: a paper
-        // run's last iteration spreads its particles over ground with nothing left to
-        // explain, and with all of them the check took 23 ms on a Table-I scene whose paper
-        // run takes 11 (measured).
-        let detector = self.detector();
-        let k = self.params.k;
-        let mut by_support: Vec<&Cluster> = clusters
-            .iter()
-            .filter(|c| c.support >= self.params.min_support())
-            .collect();
-        by_support.sort_by_key(|c| std::cmp::Reverse(c.support));
-        let pool: Vec<Cluster> = by_support
-            .into_iter()
-            .enumerate()
-            .filter(|&(i, c)| {
-                i < BEST_SUPPORTED || {
-                    let d = detection(&c.source, &self.resolved, sites, detector, k);
-                    d.measured_excess >= d.limit
-                }
-            })
-            .map(|(_, c)| c.clone())
-            .collect();
-        let refit = label(&pool, &self.resolved, sites, detector, &params);
+        let pool = self.opinion_pool(clusters, sites);
+        let refit = label(&pool, &self.resolved, sites, self.detector(), &params);
         let radius = self.params.same_source_radius_m();
         let near = |s: &Source, set: &[Source]| set.iter().any(|o| o.distance(s) < radius);
         let missed = refit
@@ -102,6 +84,32 @@ impl Localizer {
         })
     }
 
+    /// The clusters the refit takes after the run's sources (which head its pool, so each
+    /// is tested beside the rest): the best-supported, and those with counts near them that
+    /// the run's sources leave unexplained (over Currie's limit). Not every supported
+    /// cluster: a paper run's last iteration spreads its particles over ground with nothing
+    /// left to explain, and with all of them the check took 23 ms on a Table-I scene whose
+    /// paper run takes 11 (measured).
+    fn opinion_pool(&self, clusters: &[Cluster], sites: &[Site]) -> Vec<Cluster> {
+        let (detector, k) = (self.detector(), self.params.k);
+        let mut by_support: Vec<&Cluster> = clusters
+            .iter()
+            .filter(|c| c.support >= self.params.min_support())
+            .collect();
+        by_support.sort_by_key(|c| std::cmp::Reverse(c.support));
+        by_support
+            .into_iter()
+            .enumerate()
+            .filter(|&(i, c)| {
+                i < BEST_SUPPORTED || {
+                    let d = detection(&c.source, &self.resolved, sites, detector, k);
+                    d.measured_excess >= d.limit
+                }
+            })
+            .map(|(_, c)| c.clone())
+            .collect()
+    }
+
     /// Whether the second opinion differs from the run's sources; `None` when none was made
     /// (a refit run, or the outer loop still running).
     pub fn second_opinion_differs(&self) -> Option<bool> {
@@ -117,11 +125,7 @@ impl Localizer {
         let mut out = Vec::new();
         let n = opinion.missed.len();
         if n > 0 {
-            let list: Vec<String> = opinion
-                .missed
-                .iter()
-                .map(|s| format!("{:.1} uCi at ({})", s.strength_uci, s.position_text()))
-                .collect();
+            let list: Vec<String> = opinion.missed.iter().map(strength_and_place).collect();
             out.push(format!(
                 "the refit, fitting the candidates together, resolves {n} source{} this {method} run did not ({}): its labelling scores each candidate alone, and a source whose counts overlap another's (a weak one beside a strong one) is lost that way; set estimate.method = \"refit\" (the default) to report {}",
                 if n == 1 { "" } else { "s" },
@@ -134,9 +138,7 @@ impl Localizer {
             let list: Vec<String> = opinion
                 .unsupported
                 .iter()
-                .map(|(id, s)| {
-                    format!("#{id} {:.1} uCi at ({})", s.strength_uci, s.position_text())
-                })
+                .map(|(id, s)| format!("#{id} {}", strength_and_place(s)))
                 .collect();
             out.push(format!(
                 "the refit explains the readings without {n} of the sources this {method} run resolved ({}): {} may be {} of another source's counts (a strong neighbour, or a source outside the area); set estimate.method = \"refit\" (the default) and compare",
@@ -167,6 +169,69 @@ mod tests {
         // A new iteration's particles are not what the opinion was made on.
         paper.next_iteration();
         assert!(paper.second_opinion.is_none());
+    }
+
+    #[test]
+    fn no_opinion_is_made_while_the_outer_loop_will_run_again() {
+        // An estimate after the first of four passes of a 4-source scene: the checksum is
+        // over bg_thresh, so Alg. 1 runs again and the run's sources are not its last word.
+        let (mut e, passes, _) = engine(4, 4, Method::Paper, 2);
+        for r in &passes[0] {
+            e.observe(r);
+        }
+        e.end_time_step(true);
+        e.estimate();
+        assert!(e.needs_another_iteration(), "{:?}", e.stats());
+        assert!(e.second_opinion.is_none());
+    }
+
+    #[test]
+    fn the_pool_takes_the_best_supported_and_the_weak_clusters_with_counts_left_unexplained() {
+        // The run resolved the strong source only. The clusters: five well-supported ones
+        // where nothing was measured, then the weak source's, with the least support.
+        let (mut e, passes, truth) = engine(2, 4, Method::Paper, 5);
+        e.solve(&passes);
+        let (strong, weak) = if truth[0].strength_uci >= truth[1].strength_uci {
+            (&truth[0], &truth[1])
+        } else {
+            (&truth[1], &truth[0])
+        };
+        e.resolved = vec![strong.clone()];
+        let cluster = |source: Source, support| Cluster {
+            source,
+            support,
+            weight: support as f64,
+        };
+        let far: Vec<Source> = (0..25)
+            .map(|i| Source::ground(2.0 + 4.0 * (i % 5) as f64, 2.0 + 4.0 * (i / 5) as f64, 20.0))
+            .filter(|g| truth.iter().all(|t| t.distance(g) > 5.0))
+            .take(BEST_SUPPORTED + 1)
+            .collect();
+        assert_eq!(far.len(), BEST_SUPPORTED + 1);
+        let mut clusters: Vec<Cluster> = far
+            .iter()
+            .enumerate()
+            .map(|(i, g)| cluster(g.clone(), 500 - i))
+            .collect();
+        clusters.push(cluster(weak.clone(), e.params.min_support()));
+        // Beside the weak source too, but one particle short of a cluster that counts.
+        let short = Source::ground(weak.x() + 0.2, weak.y(), weak.strength_uci);
+        clusters.push(cluster(short.clone(), e.params.min_support() - 1));
+        let pool = e.opinion_pool(&clusters, &e.sites());
+        let pooled = |s: &Source| pool.iter().any(|c| c.source == *s);
+        assert!(far[..BEST_SUPPORTED].iter().all(pooled), "{pool:?}");
+        assert!(
+            !pooled(&far[BEST_SUPPORTED]),
+            "nothing left to explain there"
+        );
+        assert!(pooled(weak), "the weak source's counts are unexplained");
+        assert!(!pooled(&short), "under min_support");
+        // And the opinion made from it names the weak source.
+        let opinion = e.second_opinion_on(&clusters, &e.sites()).expect("made");
+        assert!(
+            opinion.missed.iter().any(|m| m.distance(weak) < 0.5),
+            "{weak:?} not in {opinion:?}"
+        );
     }
 
     #[test]
