@@ -166,7 +166,8 @@ impl Localizer {
     fn unexplained_advice(&self) -> String {
         let p = self.params();
         let unresolved = self.open_candidates(|c| c.confidence < p.confidence_thresh);
-        if p.method == Method::Paper && !unresolved.is_empty() {
+        let refit_agrees = self.second_opinion_differs() == Some(false);
+        if p.method == Method::Paper && !unresolved.is_empty() && !refit_agrees {
             return format!(
                 "{} candidate{} passed every test but c_k, under confidence_thresh {} ({}): the paper's labelling scores each candidate alone, and one beside a source not yet resolved is pulled off its own by that source's counts; set estimate.method = \"refit\", which fits the candidates together",
                 unresolved.len(),
@@ -175,10 +176,15 @@ impl Localizer {
                 unresolved.join("; "),
             );
         }
-        let refit = if p.method == Method::Refit {
-            ""
-        } else {
-            "; the refit (estimate.method = \"refit\") finds sources this method's labelling misses"
+        // A second opinion that agrees has already run the refit: it found nothing more.
+        let refit = match p.method {
+            Method::Refit => "",
+            _ if refit_agrees => {
+                "; the refit's second opinion, on the same readings, found no more sources either"
+            }
+            _ => {
+                "; the refit (estimate.method = \"refit\") finds sources this method's labelling misses"
+            }
         };
         format!(
             "there may be sources not found yet (more passes, more particles) or a distributed source the point model does not fit{refit}"
@@ -246,6 +252,37 @@ mod tests {
         let a = advice(Method::Refit);
         assert!(!a.contains("estimate.method"), "{a}");
         assert!(a.contains("more passes, more particles"), "{a}");
+        // A paper run whose second opinion agreed: the refit found nothing more.
+        let mut e = engine(20.0, 1000);
+        let mut params = e.params().clone();
+        params.method = Method::Naive;
+        e.set_params(params).expect("valid parameters");
+        e.second_opinion = Some(Default::default());
+        let a = e.unexplained_advice();
+        assert!(!a.contains("finds sources this method"), "{a}");
+        assert!(a.contains("second opinion"), "{a}");
+        // A paper run's open candidate under c_k points to the refit, unless the refit's
+        // second opinion agreed with the run.
+        let mut params = e.params().clone();
+        params.method = Method::Paper;
+        e.set_params(params).expect("valid parameters");
+        e.candidates = vec![crate::estimate::labeling::Candidate {
+            id: 3,
+            source: crate::model::Source::ground(5.0, 5.0, 40.0),
+            support: 50,
+            confidence: 0.1,
+            status: crate::estimate::labeling::Status::Candidate,
+            at_boundary: false,
+        }];
+        e.second_opinion = None;
+        let a = e.unexplained_advice();
+        assert!(
+            a.contains("#3 40.0 uCi, c_k 0.10") && a.contains("refit"),
+            "{a}"
+        );
+        e.second_opinion = Some(Default::default());
+        let a = e.unexplained_advice();
+        assert!(!a.contains("#3") && a.contains("second opinion"), "{a}");
     }
 
     #[test]
