@@ -302,6 +302,62 @@ fn peer_scene(c: &mut Criterion) {
     g.finish();
 }
 
+/// What a live stream's ingest waits for at a time-step boundary (`app::live`), at 1e5
+/// particles: the snapshot an estimate starts from, the outlier screen, and adopting the
+/// estimate of the boundary before (its screen and checksum redone over the readings since).
+/// On issue 14's survey (`survey40-8src`, 5 passes of 400) after 4 passes, and on the live
+/// yard (`live-two-sources`, 10 passes of 100, each spot read every pass) after 8.
+fn live_boundary(c: &mut Criterion) {
+    let mut g = c.benchmark_group("live_boundary_1e5");
+    for (mission, passes) in [("survey40-8src", 4), ("live-two-sources", 8)] {
+        let opts = radloc::app::replay::ReplayOptions {
+            mission: format!("missions/{mission}.toml").into(),
+            sets: vec![("filter.particles".into(), "100000".into())],
+            ..Default::default()
+        };
+        let prep = radloc::app::replay::prepare(&opts).expect("the shipped mission loads");
+        let mut engine = Localizer::new(prep.config.clone());
+        let mut done = None;
+        for pass in &prep.passes[..passes] {
+            for r in pass {
+                engine.observe(r);
+            }
+            engine.end_time_step(true);
+            // The estimate of each boundary is adopted at the next, after a pass's readings.
+            let mut snapshot = engine.snapshot_for_estimate();
+            snapshot.estimate();
+            done = Some(snapshot);
+        }
+        for r in &prep.passes[passes] {
+            engine.observe(r);
+        }
+        engine.end_time_step(true);
+        let done = done.expect("passes were read");
+        g.bench_function(BenchmarkId::new("snapshot", mission), |b| {
+            b.iter(|| black_box(&engine).snapshot_for_estimate())
+        });
+        let (readings, detector) = (engine.recent_readings(), prep.config.detector);
+        let radius = prep.config.params.fusion_range_m;
+        g.bench_function(BenchmarkId::new("outlier_screen", mission), |b| {
+            b.iter(|| {
+                let readings = black_box(readings);
+                radloc::estimate::outliers::screen(readings, detector, Geometry::Ground, radius)
+            })
+        });
+        g.bench_function(BenchmarkId::new("adopt", mission), |b| {
+            b.iter_batched(
+                || (engine.clone(), done.clone()),
+                |(mut engine, done)| {
+                    engine.adopt_estimate(done);
+                    engine
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+}
+
 /// The paper's timing setup: 196 readings, 2000 particles, 3 time steps, one clustering.
 fn paper_timing(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_timing_196x2000x3");
@@ -442,6 +498,7 @@ criterion_group!(
     clustering_methods,
     table1_run,
     peer_scene,
+    live_boundary,
     paper_timing,
     streaming,
     console_frame

@@ -121,8 +121,9 @@ pub struct InputCounts {
     pub connections_timed_out: u64,
     /// Readings taken but treated as outliers by the estimate (see `warnings` for lines).
     pub outliers: u64,
-    /// Live input: the longest the ingest waited on an estimate at once (milliseconds):
-    /// estimates run beside it, so this is a snapshot or a wait at a time-step boundary.
+    /// Live input: the longest the ingest waited on estimates at once (milliseconds):
+    /// estimates run beside it, so this is a provisional estimate's snapshot, or a
+    /// time-step boundary's wait for its estimate, the adoption and the next snapshot.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_estimate_pause_ms: Option<f64>,
     /// Live input: the longest the ingest waited to start an outer-loop iteration's

@@ -7,6 +7,25 @@ use std::time::{Duration, Instant};
 
 use crate::engine::Localizer;
 
+/// Run `work` with one core fewer than rayon's pool has (at least one): the ingest keeps
+/// one busy. On the whole pool, the estimate's parallel parts (mean shift, the refit's
+/// backward elimination) were time-sliced with the ingest, three threads on two cores, and
+/// waited for their slowest part: on issue 14's survey at 1e5 particles streamed at full
+/// speed, the first estimate took 61 ms beside the ingest against 31 ms alone, longer than
+/// the next pass, so the ingest waited at the next boundary. Results do not depend on the
+/// thread count.
+fn beside_the_ingest(work: impl FnOnce() + Send) {
+    let threads = rayon::current_num_threads().saturating_sub(1).max(1);
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("radloc-estimate-{i}"))
+        .build()
+    {
+        Ok(pool) => pool.install(work),
+        Err(_) => work(),
+    }
+}
+
 pub struct EngineJob {
     run: Run,
     started: Instant,
@@ -19,14 +38,17 @@ enum Run {
 }
 
 impl EngineJob {
-    /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter).
+    /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter), on
+    /// the cores the ingest leaves it (`beside_the_ingest`).
     pub fn estimate(engine: &Localizer) -> EngineJob {
         Self::start(
             "radloc-estimate",
             engine,
             Localizer::snapshot_for_estimate,
             |e| {
-                e.estimate();
+                beside_the_ingest(|| {
+                    e.estimate();
+                });
             },
         )
     }
@@ -97,5 +119,18 @@ impl EngineJob {
             },
             Run::Done(done) => *done,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_estimate_beside_the_ingest_leaves_it_a_core() {
+        let all = rayon::current_num_threads();
+        let mut seen = 0;
+        beside_the_ingest(|| seen = rayon::current_num_threads());
+        assert_eq!(seen, all.saturating_sub(1).max(1));
     }
 }

@@ -251,7 +251,8 @@ impl Live {
             && !committed_running
             && self.provisional.is_none()
         {
-            let job = self.start_estimate();
+            let (job, took) = self.start_estimate();
+            self.paused(took);
             self.provisional = Some((job, self.superseded));
         }
     }
@@ -413,21 +414,21 @@ impl Live {
         }
     }
 
-    /// Start an estimate beside the ingest on a snapshot of the engine (timed: the snapshot
-    /// holds the ingest).
-    fn start_estimate(&mut self) -> EngineJob {
+    /// Start an estimate beside the ingest on a snapshot of the engine; returns it and how
+    /// long the snapshot held the ingest.
+    fn start_estimate(&mut self) -> (EngineJob, Duration) {
         let started = Instant::now();
         let job = EngineJob::estimate(&self.engine);
         self.since_estimate = 0;
-        self.paused(started);
-        job
+        (job, started.elapsed())
     }
 
-    fn paused(&mut self, since: Instant) {
+    /// The ingest waited `pause` on estimates at once.
+    fn paused(&mut self, pause: Duration) {
         if self.input_ended {
             return;
         }
-        self.longest_estimate_pause = self.longest_estimate_pause.max(since.elapsed());
+        self.longest_estimate_pause = self.longest_estimate_pause.max(pause);
     }
 
     /// An estimate in place (the input has ended: nothing waits on it).
@@ -442,10 +443,12 @@ impl Live {
     /// Adopt the estimate started at the previous boundary (waiting for it if it still
     /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
     /// re-filtering everything read so far with the resolved sources in the likelihood:
-    /// beside the ingest while input may still come, in place once it has ended.
-    fn adopt_committed(&mut self) {
+    /// beside the ingest while input may still come, in place once it has ended. Returns
+    /// how long the ingest waited for the estimate and its adoption (the re-filter's start
+    /// is timed on its own).
+    fn adopt_committed(&mut self) -> Duration {
         let Some(committed) = self.committed.take() else {
-            return;
+            return Duration::ZERO;
         };
         let started = Instant::now();
         let done = match committed {
@@ -453,19 +456,20 @@ impl Live {
             Committed::Shown(done) => *done,
         };
         self.engine.adopt_estimate(done);
-        self.paused(started);
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_estimate(&self.engine);
         }
+        let waited = started.elapsed();
         if !self.engine.needs_another_iteration() {
-            return;
+            return waited;
         }
         if self.input_ended {
             self.engine.next_iteration();
             self.engine.refilter_history();
-            return;
+            return waited;
         }
         self.start_refilter(Refilter::NextIteration);
+        waited
     }
 
     /// Start re-filtering all history beside the ingest, on a copy of the engine (timed:
@@ -499,14 +503,17 @@ impl Live {
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_stats(&self.engine);
         }
-        self.adopt_committed();
+        // The adoption and the next snapshot hold the ingest one after the other: one pause.
+        let mut pause = self.adopt_committed();
         // A re-filter starts a new iteration, with no time step behind it: nothing is due
         // (the engine shown meanwhile still counts the old iteration's steps).
         if self.refilter.is_none() && self.engine.estimate_due() {
-            let job = self.start_estimate();
+            let (job, snapshot) = self.start_estimate();
+            pause += snapshot;
             self.committed = Some(Committed::Running(job));
             self.superseded += 1;
         }
+        self.paused(pause);
     }
 
     /// The input ended: close the open time step (however short) and estimate on everything.

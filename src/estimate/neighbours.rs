@@ -1,12 +1,13 @@
 //! The nearest readings within a radius of each reading, for the outlier screen.
 //!
-//! Two searches that give the same answer. Readings sorted by grid cell (cells one radius
-//! wide, so a neighbour lies in the 3 x 3 cells around a reading) answer most queries with a
-//! scan of a few dozen readings: on a Table-I survey that was a third of the k-d tree's time
+//! Two searches that give the same answer (but for which of equally distant readings at the
+//! cut a crowded query keeps). Readings sorted by grid cell (cells one radius wide, so a
+//! neighbour lies in the 3 x 3 cells around a reading) answer most queries with a scan of a
+//! few dozen readings: on a Table-I survey that was a third of the k-d tree's time
 //! (measured, `estimate::outliers` on 400 readings). Where readings crowd (a detector parked
 //! for hours), a scan would be quadratic, so a query whose cells hold more than
-//! `SCAN_AT_MOST` readings, or that finds more than it may keep, asks a k-d tree instead:
-//! its cost is a logarithm of the readings however densely they crowd one spot.
+//! `SCAN_AT_MOST` readings asks a k-d tree instead: its cost is a logarithm of the readings
+//! however densely they crowd one spot.
 
 use std::num::NonZero;
 
@@ -75,8 +76,11 @@ impl Neighbourhood {
     }
 
     /// The grid's answer, or `false` when the tree must give it: the cells hold too many
-    /// readings to scan, or more than `keep` are in range, where the tree's choice among
-    /// equally distant ones is the answer.
+    /// readings to scan. When more than `keep` are in range, the nearest `keep` are kept,
+    /// equally distant ones by their order (the lowest index first). (The tree was asked
+    /// then, for its choice among ties: a survey that reads each spot ten times finds ~90
+    /// readings in range, and on a 20 m yard at 800 readings the screen took 4 ms, which a
+    /// live stream waits for at every time-step boundary.)
     fn scan(&self, i: usize, out: &mut Vec<(f64, usize)>) -> bool {
         let (row, column) = self.cell_of(i);
         let runs: [std::ops::Range<usize>; 3] = [-1, 0, 1].map(|dr| {
@@ -104,7 +108,10 @@ impl Neighbourhood {
         }
         // The tree is asked for `keep + 1` (the point itself among them): up to that many
         // in range, it returns them all, and so does the scan.
-        in_range <= self.keep + 1
+        if in_range > self.keep + 1 {
+            keep_nearest(out, self.keep);
+        }
+        true
     }
 
     fn ask_tree(&self, i: usize, out: &mut Vec<(f64, usize)>) {
@@ -128,12 +135,17 @@ impl Neighbourhood {
                 .map(|n| (n.distance.sqrt(), n.item as usize))
                 .filter(|&(_, j)| j != i),
         );
-        if out.len() > self.keep {
-            out.select_nth_unstable_by(self.keep.saturating_sub(1), |a, b| {
-                a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
-            });
-            out.truncate(self.keep);
-        }
+        keep_nearest(out, self.keep);
+    }
+}
+
+/// The `keep` nearest of `found`, equally distant ones by index (in no order).
+fn keep_nearest(found: &mut Vec<(f64, usize)>, keep: usize) {
+    if found.len() > keep {
+        found.select_nth_unstable_by(keep.saturating_sub(1), |a, b| {
+            a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+        });
+        found.truncate(keep);
     }
 }
 
@@ -180,6 +192,11 @@ mod tests {
         }
         points.extend([[3.0, 0.0, 1.0], [6.0, 0.0, 1.0], [6.0, 3.0, 1.0]]);
         points.extend((0..400).map(|_| [30.0, 30.0 + rng.random_range(0.0..0.5), 1.0]));
+        // More in range than a query keeps, in cells the grid still scans.
+        points.extend((0..100).map(|_| {
+            let mut at = || rng.random_range(50.0..51.0);
+            [at(), at(), 1.0]
+        }));
         points.extend((0..50).map(|_| [rng.random_range(-1e4..1e4), 5.0, 0.5]));
         let n = Neighbourhood::new(points, 3.0, 48);
         let mut scanned = 0;
@@ -192,6 +209,25 @@ mod tests {
             (400..n.points.len()).contains(&scanned),
             "{scanned} scanned"
         );
+    }
+
+    #[test]
+    fn a_spot_read_more_often_than_a_query_keeps_gives_the_earliest_readings_of_it() {
+        // 60 readings of one spot, and 20 of a spot 2 m away (after them).
+        let mut points = vec![[4.0, 4.0, 1.0]; 60];
+        points.extend([[6.0, 4.0, 1.0]; 20]);
+        let n = Neighbourhood::new(points, 3.0, 48);
+        let mut found = Vec::new();
+        assert!(n.scan(0, &mut found));
+        assert_eq!(
+            sorted(found.clone()),
+            (1..=48).map(|j| (0.0, j)).collect::<Found>()
+        );
+        // From the far spot: its own 19 readings, then the first 29 of the other spot.
+        n.of(79, &mut found);
+        let mut wanted: Found = (0..29).map(|j| (2.0, j)).collect();
+        wanted.extend((60..79).map(|j| (0.0, j)));
+        assert_eq!(sorted(found), sorted(wanted));
     }
 
     #[test]
