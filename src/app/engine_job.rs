@@ -13,7 +13,9 @@ use crate::engine::Localizer;
 /// waited for their slowest part: on issue 14's survey at 1e5 particles streamed at full
 /// speed, the first estimate took 61 ms beside the ingest against 31 ms alone, longer than
 /// the next pass, so the ingest waited at the next boundary. Results do not depend on the
-/// thread count.
+/// thread count. A pool per estimate, not one kept: a second estimate `install`ed into a
+/// shared pool queues behind the first, and the committed one must not wait for a
+/// provisional one.
 fn beside_the_ingest(work: impl FnOnce() + Send) {
     let threads = rayon::current_num_threads().saturating_sub(1).max(1);
     match rayon::ThreadPoolBuilder::new()

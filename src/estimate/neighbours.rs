@@ -94,23 +94,15 @@ impl Neighbourhood {
         }
         let q = self.points[i];
         let r2 = self.radius * self.radius;
-        let mut in_range = 0;
         for &(_, _, j) in runs.into_iter().flat_map(|r| &self.cells[r]) {
             let j = j as usize;
             // The tree's distance, term by term, so both searches draw the same line.
             let d2 = SquaredEuclidean::dist(&q, &self.points[j]);
-            if d2 <= r2 {
-                in_range += 1;
-                if j != i {
-                    out.push((d2.sqrt(), j));
-                }
+            if d2 <= r2 && j != i {
+                out.push((d2.sqrt(), j));
             }
         }
-        // The tree is asked for `keep + 1` (the point itself among them): up to that many
-        // in range, it returns them all, and so does the scan.
-        if in_range > self.keep + 1 {
-            keep_nearest(out, self.keep);
-        }
+        keep_nearest(out, self.keep);
         true
     }
 
