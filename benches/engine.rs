@@ -302,6 +302,16 @@ fn peer_scene(c: &mut Criterion) {
     g.finish();
 }
 
+/// A shipped mission's replay set up with 1e5 particles.
+fn shipped_at_1e5(mission: &str) -> radloc::app::replay::Prepared {
+    let opts = radloc::app::replay::ReplayOptions {
+        mission: format!("missions/{mission}.toml").into(),
+        sets: vec![("filter.particles".into(), "100000".into())],
+        ..Default::default()
+    };
+    radloc::app::replay::prepare(&opts).expect("the shipped mission loads")
+}
+
 /// What a live stream's ingest waits for at a time-step boundary (`app::live`), at 1e5
 /// particles: the snapshot an estimate starts from, the outlier screen, and adopting the
 /// estimate of the boundary before (its screen and checksum redone over the readings since).
@@ -310,12 +320,7 @@ fn peer_scene(c: &mut Criterion) {
 fn live_boundary(c: &mut Criterion) {
     let mut g = c.benchmark_group("live_boundary_1e5");
     for (mission, passes) in [("survey40-8src", 4), ("live-two-sources", 8)] {
-        let opts = radloc::app::replay::ReplayOptions {
-            mission: format!("missions/{mission}.toml").into(),
-            sets: vec![("filter.particles".into(), "100000".into())],
-            ..Default::default()
-        };
-        let prep = radloc::app::replay::prepare(&opts).expect("the shipped mission loads");
+        let prep = shipped_at_1e5(mission);
         let mut engine = Localizer::new(prep.config.clone());
         let mut done = None;
         for pass in &prep.passes[..passes] {
@@ -350,6 +355,40 @@ fn live_boundary(c: &mut Criterion) {
                 |(mut engine, done)| {
                     engine.adopt_estimate(done);
                     engine
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+}
+
+/// The estimate a live stream runs beside its ingest, at 1e5 particles on the one thread
+/// the ingest leaves it on this project's 2-core machine (`app::engine_job`): on issue 14's
+/// survey after 3 passes (the stream's first committed estimate, which must be done within
+/// the next pass: 57 ms at 7,000 readings/s), and on the live yard after 8.
+fn live_estimate(c: &mut Criterion) {
+    let mut g = c.benchmark_group("live_estimate_1e5");
+    g.sample_size(10);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
+    for (mission, passes) in [("survey40-8src", 3), ("live-two-sources", 8)] {
+        let prep = shipped_at_1e5(mission);
+        let mut engine = Localizer::new(prep.config.clone());
+        for pass in &prep.passes[..passes] {
+            for r in pass {
+                engine.observe(r);
+            }
+            engine.end_time_step(true);
+        }
+        g.bench_function(BenchmarkId::new("one_thread", mission), |b| {
+            b.iter_batched(
+                || engine.snapshot_for_estimate(),
+                |mut snapshot| {
+                    pool.install(|| snapshot.estimate());
+                    snapshot
                 },
                 BatchSize::LargeInput,
             )
@@ -499,6 +538,7 @@ criterion_group!(
     table1_run,
     peer_scene,
     live_boundary,
+    live_estimate,
     paper_timing,
     streaming,
     console_frame

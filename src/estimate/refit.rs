@@ -258,8 +258,16 @@ impl Fit {
 /// Fit all sources (and the background) jointly, starting from `init` and the detector's
 /// background.
 pub fn fit(sites: &[Site], detector: Detector, init: &[Source], params: &RefitParams) -> Fit {
-    fit_with(sites, detector, None, init, params)
+    fit_with(sites, detector, None, init, params, None)
 }
+
+/// How far above a caller's level (in units of the last step's gain) a fit that is only
+/// asked whether it ends above that level stops (`fit_with`'s `above`). The fit's gains
+/// shrink geometrically once they shrink at all (Fisher scoring converges linearly: each
+/// gain 0.2-0.7 of the one before on issue 14's survey), so what is left to gain is a few
+/// last gains, not a hundred. Backward elimination's fits without a real source end
+/// 10,000-43,000 above their level there; they stopped after 2-3 steps instead of 6-14.
+const PLAINLY_ABOVE: f64 = 100.0;
 
 /// Levenberg-Marquardt's damped step: solve `(F + lambda diag F) step = -grad` and raise
 /// `lambda` until `evaluate` (which may project the trial into bounds) gives a value under
@@ -304,18 +312,21 @@ pub fn fit_on_baseline(
     params: &RefitParams,
 ) -> (Vec<Source>, f64) {
     let base = baseline(sites, detector, fixed);
-    let f = fit_with(sites, detector, Some(&base), init, params);
+    let f = fit_with(sites, detector, Some(&base), init, params, None);
     (f.sources, f.nll)
 }
 
 /// `fit` on top of a fixed baseline of expected counts per site (`None`: background only).
-/// On a baseline the background is part of it, and is not fitted.
+/// On a baseline the background is part of it, and is not fitted. With `above`, the caller
+/// only needs to know whether the NLL ends above that level: the fit stops, unconverged, once
+/// it is plainly so (`PLAINLY_ABOVE`), and its NLL is then an upper bound of the converged one.
 fn fit_with(
     sites: &[Site],
     detector: Detector,
     base: Option<&[f64]>,
     init: &[Source],
     params: &RefitParams,
+    above: Option<f64>,
 ) -> Fit {
     let geometry = params.geometry;
     let d = geometry.param_dims();
@@ -368,6 +379,7 @@ fn fit_with(
     let mut row = vec![0.0; p];
     let mut row_over_expected = vec![0.0; p];
     let mut iterations = 0;
+    let mut last_gain = f64::INFINITY;
     for _ in 0..params.max_iter {
         iterations += 1;
         let mut grad = DVector::<f64>::zeros(p);
@@ -429,6 +441,13 @@ fn fit_with(
         theta = trial;
         current = value;
         if gain <= 1e-9 * current.abs().max(1.0) {
+            break;
+        }
+        // Shrinking gains first: a heavily damped early step gains little and is followed
+        // by larger ones.
+        let shrinking = gain < last_gain;
+        last_gain = gain;
+        if above.is_some_and(|level| shrinking && current - level > PLAINLY_ABOVE * gain) {
             break;
         }
     }
@@ -576,6 +595,7 @@ fn forward(
                 Some(&base),
                 std::slice::from_ref(&candidate),
                 params,
+                None,
             );
             let mut trial = model.clone();
             trial.extend(alone.sources);
@@ -623,7 +643,8 @@ fn forward(
 /// Sites times model sources from which backward elimination fits its models without each
 /// source in parallel: the 40 m survey (400 sites, 8 sources) does, 1.03-1.05x on its
 /// replay at 1e5 particles (medians of three rounds of 15-25 interleaved runs; these fits
-/// are half of the refit there, and its filter leaves the second core idle); a Table-I
+/// were half of the refit there before they stopped early, `PLAINLY_ABOVE`, and its filter
+/// leaves the second core idle); a Table-I
 /// scene (100 sites, 4 sources) does not, whose fits are shorter than a worker takes to
 /// wake on this VM.
 const PARALLEL_BACKWARD_FROM: usize = 2_000;
@@ -668,10 +689,15 @@ fn backward_forking_from(
             (model, value) = (kept.sources, kept.nll);
         }
         let phi = dispersion(sites, detector, &model, per);
+        // A source stays when its removal costs `min_gain` or more: a fit without it that
+        // plainly ends above that cost stops there. Such a fit is neither the cheapest
+        // removal, when one costs less, nor used, when none does: the model is the same as
+        // with every fit converged.
+        let keeps_at = value + params.min_gain * phi;
         let without = |j: usize| {
             let mut without = model.clone();
             without.remove(j);
-            let refit = fit(sites, detector, &without, params);
+            let refit = fit_with(sites, detector, None, &without, params, Some(keeps_at));
             ((refit.nll - value) / phi, refit)
         };
         // The fits without each source are independent: on both cores when they are large
@@ -841,6 +867,83 @@ mod tests {
         let start = nll(&sites, DET, &model);
         let (kept, _) = backward(&sites, DET, model, start, &params());
         assert_eq!(kept.len(), 1, "{kept:?}");
+    }
+
+    #[test]
+    fn a_fit_asked_only_whether_it_ends_above_a_level_stops_once_plainly_above_it() {
+        // Two real sources, fitted without the second: the NLL ends far above the model's.
+        let truth = [
+            Source::ground(5.0, 5.0, 50.0),
+            Source::ground(14.0, 13.0, 30.0),
+        ];
+        let sites = noisy_sites(&truth, 2, 8);
+        let without = [Source::ground(5.4, 4.7, 60.0)];
+        let converged = fit_with(&sites, DET, None, &without, &params(), None);
+        let level = nll(&sites, DET, &truth) + 12.0;
+        assert!(converged.nll - level > 1_000.0, "{} {level}", converged.nll);
+        let stopped = fit_with(&sites, DET, None, &without, &params(), Some(level));
+        assert!(
+            stopped.iterations < converged.iterations,
+            "{} against {} steps",
+            stopped.iterations,
+            converged.iterations
+        );
+        assert!(stopped.nll >= converged.nll && stopped.nll > level);
+        // Where the fit ends below the level asked about, it is not stopped: it converges.
+        let below = fit_with(
+            &sites,
+            DET,
+            None,
+            &without,
+            &params(),
+            Some(converged.nll + 1.0),
+        );
+        assert_eq!(below, converged);
+    }
+
+    #[test]
+    fn backward_elimination_keeps_the_model_it_would_with_every_fit_converged() {
+        let truth = [
+            Source::ground(5.0, 5.0, 50.0),
+            Source::ground(14.0, 13.0, 30.0),
+            Source::ground(4.0, 15.0, 20.0),
+        ];
+        let sites = noisy_sites(&truth, 2, 11);
+        // A ghost, and the first source split in two: removing a piece costs little, once
+        // the other has moved over to take its counts (a fit of several steps).
+        let model = vec![
+            Source::ground(4.8, 5.1, 35.0),
+            Source::ground(17.0, 3.0, 0.4),
+            truth[1].clone(),
+            Source::ground(5.5, 4.7, 15.0),
+            truth[2].clone(),
+        ];
+        let start = nll(&sites, DET, &model);
+        // Backward elimination with every fit run to convergence.
+        let (mut want, mut value) = (model.clone(), start);
+        loop {
+            want.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
+            let phi = dispersion(&sites, DET, &want, 3);
+            let cheapest = (0..want.len())
+                .map(|j| {
+                    let mut rest = want.clone();
+                    rest.remove(j);
+                    let refit = fit(&sites, DET, &rest, &params());
+                    ((refit.nll - value) / phi, refit)
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            match cheapest {
+                Some((cost, refit)) if cost < params().min_gain => {
+                    (want, value) = (refit.sources, refit.nll)
+                }
+                _ => break,
+            }
+        }
+        assert_eq!(want.len(), 3, "the ghost dropped: {want:?}");
+        assert_eq!(
+            backward(&sites, DET, model, start, &params()),
+            (want, value)
+        );
     }
 
     #[test]
