@@ -393,7 +393,7 @@ impl Live {
             self.engine.show_provisional(&done);
             self.committed = Some(Committed::Shown(Box::new(done)));
             if let Some(rec) = self.recorder.as_mut() {
-                rec.on_estimate(&self.engine);
+                rec.on_shown_estimate(&self.engine);
             }
         }
         if !self
@@ -408,7 +408,7 @@ impl Live {
             if started_at == self.superseded {
                 self.engine.show_provisional(&done);
                 if let Some(rec) = self.recorder.as_mut() {
-                    rec.on_estimate(&self.engine);
+                    rec.on_shown_estimate(&self.engine);
                 }
             }
         }

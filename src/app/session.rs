@@ -635,6 +635,10 @@ impl Runner {
         } else {
             None
         };
+        // The log is written behind: its last write errors are known once it caught up.
+        if let Some(rec) = self.feed.recorder() {
+            rec.settle();
+        }
         self.report_log_failure();
         let closed = self.feed.close();
         let mut notes = closed.notes;

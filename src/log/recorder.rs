@@ -35,8 +35,10 @@ pub struct Recorder {
     last_snapshot: Option<(f64, Instant)>,
     last_path: Option<(f64, Instant)>,
     path: VecDeque<crate::readings::Reading>,
-    /// The first write error, kept so a full disk is reported once, not per reading.
+    /// The first write error, kept so a full disk is reported once, not per reading, and
+    /// the survey time it came at.
     pub error: Option<String>,
+    failed_at: f64,
     /// The error has not been reported yet (`take_new_error`).
     unreported: bool,
     /// The frame of geographic readings, once known: `/robot/fix` and the `geo` metadata.
@@ -53,6 +55,7 @@ impl Recorder {
             last_path: None,
             path: VecDeque::new(),
             error: None,
+            failed_at: 0.0,
             unreported: false,
             geo: None,
         }
@@ -104,13 +107,30 @@ impl Recorder {
     }
 
     fn fail(&mut self, why: String) {
-        self.error = Some(why);
-        self.unreported = true;
+        self.fail_at(why, self.now);
+    }
+
+    fn fail_at(&mut self, why: String, t: f64) {
+        if self.error.is_none() {
+            self.error = Some(why);
+            self.failed_at = t;
+            self.unreported = true;
+        }
+    }
+
+    /// Wait until everything recorded so far is in the file (the writer thread is behind):
+    /// before the last look for a write error.
+    pub fn settle(&mut self) {
+        self.logger.settle();
     }
 
     /// The write error, the first time it is asked for after it happened: the session says
     /// so at once (a full disk mid-run), not only at the end.
     pub fn take_new_error(&mut self) -> Option<String> {
+        // The file is written behind: an error met there since is this one.
+        if let Some(f) = self.logger.failure() {
+            self.fail_at(f.error, f.t);
+        }
         if !std::mem::take(&mut self.unreported) {
             return None;
         }
@@ -118,7 +138,7 @@ impl Recorder {
             format!(
                 "the log {} stopped being written at t = {:.0} s ({e}): the run goes on without it, the result is not affected",
                 self.logger.path().display(),
-                self.now
+                self.failed_at
             )
         })
     }
@@ -195,6 +215,24 @@ impl Recorder {
 
     /// An estimate ran: candidates, resolved sources, stats and the particles behind them.
     pub fn on_estimate(&mut self, engine: &Localizer) {
+        self.estimate_messages(engine);
+        self.snapshot(engine);
+        // A result is on disk the moment it exists: after the survey's last estimate nothing
+        // else may be written to trigger the timed flush, and a dropped session must not
+        // take the result with it.
+        self.flush();
+    }
+
+    /// A live stream's estimate shown before it is adopted (or never adopted: a provisional
+    /// one): its candidates and stats, without a particle snapshot. Its particles are
+    /// logged on the snapshot schedule and at its adoption (`on_estimate`): at 1e5
+    /// particles a snapshot held the ingest 1.2-2.1 ms, and these come every 100 readings.
+    pub fn on_shown_estimate(&mut self, engine: &Localizer) {
+        self.estimate_messages(engine);
+        self.flush();
+    }
+
+    fn estimate_messages(&mut self, engine: &Localizer) {
         let v = msg::scene(
             self.now,
             engine.candidates(),
@@ -210,11 +248,6 @@ impl Recorder {
             &msg::resolved(engine.resolved_records()),
         );
         self.on_stats(engine);
-        self.snapshot(engine);
-        // A result is on disk the moment it exists: after the survey's last estimate nothing
-        // else may be written to trigger the timed flush, and a dropped session must not
-        // take the result with it.
-        self.flush();
     }
 
     /// An operator command (`name` as in rad.Command), applied at engine step `at`.
@@ -249,5 +282,45 @@ impl Recorder {
             return Err(e);
         }
         self.logger.finish().map_err(|e| format!("{e:#}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::reader::read_log;
+    use crate::log::writer::LogMeta;
+
+    #[test]
+    fn an_estimate_shown_before_adoption_logs_its_candidates_without_a_particle_snapshot() {
+        let opts = crate::app::replay::ReplayOptions {
+            mission: "missions/table1-1src.toml".into(),
+            ..Default::default()
+        };
+        let prep = crate::app::replay::prepare(&opts).unwrap();
+        let mut engine = Localizer::new(prep.config.clone());
+        for r in &prep.passes[0] {
+            engine.observe(r);
+        }
+        engine.estimate();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.mcap");
+        let meta = LogMeta {
+            mission_name: "t",
+            seed: 1,
+            params: engine.params(),
+            mission_text: None,
+        };
+        let mut rec = Recorder::new(Logger::create(&path, &meta).unwrap(), 100);
+        let counts = |rec: &mut Recorder| {
+            rec.settle();
+            let log = read_log(&path, &|_| false).unwrap();
+            let n = |topic: &str| log.channels.get(topic).map_or(0, |c| c.count);
+            (n("/estimator/candidates"), n("/estimator/particles"))
+        };
+        rec.on_shown_estimate(&engine);
+        assert_eq!(counts(&mut rec), (1, 0));
+        rec.on_estimate(&engine);
+        assert_eq!(counts(&mut rec), (2, 1));
     }
 }
