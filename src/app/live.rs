@@ -457,7 +457,7 @@ impl Live {
         };
         self.engine.adopt_estimate(done);
         if let Some(rec) = self.recorder.as_mut() {
-            rec.on_estimate(&self.engine);
+            rec.on_adopted_estimate(&self.engine);
         }
         let waited = started.elapsed();
         if !self.engine.needs_another_iteration() {

@@ -1,6 +1,7 @@
 //! What goes into the log, and when: every reading and rejection, the pose and path, the
-//! estimator's state (at most twice a second of survey time, and after every estimate),
-//! and every operator action.
+//! estimator's state (at most twice a second of survey time, and after every estimate:
+//! its particles too, but for a live stream's estimates shown before adoption, and adopted
+//! ones when no snapshot is due), and every operator action.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -13,7 +14,7 @@ use crate::app::view::DensityGrid;
 use crate::engine::{Localizer, Params};
 
 /// Particle and heatmap snapshots: at most 2 Hz of wall-clock time and at most one per 2 s of
-/// survey time (plus one per estimate); the path: at most 1 Hz wall clock, one per 5 s of
+/// survey time (plus one per estimate, `on_estimate`); the path: at most 1 Hz wall clock, one per 5 s of
 /// survey time. Both caps matter: a live survey is paced by survey time, a headless replay
 /// runs hours of survey time in milliseconds. Measured on the Table I 4-source run: one
 /// snapshot per 1 s reading made 13 MB per 1,000 readings and a 50x slower run.
@@ -195,16 +196,22 @@ impl Recorder {
         while self.path.len() > PATH_POSES {
             self.path.pop_front();
         }
-        let now = self.now;
-        let due = |last: Option<(f64, Instant)>, survey: f64, wall: Duration| {
-            last.is_none_or(|(t, at)| now - t >= survey && at.elapsed() >= wall)
-        };
-        if due(self.last_path, PATH_EVERY_S, PATH_WALL) {
+        if due(self.now, self.last_path, PATH_EVERY_S, PATH_WALL) {
             let v = msg::robot_path(self.now, self.path.iter());
             self.put("/robot/path", &v);
             self.last_path = Some((self.now, Instant::now()));
         }
-        if due(self.last_snapshot, SNAPSHOT_EVERY_S, SNAPSHOT_WALL) {
+        self.snapshot_if_due(engine);
+    }
+
+    /// A particle snapshot, when one is due (`SNAPSHOT_EVERY_S`, `SNAPSHOT_WALL`).
+    fn snapshot_if_due(&mut self, engine: &Localizer) {
+        if due(
+            self.now,
+            self.last_snapshot,
+            SNAPSHOT_EVERY_S,
+            SNAPSHOT_WALL,
+        ) {
             self.snapshot(engine);
         }
     }
@@ -220,6 +227,16 @@ impl Recorder {
         // A result is on disk the moment it exists: after the survey's last estimate nothing
         // else may be written to trigger the timed flush, and a dropped session must not
         // take the result with it.
+        self.flush();
+    }
+
+    /// A live stream's estimate adopted at a time-step boundary: as `on_estimate`, but its
+    /// particles only when a snapshot is due (`SNAPSHOT_EVERY_S`, `SNAPSHOT_WALL`). A stream
+    /// read at full speed adopts an estimate every 50-100 ms, and each snapshot held the
+    /// ingest 1.0-2.1 ms at 1e5 particles; at a survey's own pace every adoption is due.
+    pub fn on_adopted_estimate(&mut self, engine: &Localizer) {
+        self.estimate_messages(engine);
+        self.snapshot_if_due(engine);
         self.flush();
     }
 
@@ -285,6 +302,12 @@ impl Recorder {
     }
 }
 
+/// Whether a message last written at survey time and wall-clock instant `last` is due again
+/// at survey time `now`: `survey` seconds and `wall` later, both.
+fn due(now: f64, last: Option<(f64, Instant)>, survey: f64, wall: Duration) -> bool {
+    last.is_none_or(|(t, at)| now - t >= survey && at.elapsed() >= wall)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -292,7 +315,7 @@ mod tests {
     use crate::log::writer::LogMeta;
 
     #[test]
-    fn an_estimate_shown_before_adoption_logs_its_candidates_without_a_particle_snapshot() {
+    fn a_live_estimate_logs_its_particles_when_adopted_and_a_snapshot_is_due() {
         let opts = crate::app::replay::ReplayOptions {
             mission: "missions/table1-1src.toml".into(),
             ..Default::default()
@@ -318,9 +341,16 @@ mod tests {
             let n = |topic: &str| log.channels.get(topic).map_or(0, |c| c.count);
             (n("/estimator/candidates"), n("/estimator/particles"))
         };
+        // Shown: candidates only. Adopted: with the particles, the first snapshot being due.
         rec.on_shown_estimate(&engine);
         assert_eq!(counts(&mut rec), (1, 0));
-        rec.on_estimate(&engine);
+        rec.on_adopted_estimate(&engine);
         assert_eq!(counts(&mut rec), (2, 1));
+        // Adopted again at once (a stream read at full speed): no snapshot is due yet.
+        rec.on_adopted_estimate(&engine);
+        assert_eq!(counts(&mut rec), (3, 1));
+        // Any other estimate (a replay's, the last one) always logs its particles.
+        rec.on_estimate(&engine);
+        assert_eq!(counts(&mut rec), (4, 2));
     }
 }
