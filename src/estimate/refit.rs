@@ -379,7 +379,7 @@ fn fit_with(
     let mut row = vec![0.0; p];
     let mut row_over_expected = vec![0.0; p];
     let mut iterations = 0;
-    let mut last_gain = f64::INFINITY;
+    let mut last_gain = None;
     for _ in 0..params.max_iter {
         iterations += 1;
         let mut grad = DVector::<f64>::zeros(p);
@@ -445,8 +445,8 @@ fn fit_with(
         }
         // Shrinking gains first: a heavily damped early step gains little and is followed
         // by larger ones.
-        let shrinking = gain < last_gain;
-        last_gain = gain;
+        let shrinking = last_gain.is_some_and(|last| gain < last);
+        last_gain = Some(gain);
         if above.is_some_and(|level| shrinking && current - level > PLAINLY_ABOVE * gain) {
             break;
         }

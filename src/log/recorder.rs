@@ -107,8 +107,13 @@ impl Recorder {
         }
     }
 
+    /// A write failed: with the writer thread's own error and time when it met one (this
+    /// call only found it stopped).
     fn fail(&mut self, why: String) {
-        self.fail_at(why, self.now);
+        match self.logger.failure() {
+            Some(f) => self.fail_at(f.error, f.t),
+            None => self.fail_at(why, self.now),
+        }
     }
 
     fn fail_at(&mut self, why: String, t: f64) {
