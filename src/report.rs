@@ -411,10 +411,14 @@ impl Report {
             .unwrap_or_default();
         let _ = writeln!(
             s,
-            "background {:.3} cps{dose}; {} reading{} treated as outliers",
+            "background {:.3} cps{dose}; {} {}",
             self.background_cps,
             self.input.outliers,
-            if self.input.outliers == 1 { "" } else { "s" }
+            if self.input.outliers == 1 {
+                "reading treated as an outlier"
+            } else {
+                "readings treated as outliers"
+            }
         );
         if let Some(m) = &self.map {
             let _ = writeln!(

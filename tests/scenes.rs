@@ -142,6 +142,11 @@ fn a_glitch_is_one_outlier_named_by_its_line_and_does_not_move_the_result() {
         r.params.strength_max_uci
     );
     assert!(warned(&r, "line 100"), "{:?}", r.warnings);
+    assert!(
+        warned(&r, "1 reading treated as an outlier"),
+        "{:?}",
+        r.warnings
+    );
     // The result is the same as without the glitch: both sources within 5 % in strength.
     for t in r.truth.as_ref().expect("truth") {
         let s = r

@@ -41,10 +41,14 @@ impl Localizer {
                 })
                 .collect();
             let more = stats.outliers.saturating_sub(lines.len());
+            let (readings, outliers, each) = if stats.outliers == 1 {
+                ("reading", "an outlier", "it")
+            } else {
+                ("readings", "outliers", "each")
+            };
             out.push(format!(
-                "{} reading{} treated as outliers and left out ({}{}): each contradicts its neighbours beyond what any source can produce; check the detector for spikes or a stuck channel",
+                "{} {readings} treated as {outliers} and left out ({}{}): {each} contradicts its neighbours beyond what any source can produce; check the detector for spikes or a stuck channel",
                 stats.outliers,
-                if stats.outliers == 1 { "" } else { "s" },
                 lines.join(", "),
                 if more > 0 { format!(" and {more} more") } else { String::new() }
             ));
