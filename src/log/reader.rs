@@ -216,7 +216,7 @@ mod tests {
         for i in 0..messages {
             let v =
                 json!({"t": i as f64, "x": 1.0, "y": 2.0, "z": 1.0, "counts": i, "dwell_s": 1.0});
-            log.write("/rad/reading", i as f64, &v).unwrap();
+            log.write("/rad/reading", i as f64, v).unwrap();
             if i % 50 == 49 {
                 log.flush().unwrap();
             }

@@ -14,9 +14,9 @@ use crate::app::view::DensityGrid;
 use crate::engine::{Localizer, Params};
 
 /// Particle and heatmap snapshots: at most 2 Hz of wall-clock time and at most one per 2 s of
-/// survey time (plus one per estimate, `on_estimate`); the path: at most 1 Hz wall clock, one per 5 s of
-/// survey time. Both caps matter: a live survey is paced by survey time, a headless replay
-/// runs hours of survey time in milliseconds. Measured on the Table I 4-source run: one
+/// survey time (plus one per estimate, `on_estimate`); the path: at most 1 Hz wall clock,
+/// one per 5 s of survey time. Both caps matter: a live survey is paced by survey time, a
+/// headless replay runs hours of survey time in milliseconds. Measured on the Table I 4-source run: one
 /// snapshot per 1 s reading made 13 MB per 1,000 readings and a 50x slower run.
 const SNAPSHOT_EVERY_S: f64 = 2.0;
 const SNAPSHOT_WALL: Duration = Duration::from_millis(500);
@@ -90,7 +90,7 @@ impl Recorder {
         self.logger.messages
     }
 
-    fn put(&mut self, topic: &str, value: &Value) {
+    fn put(&mut self, topic: &str, value: Value) {
         if self.error.is_some() {
             return;
         }
@@ -150,12 +150,12 @@ impl Recorder {
     }
 
     pub fn rejected(&mut self, source: &str, line: u64, reason: &str) {
-        self.put("/rad/rejected", &msg::rejected(source, line, reason));
+        self.put("/rad/rejected", msg::rejected(source, line, reason));
     }
 
     pub fn log(&mut self, level: u8, text: &str) {
         let v = msg::log_line(self.now, level, text);
-        self.put("/console/log", &v);
+        self.put("/console/log", v);
     }
 
     fn snapshot(&mut self, engine: &Localizer) {
@@ -166,7 +166,7 @@ impl Recorder {
         );
         let store = engine.particles();
         let v = msg::particles(self.now, store, self.max_points);
-        self.put("/estimator/particles", &v);
+        self.put("/estimator/particles", v);
         let grid = DensityGrid::build(
             store.column(0),
             store.column(1),
@@ -177,25 +177,25 @@ impl Recorder {
             HEATMAP_CELLS,
         );
         let v = msg::heatmap(self.now, &grid, min, max);
-        self.put("/estimator/heatmap", &v);
+        self.put("/estimator/heatmap", v);
         self.last_snapshot = Some((self.now, Instant::now()));
     }
 
     /// The contamination map was fitted.
     pub fn on_contamination(&mut self, map: &crate::estimate::contamination::ContaminationMap) {
         let v = msg::contamination(self.now, &map.raster(CONTAMINATION_CELLS));
-        self.put("/estimator/contamination", &v);
+        self.put("/estimator/contamination", v);
     }
 
     /// A reading was assimilated (`new`: it is evidence, not a re-filter of one).
     pub fn on_reading(&mut self, r: &crate::readings::Reading, new: bool, engine: &Localizer) {
         self.now = self.now.max(r.t);
         if new {
-            self.put("/rad/reading", &msg::reading(r));
+            self.put("/rad/reading", msg::reading(r));
         }
-        self.put("/robot/pose", &msg::robot_pose(r));
+        self.put("/robot/pose", msg::robot_pose(r));
         if new && let Some(fix) = self.geo.as_ref().map(|g| msg::location_fix(r, g)) {
-            self.put("/robot/fix", &fix);
+            self.put("/robot/fix", fix);
         }
         self.path.push_back(r.clone());
         while self.path.len() > PATH_POSES {
@@ -203,7 +203,7 @@ impl Recorder {
         }
         if due(self.now, self.last_path, PATH_EVERY_S, PATH_WALL) {
             let v = msg::robot_path(self.now, self.path.iter());
-            self.put("/robot/path", &v);
+            self.put("/robot/path", v);
             self.last_path = Some((self.now, Instant::now()));
         }
         self.snapshot_if_due(engine);
@@ -222,7 +222,7 @@ impl Recorder {
     }
 
     pub fn on_stats(&mut self, engine: &Localizer) {
-        self.put("/estimator/stats", &msg::stats(engine.stats()));
+        self.put("/estimator/stats", msg::stats(engine.stats()));
     }
 
     /// An estimate ran: candidates, resolved sources, stats and the particles behind them.
@@ -247,7 +247,7 @@ impl Recorder {
 
     /// A live stream's estimate shown before it is adopted (or never adopted: a provisional
     /// one): its candidates and stats, without a particle snapshot. Its particles are
-    /// logged on the snapshot schedule and at its adoption (`on_estimate`): at 1e5
+    /// logged on the snapshot schedule and at its adoption (`on_adopted_estimate`): at 1e5
     /// particles a snapshot held the ingest 1.2-2.1 ms, and these come every 100 readings.
     pub fn on_shown_estimate(&mut self, engine: &Localizer) {
         self.estimate_messages(engine);
@@ -260,14 +260,14 @@ impl Recorder {
             engine.candidates(),
             engine.params().marker_size_m(),
         );
-        self.put("/estimator/candidates", &v);
+        self.put("/estimator/candidates", v);
         self.put(
             "/estimator/candidates_raw",
-            &msg::candidates_raw(engine.stats(), engine.candidates()),
+            msg::candidates_raw(engine.stats(), engine.candidates()),
         );
         self.put(
             "/estimator/resolved",
-            &msg::resolved(engine.resolved_records()),
+            msg::resolved(engine.resolved_records()),
         );
         self.on_stats(engine);
     }
@@ -278,7 +278,7 @@ impl Recorder {
         if let Some(p) = params {
             v["params"] = serde_json::to_value(p).unwrap_or(Value::Null);
         }
-        self.put("/console/commands", &v);
+        self.put("/console/commands", v);
         self.flush();
     }
 
@@ -292,7 +292,7 @@ impl Recorder {
                 let n = b.get(k).cloned().unwrap_or(Value::Null);
                 if &n != v {
                     let m = msg::param_change(k, v, &n, at as usize);
-                    self.put("/console/params", &m);
+                    self.put("/console/params", m);
                 }
             }
         }

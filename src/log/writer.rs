@@ -112,7 +112,7 @@ impl Logger {
 
     /// The writer thread's first error, if it met one.
     pub fn failure(&self) -> Option<Failure> {
-        self.failed.lock().map_or(None, |f| f.clone())
+        first_failure(&self.failed)
     }
 
     /// Wait until everything handed over so far is flushed to the file (or has failed).
@@ -138,7 +138,7 @@ impl Logger {
     /// Write one message at survey time `t` (seconds). Log errors (a full disk) are
     /// reported once by the caller through the returned error (a call after the one that
     /// met them: the file is written behind).
-    pub fn write(&mut self, topic: &str, t: f64, value: &Value) -> anyhow::Result<()> {
+    pub fn write(&mut self, topic: &str, t: f64, value: Value) -> anyhow::Result<()> {
         let Some(&channel_id) = self.channels.get(topic) else {
             anyhow::bail!("no channel {topic}");
         };
@@ -147,7 +147,7 @@ impl Logger {
             channel_id,
             sequence: self.sequence,
             t,
-            value: value.clone(),
+            value,
         })?;
         self.messages += 1;
         Ok(())
@@ -197,9 +197,9 @@ fn write_until_closed(
     failed: &Mutex<Option<Failure>>,
 ) -> anyhow::Result<()> {
     let mut unflushed = false;
-    let mut broken = false;
     let mut t = 0.0;
     loop {
+        let broken = first_failure(failed).is_some();
         let done = match inbox.recv_timeout(FLUSH_EVERY) {
             Ok(Op::Settle(done)) => {
                 let flushed = if broken { Ok(()) } else { file.flush() };
@@ -222,20 +222,24 @@ fn write_until_closed(
             Err(RecvTimeoutError::Timeout) => Ok(()),
             Err(RecvTimeoutError::Disconnected) => break,
         };
-        if let Err(e) = done {
-            broken = true;
-            if let Ok(mut f) = failed.lock() {
-                f.get_or_insert(Failure {
-                    error: format!("{e:#}"),
-                    t,
-                });
-            }
+        if let Err(e) = done
+            && let Ok(mut f) = failed.lock()
+        {
+            f.get_or_insert(Failure {
+                error: format!("{e:#}"),
+                t,
+            });
         }
     }
-    if let Some(f) = failed.lock().map_or(None, |f| f.clone()) {
+    if let Some(f) = first_failure(failed) {
         anyhow::bail!(f.error);
     }
     file.finish()
+}
+
+/// The writer thread's first error, as it left it (a poisoned lock reads as none).
+fn first_failure(failed: &Mutex<Option<Failure>>) -> Option<Failure> {
+    failed.lock().map_or(None, |f| f.clone())
 }
 
 /// The MCAP file itself, written on the writer thread.
@@ -438,7 +442,7 @@ mod tests {
         for i in 0..messages {
             let v =
                 json!({"t": i as f64, "x": 1.0, "y": 2.0, "z": 1.0, "counts": i, "dwell_s": 1.0});
-            log.write("/rad/reading", i as f64, &v).unwrap();
+            log.write("/rad/reading", i as f64, v).unwrap();
         }
         log
     }
