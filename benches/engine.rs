@@ -13,6 +13,7 @@ use radloc::engine::{EngineConfig, Localizer};
 use radloc::estimate::labeling::Method;
 use radloc::estimate::mean_shift::{MeanShiftParams, mean_shift};
 use radloc::filter::ParamBounds;
+use radloc::filter::awake::with_helpers_awake;
 use radloc::filter::init::uniform;
 use radloc::filter::update::{Jitter, Observation, ParticleFilter, UpdateSettings};
 use radloc::model::{Detector, Geometry, Source};
@@ -66,13 +67,23 @@ fn survey_40m(z: f64, rng: &mut ChaCha8Rng) -> Vec<Observation> {
 /// one filter, the readings would drain their ranges (jitter carries particles out to where
 /// nothing reads). With `on_worker`, each batch runs on one of rayon's workers, as a
 /// replay's runner does (`app::session`), where subsets of two chunks and more fork.
+/// Where a survey bench assimilates: on the bench's thread, on one of rayon's workers (as a
+/// replay's runner), or there with the pool's other workers kept awake (as a replay of a
+/// filter large enough to split its readings does).
+#[derive(Clone, Copy)]
+enum Place {
+    Here,
+    OnAWorker,
+    HelpersAwake,
+}
+
 fn bench_survey(
     g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     id: BenchmarkId,
     f: &ParticleFilter,
     readings: &[Observation],
     rng: &ChaCha8Rng,
-    on_worker: bool,
+    place: Place,
 ) {
     let assimilate_all = |mut f: ParticleFilter, mut rng: ChaCha8Rng| {
         for obs in readings {
@@ -84,11 +95,11 @@ fn bench_survey(
     g.bench_function(id, |b| {
         b.iter_batched(
             || (f.clone(), rng.clone()),
-            |(f, rng)| {
-                if on_worker {
-                    rayon::scope(|_| assimilate_all(f, rng))
-                } else {
-                    assimilate_all(f, rng)
+            |(f, rng)| match place {
+                Place::Here => assimilate_all(f, rng),
+                Place::OnAWorker => rayon::scope(|_| assimilate_all(f, rng)),
+                Place::HelpersAwake => {
+                    rayon::scope(|_| with_helpers_awake(|| assimilate_all(f, rng)))
                 }
             },
             BatchSize::LargeInput,
@@ -135,10 +146,12 @@ fn filter_update(c: &mut Criterion) {
             &f,
             &readings,
             &rng,
-            false,
+            Place::Here,
         );
         let on_worker = BenchmarkId::new("on_a_worker", n);
-        bench_survey(&mut g, on_worker, &f, &readings, &rng, true);
+        bench_survey(&mut g, on_worker, &f, &readings, &rng, Place::OnAWorker);
+        let awake = BenchmarkId::new("helpers_awake", n);
+        bench_survey(&mut g, awake, &f, &readings, &rng, Place::HelpersAwake);
     }
     g.finish();
 }
@@ -164,7 +177,7 @@ fn filter_update_by_dimension(c: &mut Criterion) {
             &f,
             &readings,
             &rng,
-            false,
+            Place::Here,
         );
     }
     g.finish();

@@ -497,6 +497,17 @@ impl Runner {
             let work = self.feed.work(wait);
             return self.take(work);
         }
+        if self.on_pool {
+            // The pool's other workers kept awake for the batch only: a console replay
+            // paused, or done and looked at, spins no core.
+            crate::filter::awake::with_helpers_awake(|| self.replay_batch(wait))
+        } else {
+            self.replay_batch(wait)
+        }
+    }
+
+    /// `work` for a replay: readings back to back for up to `REPLAY_BATCH`.
+    fn replay_batch(&mut self, wait: Duration) -> (bool, Duration) {
         let started = Instant::now();
         loop {
             let work = self.feed.work(wait);

@@ -2,14 +2,18 @@
 //! fusion-range subset, the posterior weights with their running sums, and systematic
 //! resampling with jitter.
 //!
-//! Chunks are the unit of parallel work and of random streams. Their size never depends on
-//! the thread count, each chunk draws its jitter from its own random stream, and partial sums
-//! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads.
+//! Chunks are the unit of random streams and of sums. Their size never depends on the
+//! thread count, each chunk draws its jitter from its own random stream, and partial sums
+//! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads. The
+//! unit of parallel work is a piece (`Plan`): a chunk whole, or, with the pool's other
+//! workers kept awake (`super::awake`), a run of its blocks, which draws the normals the
+//! chunk would have drawn there.
 
 use multiversion::multiversion;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use super::awake;
 use super::init::ParamBounds;
 use super::normals::Normals;
 use super::store::ParticleStore;
@@ -22,10 +26,10 @@ use crate::model::poisson::{LnFactorial, MIN_EXPECTED, floor_positive, ln_pstar_
 pub const CHUNK: usize = 2048;
 
 /// Subsets at least this large run their chunks on all cores, when the caller is one of
-/// rayon's workers (a replay's runner is one: `app::session`); smaller ones on the calling
-/// thread. The chunks, and so the results, are the same either way. Inside the pool a fork
+/// rayon's workers with none of the others kept awake; smaller ones on the calling thread.
+/// (A replay's runner keeps them awake, and forks from two pieces: `Plan`.) The chunks, and so the results, are the same either way. Inside the pool a fork
 /// costs a few microseconds, and the caller works through the chunks itself meanwhile
-/// (`per_chunk2`). Not from two chunks: on this VM the second vCPU sleeps through a
+/// (`per_piece`). Not from two chunks: on this VM the second vCPU sleeps through a
 /// reading's serial part and can wake later than a 7,000-particle reading lasts, and the
 /// filter alone on such readings measured 0.92-0.95x in the pool (medians; the 1e6 survey
 /// replay, 18,000 a reading, 1.16-1.22x).
@@ -38,7 +42,8 @@ pub const PARALLEL_FROM: usize = 8 * CHUNK;
 /// reading, 1.02x at 70,000).
 const PARALLEL_OUTSIDE_POOL_FROM: usize = 32 * CHUNK;
 
-/// Whether a subset of `len` particles is worth forking for, from this thread.
+/// Whether a subset of `len` particles is worth forking for, from this thread, with no
+/// other worker kept awake.
 pub fn forks_for(len: usize) -> bool {
     let from = if rayon::current_thread_index().is_some() {
         PARALLEL_FROM
@@ -217,6 +222,8 @@ pub struct Scratch {
     pub drawn_ids: Vec<u32>,
     /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
     chunk_totals: Vec<Totals>,
+    /// Each piece's largest `ln p*` (kept, as `chunk_totals`).
+    piece_maxima: Vec<f64>,
     /// Member k's cumulative posterior weight on the subset's scale, for resampling's
     /// parent search: one flat list read in order, where working it out per step (its
     /// chunk's offset and scale looked up, bounds-checked) was half of that search.
@@ -226,25 +233,28 @@ pub struct Scratch {
 impl Scratch {
     /// Copy the subset's parameters, weights and ids in and weigh each member by the
     /// reading: one pass over the particles. `None` when no member has a usable weight.
+    /// `plan` is the subset's (`Plan::for_subset`), as `resample` takes it after.
     pub fn weigh(
         &mut self,
         store: &ParticleStore,
         subset: &[u32],
         lik: &Likelihood,
+        plan: &Plan,
     ) -> Option<Totals> {
         let dims = store.dims();
         self.dims = dims;
         self.params.resize(subset.len() * dims, 0.0);
         self.members.resize(subset.len(), Member::default());
         let (priors, ids, columns) = (store.weights(), store.ids(), store.columns());
-        let mut per = std::mem::take(&mut self.chunk_totals);
-        per_chunk2(
+        let mut maxima = std::mem::take(&mut self.piece_maxima);
+        per_piece(
             &mut self.params,
             dims,
             &mut self.members,
-            &mut per,
-            |c, rows, members| {
-                let slots = &subset[c * CHUNK..];
+            plan,
+            &mut maxima,
+            |piece, rows, members| {
+                let slots = &subset[piece.start..];
                 // The two geometries' row lengths as constants: the gather (inlined)
                 // unrolls for them.
                 match dims {
@@ -256,9 +266,19 @@ impl Scratch {
                     member.prior = priors[slot as usize];
                     member.id = ids[slot as usize];
                 }
-                weigh_chunk(rows, dims, members, lik)
+                ln_weigh_piece(rows, dims, members, lik)
             },
         );
+        // Each chunk on the scale of its largest `ln p*`, its pieces' largest.
+        let mut per = std::mem::take(&mut self.chunk_totals);
+        per.clear();
+        for (c, members) in self.members.chunks_mut(CHUNK).enumerate() {
+            let pieces = plan.pieces.iter().zip(&maxima);
+            let of_chunk = pieces.filter(|(p, _)| p.chunk == c).map(|(_, &m)| m);
+            let max = of_chunk.fold(f64::NEG_INFINITY, f64::max);
+            per.push(finish_chunk(members, max));
+        }
+        self.piece_maxima = maxima;
         // Chunks were weighed each on its own scale: bring them to the largest.
         let max = per.iter().map(|t| t.max).fold(f64::NEG_INFINITY, f64::max);
         self.chunk_totals = per;
@@ -305,7 +325,7 @@ impl Scratch {
     /// Systematic resampling after `weigh` (weights summing to `total`): new particle j
     /// descends from the member whose cumulative weight first reaches `(u + j) total / n`,
     /// jittered. Fills `drawn` and `drawn_ids`.
-    pub fn resample(&mut self, total: f64, u: f64, seed: u64, jitter: &Jitter) {
+    pub fn resample(&mut self, total: f64, u: f64, seed: u64, jitter: &Jitter, plan: &Plan) {
         let (n, dims) = (self.members.len(), self.dims);
         let step = total / n as f64;
         self.fill_cumulative();
@@ -317,14 +337,20 @@ impl Scratch {
         let cumulative = &self.cumulative[..n];
         // The last member takes every target past the total (rounding).
         let last = n.saturating_sub(1);
-        per_chunk2(
+        let noise_per_block = (jitter.positions + 1) * BLOCK;
+        per_piece(
             &mut drawn,
             dims,
             &mut drawn_ids,
+            plan,
             &mut Vec::new(),
-            |c, rows, out_ids| {
-                let mut normals = chunk_normals(seed, c);
-                let first = c * CHUNK;
+            |piece, rows, out_ids| {
+                // The chunk's stream, past the normals of the chunk's blocks before this
+                // piece: a piece draws what it would have drawn in a chunk done whole.
+                let mut normals = chunk_normals(seed, piece.chunk);
+                let blocks_before = (piece.start - piece.chunk * CHUNK) / BLOCK;
+                normals.skip(blocks_before * noise_per_block);
+                let first = piece.start;
                 let target = (u + first as f64) * step;
                 let mut k = cumulative.partition_point(|&w| w < target).min(last);
                 let mut parents = [0usize; BLOCK];
@@ -377,13 +403,12 @@ fn gather_fixed<const N: usize>(columns: &[Vec<f64>], slots: &[u32], rows: &mut 
     }
 }
 
-/// Weigh one chunk whose rows are gathered: `ln p*` per member in vectorised blocks, then
-/// the linear weights `prior exp(ln p* - max)` on the chunk's own scale, and running sums.
-/// Compiled also for AVX2 and AVX-512, chosen at run time (AVX2: the weighing 21 -> 16 ns a
-/// particle at 1e5, measured; AVX-512 the same within noise).
-/// No fused multiply-add is ever formed, so every variant gives the same bits.
+/// `ln p*` of a piece's members, whose rows are gathered, into their `weight`, in
+/// vectorised blocks; returns the largest. Compiled also for AVX2 and AVX-512, chosen at run
+/// time (AVX2: the weighing 21 -> 16 ns a particle at 1e5, measured; AVX-512 the same
+/// within noise). No fused multiply-add is ever formed, so every variant gives the same bits.
 #[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
-fn weigh_chunk(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> Totals {
+fn ln_weigh_piece(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> f64 {
     // Each member's `ln p*` waits in its `weight` until the chunk's largest is known, and a
     // block's values pass through a stack array for the vectorised loops (a buffer the
     // chunk's length was an allocation a reading).
@@ -397,6 +422,14 @@ fn weigh_chunk(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likeliho
         }
         max = ln_w.iter().copied().fold(max, f64::max);
     }
+    max
+}
+
+/// A chunk's linear weights `prior exp(ln p* - max)` on its own scale (`max` its largest
+/// `ln p*`), their running sums, and its totals. Compiled as `ln_weigh_piece` is.
+#[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
+fn finish_chunk(members: &mut [Member], max: f64) -> Totals {
+    let mut block = [0.0; BLOCK];
     let mut t = Totals {
         max,
         ..Totals::EMPTY
@@ -525,44 +558,112 @@ pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
     v.clamp(lo, hi)
 }
 
-/// `f(chunk, a_rows, b_rows)` over `a` (`per_a` items a row) and `b` (one a row), cut alike
-/// into chunks of `CHUNK` rows; results into `out`, in chunk order.
-fn per_chunk2<A: Send, B: Send, R: Send>(
+/// How a subset's members are cut into pieces: each chunk whole, or, when the pool's other
+/// workers are kept awake (`awake`) and the subset has fewer chunks than there are threads,
+/// each chunk in equal runs of whole blocks, one a thread. Work done piece by piece gives the
+/// bits it gives done chunk by chunk: a piece's work is per member, and what is summed over
+/// a chunk is summed in order after.
+pub struct Plan {
+    pub pieces: Vec<Piece>,
+    /// Whether the pieces run on the pool's threads rather than one after another here.
+    pub forks: bool,
+}
+
+/// Members `start..start + len` of a subset, all in chunk `chunk`, starting on a block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Piece {
+    pub chunk: usize,
+    pub start: usize,
+    pub len: usize,
+}
+
+/// The least a piece holds when a chunk is cut. Chosen, not tuned: a hand-over to a worker
+/// kept awake takes about a microsecond (`super::awake`), and 512 members take 10-20 us
+/// of each phase, so a cut that small still pays.
+const PIECE_MIN: usize = 8 * BLOCK;
+
+impl Plan {
+    /// The plan for a subset of `len` members on this thread.
+    pub fn for_subset(len: usize) -> Plan {
+        Plan::new(len, awake::helpers_awake())
+    }
+
+    /// The plan for a subset of `len` members with `helpers` other threads awake.
+    pub fn new(len: usize, helpers: usize) -> Plan {
+        let chunks = len.div_ceil(CHUNK);
+        let threads = helpers + 1;
+        let per_chunk = if helpers > 0 && chunks < threads {
+            threads.div_ceil(chunks.max(1)).min(len / PIECE_MIN).max(1)
+        } else {
+            1
+        };
+        let mut pieces = Vec::with_capacity(chunks * per_chunk);
+        for chunk in 0..chunks {
+            let start = chunk * CHUNK;
+            let size = CHUNK.min(len - start);
+            let blocks = size.div_ceil(BLOCK);
+            for part in 0..per_chunk {
+                let (from, to) = (blocks * part / per_chunk, blocks * (part + 1) / per_chunk);
+                let (from, to) = (from * BLOCK, (to * BLOCK).min(size));
+                if to > from {
+                    pieces.push(Piece {
+                        chunk,
+                        start: start + from,
+                        len: to - from,
+                    });
+                }
+            }
+        }
+        let forks = pieces.len() > 1 && (helpers > 0 || forks_for(len));
+        Plan { pieces, forks }
+    }
+}
+
+/// `f(piece, a_rows, b_rows)` over `a` (`per_a` items a row) and `b` (one a row), cut into
+/// the plan's pieces; results into `out`, in piece order.
+fn per_piece<A: Send, B: Send, R: Send>(
     a: &mut [A],
     per_a: usize,
     b: &mut [B],
+    plan: &Plan,
     out: &mut Vec<R>,
-    f: impl Fn(usize, &mut [A], &mut [B]) -> R + Sync,
+    f: impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync,
 ) {
-    let size = CHUNK * per_a.max(1);
-    if forks_for(b.len()) {
-        // The chunks are claimed one at a time by whichever thread is free, so a worker that
+    let mut parts = cut(a, per_a.max(1), b, &plan.pieces);
+    out.clear();
+    if plan.forks && plan.pieces.len() == 2 {
+        // A lone chunk in halves, the common case at 1e5 particles: `join` hands the
+        // second over without the claims' locks and allocations (1.18x against them on
+        // `filter_update_40m` at 1e5, measured).
+        if let (Some((p0, x0, y0)), Some((p1, x1, y1))) = (parts.next(), parts.next()) {
+            let (r0, r1) = rayon::join(|| f(p0, x0, y0), || f(p1, x1, y1));
+            out.push(r0);
+            out.push(r1);
+        }
+    } else if plan.forks {
+        // The pieces are claimed one at a time by whichever thread is free, so a worker that
         // wakes late takes fewer of them. (Split as rayon's iterators split, a thief takes
         // half of what is left at once; on this VM a second vCPU that woke late then held
         // the reading until it had done that half.)
-        type Piece<'p, A, B> = Mutex<Option<(&'p mut [A], &'p mut [B])>>;
-        let pieces: Vec<Piece<A, B>> = a
-            .chunks_mut(size)
-            .zip(b.chunks_mut(CHUNK))
-            .map(|piece| Mutex::new(Some(piece)))
-            .collect();
-        let results: Vec<Mutex<Option<R>>> = pieces.iter().map(|_| Mutex::new(None)).collect();
+        type Part<'p, A, B> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B])>>;
+        let parts: Vec<Part<A, B>> = parts.map(|p| Mutex::new(Some(p))).collect();
+        let results: Vec<Mutex<Option<R>>> = parts.iter().map(|_| Mutex::new(None)).collect();
         let next = AtomicUsize::new(0);
         let claim_until_done = || {
             loop {
                 let c = next.fetch_add(1, Ordering::Relaxed);
-                let Some(piece) = pieces.get(c) else {
+                let Some(part) = parts.get(c) else {
                     break;
                 };
-                let taken = piece.lock().ok().and_then(|mut p| p.take());
-                if let (Some((x, y)), Ok(mut result)) = (taken, results[c].lock()) {
-                    *result = Some(f(c, x, y));
+                let taken = part.lock().ok().and_then(|mut p| p.take());
+                if let (Some((piece, x, y)), Ok(mut result)) = (taken, results[c].lock()) {
+                    *result = Some(f(piece, x, y));
                 }
             }
         };
         // A claimer on every other thread of the pool; one that finds nothing left ends.
         let helpers = rayon::current_num_threads()
-            .min(pieces.len())
+            .min(parts.len())
             .saturating_sub(1);
         rayon::scope(|s| {
             for _ in 0..helpers {
@@ -570,17 +671,31 @@ fn per_chunk2<A: Send, B: Send, R: Send>(
             }
             claim_until_done();
         });
-        out.clear();
         out.extend(
             results
                 .into_iter()
                 .filter_map(|r| r.into_inner().ok().flatten()),
         );
     } else {
-        out.clear();
-        let chunks = a.chunks_mut(size).zip(b.chunks_mut(CHUNK)).enumerate();
-        out.extend(chunks.map(|(c, (x, y))| f(c, x, y)));
+        out.extend(parts.map(|(piece, x, y)| f(piece, x, y)));
     }
+}
+
+/// `a` (`per_a` items a row) and `b` (one a row) cut into `pieces`, which cover them in
+/// order.
+fn cut<'s, A, B>(
+    a: &'s mut [A],
+    per_a: usize,
+    b: &'s mut [B],
+    pieces: &'s [Piece],
+) -> impl Iterator<Item = (Piece, &'s mut [A], &'s mut [B])> {
+    let mut rest = (a, b);
+    pieces.iter().map(move |&piece| {
+        let (x, rest_a) = std::mem::take(&mut rest.0).split_at_mut(piece.len * per_a);
+        let (y, rest_b) = std::mem::take(&mut rest.1).split_at_mut(piece.len);
+        rest = (rest_a, rest_b);
+        (piece, x, y)
+    })
 }
 
 #[cfg(test)]
@@ -644,7 +759,7 @@ mod tests {
         let subset: Vec<u32> = (0..5_000).collect();
         let mut scratch = Scratch::default();
         let totals = scratch
-            .weigh(&store, &subset, &lik)
+            .weigh(&store, &subset, &lik, &Plan::new(subset.len(), 0))
             .expect("usable weights");
         (store, subset, scratch, totals, lik)
     }
@@ -701,7 +816,7 @@ mod tests {
         let subset: Vec<u32> = (0..3_000).collect();
         let mut scratch = Scratch::default();
         let totals = scratch
-            .weigh(&store, &subset, &lik)
+            .weigh(&store, &subset, &lik, &Plan::new(subset.len(), 0))
             .expect("usable weights");
         let exact: Vec<f64> = (0..store.len())
             .map(|i| {
@@ -741,7 +856,8 @@ mod tests {
         let lik = ground_reading(&table, [4.0, 6.0], 20_000.0, 0.0);
         let subset: Vec<u32> = (0..300).collect();
         let mut scratch = Scratch::default();
-        let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
+        let plan = Plan::new(subset.len(), 0);
+        let totals = scratch.weigh(&store, &subset, &lik, &plan).expect("usable");
         let ln_p = |i: usize| {
             let mean = 2.0 + source_rate(1e-3, store.get(2, i), 1.0);
             ln_pstar_fast(20_000.0, lik.ln_m_factorial, mean, &table)
@@ -762,7 +878,8 @@ mod tests {
         let table = LnFactorial::new(1 << 12);
         let (store, subset, mut scratch, totals, _) = weighed(&table);
         let b = bounds();
-        scratch.resample(totals.sum, 0.37, 11, &ground_jitter(&b, 0.0, 0.0));
+        let plan = Plan::new(subset.len(), 0);
+        scratch.resample(totals.sum, 0.37, 11, &ground_jitter(&b, 0.0, 0.0), &plan);
         let n = subset.len();
         let mut copies = vec![0usize; n];
         for (j, &id) in scratch.drawn_ids.iter().enumerate() {
@@ -795,9 +912,10 @@ mod tests {
         let lik = ground_reading(&table, [5.0, 5.0], 1_850.0, 0.0);
         let subset: Vec<u32> = (0..6_000).collect();
         let mut scratch = Scratch::default();
-        let totals = scratch.weigh(&store, &subset, &lik).expect("usable");
+        let plan = Plan::new(subset.len(), 0);
+        let totals = scratch.weigh(&store, &subset, &lik, &plan).expect("usable");
         let b = bounds();
-        scratch.resample(totals.sum, 0.5, 3, &ground_jitter(&b, 0.1, 0.05));
+        scratch.resample(totals.sum, 0.5, 3, &ground_jitter(&b, 0.1, 0.05), &plan);
         let n = 6_000.0;
         let column = |d: usize| -> Vec<f64> {
             let values = scratch.drawn.chunks_exact(3).map(|row| row[d]);
@@ -843,6 +961,91 @@ mod tests {
             assert!(forks_for(PARALLEL_FROM));
         });
         assert_eq!(PARALLEL_FROM, 8 * CHUNK);
+    }
+
+    #[test]
+    fn a_plan_cuts_a_lone_chunk_into_pieces_of_whole_blocks_only_for_helpers_awake() {
+        let whole = Plan::new(1_800, 0);
+        assert_eq!(
+            whole.pieces,
+            [Piece {
+                chunk: 0,
+                start: 0,
+                len: 1_800
+            }]
+        );
+        assert!(!whole.forks);
+        // One helper: two pieces, cut on a block (29 blocks: 14 and 15).
+        let halves = Plan::new(1_800, 1);
+        let want = [
+            Piece {
+                chunk: 0,
+                start: 0,
+                len: 14 * BLOCK,
+            },
+            Piece {
+                chunk: 0,
+                start: 14 * BLOCK,
+                len: 1_800 - 14 * BLOCK,
+            },
+        ];
+        assert_eq!(halves.pieces, want);
+        assert!(halves.forks);
+        // Too small to be worth a cut, or chunks enough for every thread: chunks whole.
+        assert_eq!(Plan::new(2 * PIECE_MIN - 1, 1).pieces.len(), 1);
+        let chunks = Plan::new(2 * CHUNK + 5, 1);
+        let starts: Vec<usize> = chunks.pieces.iter().map(|p| p.start).collect();
+        assert_eq!(starts, [0, CHUNK, 2 * CHUNK]);
+        assert!(chunks.forks);
+        // Every plan covers its subset once, in order, each piece inside one chunk.
+        for (len, helpers) in [(1_800, 2), (3_000, 3), (2_049, 1), (700, 1), (64, 3)] {
+            let plan = Plan::new(len, helpers);
+            let mut next = 0;
+            for p in &plan.pieces {
+                assert_eq!(p.start, next, "{len}, {helpers}");
+                assert_eq!(p.start / CHUNK, p.chunk);
+                assert_eq!((p.start + p.len - 1) / CHUNK, p.chunk);
+                assert_eq!((p.start % CHUNK) % BLOCK, 0);
+                next += p.len;
+            }
+            assert_eq!(next, len);
+        }
+    }
+
+    #[test]
+    fn a_chunk_weighed_and_resampled_in_pieces_gives_the_bits_it_gives_whole() {
+        // 1,900 members, one chunk: whole, and in two and three pieces (a helper's plan,
+        // forked onto rayon's pool), with jitter, so each piece's normals are its own.
+        let table = LnFactorial::new(1 << 12);
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut store = uniform(1_900, Geometry::Ground, &bounds(), &mut rng);
+        // The best-fitting particle last in the subset: right under the detector, with the
+        // strength that explains the counts (37 cps a uCi there), so the chunk's largest
+        // `ln p*` is in its last piece and a scale taken from another piece is wrong.
+        for (d, v) in [4.0, 6.0, 138.0 / 37.0].into_iter().enumerate() {
+            store.set(d, 0, v);
+        }
+        let lik = ground_reading(&table, [4.0, 6.0], 140.0, 0.01);
+        let subset: Vec<u32> = (0..1_900).rev().collect();
+        let b = bounds();
+        let run = |helpers: usize| {
+            let plan = Plan::new(subset.len(), helpers);
+            let mut scratch = Scratch::default();
+            let totals = scratch
+                .weigh(&store, &subset, &lik, &plan)
+                .expect("usable weights");
+            scratch.resample(totals.sum, 0.61, 5, &ground_jitter(&b, 0.2, 0.1), &plan);
+            (plan.pieces.len(), totals, scratch.drawn, scratch.drawn_ids)
+        };
+        let (one, whole, drawn, ids) = run(0);
+        assert_eq!(one, 1);
+        for helpers in [1, 2] {
+            let (pieces, totals, other_drawn, other_ids) = run(helpers);
+            assert_eq!(pieces, helpers + 1);
+            assert_eq!(totals, whole, "{pieces} pieces");
+            assert!(other_drawn == drawn, "{pieces} pieces: other particles");
+            assert_eq!(other_ids, ids, "{pieces} pieces");
+        }
     }
 
     #[test]

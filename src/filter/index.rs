@@ -121,6 +121,16 @@ impl GridIndex {
         }
     }
 
+    /// File `slots` in the cells of the positions that rows of `dims` values, x and y
+    /// first, give them, row `j` for `slots[j]`: the filing of a resampled subset, from
+    /// the drawn rows rather than the store it is written into meanwhile.
+    pub fn file_rows(&mut self, rows: &[f64], dims: usize, slots: &[u32]) {
+        for (row, &i) in rows.chunks_exact(dims).zip(slots) {
+            let c = self.cell_of(row[0], row[1]);
+            self.cells[c].push(i);
+        }
+    }
+
     /// Whether cell `(cx, cy)` lies wholly within `radius` of `center`, so that every member
     /// is in range without a distance test. Border cells never do: they may hold particles
     /// clamped into them from outside.

@@ -1,4 +1,5 @@
 //! The particle filter: store, initialization, spatial index, fusion-range update.
+pub mod awake;
 pub mod chunks;
 pub mod corridor;
 pub mod index;

@@ -107,6 +107,14 @@ impl Normals {
         out
     }
 
+    /// Step past the normals that drawing `count` of them in whole batches would give: the
+    /// state a stream has after them, without the Box-Muller work.
+    pub fn skip(&mut self, count: usize) {
+        for _ in 0..count.div_ceil(BATCH) {
+            self.next_u64s();
+        }
+    }
+
     /// Fill `out` with standard normals (a last partial batch is cut short). Inlined, so
     /// that a caller compiled for wide vectors (the jitter) draws with them: the lanes are
     /// only a few instructions at AVX-512.
@@ -138,6 +146,19 @@ fn sin_cos_quarter(x: f32) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn skipping_whole_batches_leaves_the_stream_where_drawing_them_would() {
+        let (mut drawn, mut skipped) = (Normals::new(17), Normals::new(17));
+        let mut first = [0.0; 3 * BATCH];
+        drawn.fill(&mut first);
+        skipped.skip(3 * BATCH);
+        let (mut a, mut b) = ([0.0; 40], [0.0; 40]);
+        drawn.fill(&mut a);
+        skipped.fill(&mut b);
+        assert_eq!(a, b);
+        assert_ne!(a[..BATCH], first[..BATCH]);
+    }
 
     #[test]
     fn sin_and_cos_match_the_standard_library_on_the_quarter() {

@@ -3,7 +3,7 @@
 
 use rand::{Rng, RngExt};
 
-use super::chunks::{Jitter as ChunkJitter, Likelihood, Scratch};
+use super::chunks::{Jitter as ChunkJitter, Likelihood, Plan, Scratch};
 use super::index::GridIndex;
 use super::init::ParamBounds;
 use super::init::PriorSampler;
@@ -219,9 +219,8 @@ impl ParticleFilter {
             super::index::sort_slots(&mut subset, &mut self.spare_slots, self.store.len());
         }
         let n = subset.len();
-        if n > 0 {
-            self.update_subset(&subset, obs, settings, rng);
-            // Back in the index where the update put them (where they were, if it did not).
+        if n > 0 && !self.update_subset(&subset, obs, settings, rng) {
+            // Back in the index where they were: the update did not move them.
             let (xs, ys) = (self.store.column(0), self.store.column(1));
             self.index.file(xs, ys, &subset);
         }
@@ -229,13 +228,15 @@ impl ParticleFilter {
         n
     }
 
+    /// Weigh the subset and resample it when due. Returns whether it was resampled, in which
+    /// case its members are already filed in the index at their new positions.
     fn update_subset<R: Rng + ?Sized>(
         &mut self,
         subset: &[u32],
         obs: &Observation,
         settings: &UpdateSettings,
         rng: &mut R,
-    ) {
+    ) -> bool {
         let strength = self.geometry.strength_index();
         let likelihood = Likelihood {
             position: obs.position,
@@ -249,8 +250,9 @@ impl ParticleFilter {
             strength,
             height: (self.geometry == Geometry::Volume).then_some(2),
         };
-        let Some(totals) = self.scratch.weigh(&self.store, subset, &likelihood) else {
-            return;
+        let plan = Plan::for_subset(subset.len());
+        let Some(totals) = self.scratch.weigh(&self.store, subset, &likelihood, &plan) else {
+            return false;
         };
         // The subset keeps its total weight: the particle density carries the posterior.
         // (Multiplying it by the likelihood instead let the mass flow to background ghosts;
@@ -262,7 +264,7 @@ impl ParticleFilter {
             for (j, &i) in subset.iter().enumerate() {
                 weights[i as usize] = totals.mass * self.scratch.weight(j) / totals.sum;
             }
-            return;
+            return false;
         }
         let jitter = ChunkJitter {
             bounds: &self.bounds,
@@ -273,9 +275,18 @@ impl ParticleFilter {
         };
         let u = rng.random_range(0.0..1.0);
         let seed = rng.next_u64();
-        self.scratch.resample(totals.sum, u, seed, &jitter);
+        self.scratch.resample(totals.sum, u, seed, &jitter, &plan);
         let new_weight = totals.mass / n as f64;
-        scatter(&mut self.store, subset, &self.scratch, new_weight);
+        // The new particles into their slots and into the index's cells: the index files
+        // them from the drawn rows, so the two are independent and, with a helper awake,
+        // run side by side.
+        let (store, index, scratch) = (&mut self.store, &mut self.index, &self.scratch);
+        let dims = store.dims();
+        super::awake::join(
+            || scatter(store, subset, scratch, new_weight),
+            || index.file_rows(&scratch.drawn, dims, subset),
+        );
+        true
     }
 
     /// Replace `fraction` of the particles, picked at random, by uniform draws with the mean
@@ -485,6 +496,34 @@ mod tests {
     }
 
     #[test]
+    fn after_resampled_readings_the_index_finds_exactly_the_particles_in_range() {
+        // Resampling moves the subset's particles: the index must have filed each where it
+        // now is, or later readings weigh the wrong ones.
+        let (mut f, mut rng) = setup_on(6_000, 10.0);
+        for (x, y, counts) in [(5.0, 5.0, 300.0), (3.0, 6.0, 80.0), (6.5, 4.0, 150.0)] {
+            assert!(f.assimilate(&obs(x, y, counts), &SETTINGS, &mut rng) > 0);
+        }
+        let s = f.store();
+        for (x, y, r) in [
+            (5.0, 5.0, 3.0),
+            (2.0, 8.0, 1.5),
+            (7.0, 3.0, 2.5),
+            (9.5, 0.5, 1.0),
+        ] {
+            let mut found = Vec::new();
+            f.in_range([x, y, 1.0], r, &mut found);
+            found.sort_unstable();
+            let truly: Vec<u32> = (0..s.len() as u32)
+                .filter(|&i| {
+                    let (dx, dy) = (s.get(0, i as usize) - x, s.get(1, i as usize) - y);
+                    dx * dx + dy * dy <= r * r
+                })
+                .collect();
+            assert_eq!(found, truly, "within {r} m of ({x}, {y})");
+        }
+    }
+
+    #[test]
     fn repeated_readings_pull_particles_towards_the_true_source() {
         // Source of 50 uCi at (10, 10); readings around it with exact expected counts.
         let (mut f, mut rng) = setup(4000);
@@ -567,6 +606,35 @@ mod tests {
         // thread give the same bits as the chunks claimed by the pool's threads.
         let (serial, _) = three_readings(80_000);
         assert!(one == serial, "forked and unforked differ");
+    }
+
+    #[test]
+    fn a_lone_chunk_split_with_a_helper_awake_gives_the_bits_it_gives_whole() {
+        // 5,000 particles on a 10 m square: ~1,400 in each 3 m range, one chunk, which a
+        // replay's runner cuts in two when the pool's other worker is kept awake. The
+        // pieces, and the index filed from the drawn rows beside the scatter, change no bit.
+        let (whole, sizes) = three_readings(5_000);
+        assert!(
+            sizes
+                .iter()
+                .all(|&n| (1_024..super::super::chunks::CHUNK).contains(&n)),
+            "{sizes:?}: not a lone chunk worth cutting"
+        );
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("a thread pool");
+        let (split, helpers) = pool.install(|| {
+            crate::filter::awake::with_helpers_awake(|| {
+                (
+                    three_readings(5_000).0,
+                    crate::filter::awake::helpers_awake(),
+                )
+            })
+        });
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        assert_eq!(helpers, cores.min(2) - 1);
+        assert!(split == whole, "split and whole differ");
     }
 
     #[test]
