@@ -427,3 +427,52 @@ fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_inpu
         .collect();
     assert_eq!(reports[0], reports[1]);
 }
+
+#[test]
+fn a_stream_logs_particles_when_a_snapshot_is_due_not_with_every_estimate_it_shows() {
+    // Read at full speed, a stream shows its estimates and adopts one a time step, but a
+    // particle snapshot (1-2 ms of the ingest at 1e5) is logged only when one is due, 500 ms
+    // of wall clock after the last at the soonest, and with the last estimate
+    // (`Recorder::on_shown_estimate`, `on_adopted_estimate`).
+    let input = simulated_lines().join("\n");
+    let dir = tempfile::tempdir().unwrap();
+    let (log, report) = (dir.path().join("s.mcap"), dir.path().join("r.json"));
+    let started = std::time::Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args(["stream", mission("live-two-sources.toml").to_str().unwrap()])
+        .args(["--listen", "-", "--no-tui", "--estimate-every", "10"])
+        .args(["--log", log.to_str().unwrap()])
+        .args(["--report", report.to_str().unwrap()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // 50 readings every 20 ms: the estimates started every 10 readings have time to be
+    // shown between bursts, and a burst still comes faster than a snapshot is due.
+    let mut stdin = child.stdin.take().unwrap();
+    for burst in input.lines().collect::<Vec<_>>().chunks(50) {
+        stdin
+            .write_all((burst.join("\n") + "\n").as_bytes())
+            .unwrap();
+        stdin.flush().unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(stdin);
+    let out = child.wait_with_output().unwrap();
+    let elapsed = started.elapsed().as_secs_f64();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let contents = radloc::log::reader::read_log(&log, &|_| false).unwrap();
+    let count = |topic: &str| contents.channels.get(topic).map_or(0, |c| c.count);
+    let (estimates, snapshots) = (
+        count("/estimator/candidates"),
+        count("/estimator/particles"),
+    );
+    assert!(estimates >= 20, "{estimates} estimates logged");
+    // The first snapshot, one per 500 ms since, and the last estimate's.
+    let due_at_most = 2 + (elapsed / 0.5) as u64;
+    assert!(
+        (1..=due_at_most).contains(&snapshots),
+        "{snapshots} snapshots for {estimates} estimates in {elapsed:.2} s"
+    );
+}
