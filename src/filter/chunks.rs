@@ -27,9 +27,10 @@ pub const CHUNK: usize = 2048;
 
 /// Subsets at least this large run their chunks on all cores, when the caller is one of
 /// rayon's workers with none of the others kept awake; smaller ones on the calling thread.
-/// (A replay's runner keeps them awake, and forks from two pieces: `Plan`.) The chunks, and so the results, are the same either way. Inside the pool a fork
-/// costs a few microseconds, and the caller works through the chunks itself meanwhile
-/// (`per_piece`). Not from two chunks: on this VM the second vCPU sleeps through a
+/// (A replay's runner keeps them awake, and forks from two pieces: `Plan`.) The chunks, and
+/// so the results, are the same either way. Inside the pool a fork costs a few
+/// microseconds, and the caller works through the chunks itself meanwhile (`per_piece`).
+/// Not from two chunks: on this VM the second vCPU sleeps through a
 /// reading's serial part and can wake later than a 7,000-particle reading lasts, and the
 /// filter alone on such readings measured 0.92-0.95x in the pool (medians; the 1e6 survey
 /// replay, 18,000 a reading, 1.16-1.22x).
@@ -272,10 +273,12 @@ impl Scratch {
         // Each chunk on the scale of its largest `ln p*`, its pieces' largest.
         let mut per = std::mem::take(&mut self.chunk_totals);
         per.clear();
+        let mut pieces = plan.pieces.iter().zip(&maxima).peekable();
         for (c, members) in self.members.chunks_mut(CHUNK).enumerate() {
-            let pieces = plan.pieces.iter().zip(&maxima);
-            let of_chunk = pieces.filter(|(p, _)| p.chunk == c).map(|(_, &m)| m);
-            let max = of_chunk.fold(f64::NEG_INFINITY, f64::max);
+            let mut max = f64::NEG_INFINITY;
+            while let Some((_, &m)) = pieces.next_if(|(p, _)| p.chunk == c) {
+                max = max.max(m);
+            }
             per.push(finish_chunk(members, max));
         }
         self.piece_maxima = maxima;
@@ -1015,36 +1018,42 @@ mod tests {
     #[test]
     fn a_chunk_weighed_and_resampled_in_pieces_gives_the_bits_it_gives_whole() {
         // 1,900 members, one chunk: whole, and in two and three pieces (a helper's plan,
-        // forked onto rayon's pool), with jitter, so each piece's normals are its own.
+        // forked onto rayon's pool), with jitter, so each piece's normals are its own. The
+        // best-fitting particle (right under the detector, with the strength that explains
+        // the counts: 37 cps a uCi there) first, then last, in the subset: the chunk's
+        // largest `ln p*` in its first piece, then its last, so that a scale taken from any
+        // one piece is wrong in one of the two.
         let table = LnFactorial::new(1 << 12);
-        let mut rng = ChaCha8Rng::seed_from_u64(21);
-        let mut store = uniform(1_900, Geometry::Ground, &bounds(), &mut rng);
-        // The best-fitting particle last in the subset: right under the detector, with the
-        // strength that explains the counts (37 cps a uCi there), so the chunk's largest
-        // `ln p*` is in its last piece and a scale taken from another piece is wrong.
-        for (d, v) in [4.0, 6.0, 138.0 / 37.0].into_iter().enumerate() {
-            store.set(d, 0, v);
-        }
         let lik = ground_reading(&table, [4.0, 6.0], 140.0, 0.01);
         let subset: Vec<u32> = (0..1_900).rev().collect();
         let b = bounds();
-        let run = |helpers: usize| {
-            let plan = Plan::new(subset.len(), helpers);
-            let mut scratch = Scratch::default();
-            let totals = scratch
-                .weigh(&store, &subset, &lik, &plan)
-                .expect("usable weights");
-            scratch.resample(totals.sum, 0.61, 5, &ground_jitter(&b, 0.2, 0.1), &plan);
-            (plan.pieces.len(), totals, scratch.drawn, scratch.drawn_ids)
-        };
-        let (one, whole, drawn, ids) = run(0);
-        assert_eq!(one, 1);
-        for helpers in [1, 2] {
-            let (pieces, totals, other_drawn, other_ids) = run(helpers);
-            assert_eq!(pieces, helpers + 1);
-            assert_eq!(totals, whole, "{pieces} pieces");
-            assert!(other_drawn == drawn, "{pieces} pieces: other particles");
-            assert_eq!(other_ids, ids, "{pieces} pieces");
+        for best in [1_899, 0] {
+            let mut rng = ChaCha8Rng::seed_from_u64(21);
+            let mut store = uniform(1_900, Geometry::Ground, &b, &mut rng);
+            for (d, v) in [4.0, 6.0, 138.0 / 37.0].into_iter().enumerate() {
+                store.set(d, best, v);
+            }
+            let run = |helpers: usize| {
+                let plan = Plan::new(subset.len(), helpers);
+                let mut scratch = Scratch::default();
+                let totals = scratch
+                    .weigh(&store, &subset, &lik, &plan)
+                    .expect("usable weights");
+                scratch.resample(totals.sum, 0.61, 5, &ground_jitter(&b, 0.2, 0.1), &plan);
+                (plan.pieces.len(), totals, scratch.drawn, scratch.drawn_ids)
+            };
+            let (one, whole, drawn, ids) = run(0);
+            assert_eq!(one, 1);
+            for helpers in [1, 2] {
+                let (pieces, totals, other_drawn, other_ids) = run(helpers);
+                assert_eq!(pieces, helpers + 1);
+                assert_eq!(totals, whole, "{pieces} pieces, best at {best}");
+                assert!(
+                    other_drawn == drawn,
+                    "{pieces} pieces, best at {best}: drawn"
+                );
+                assert_eq!(other_ids, ids, "{pieces} pieces, best at {best}");
+            }
         }
     }
 
