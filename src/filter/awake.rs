@@ -29,10 +29,7 @@ pub fn with_helpers_awake<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     let Some(owner) = rayon::current_thread_index() else {
         return work();
     };
-    // No more helpers than the machine has other cores: a pool larger than that (a test's,
-    // or `RAYON_NUM_THREADS` set high) would have its helpers spin on the owner's core.
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let helpers = rayon::current_num_threads().min(cores).saturating_sub(1);
+    let helpers = helpers_for(rayon::current_num_threads());
     if helpers == 0 {
         return work();
     }
@@ -61,6 +58,19 @@ pub fn join<RA: Send, RB: Send>(
     } else {
         (a(), b())
     }
+}
+
+/// The most helpers kept awake. A reading has few pieces to share (a lone chunk at 1e5
+/// particles, nine chunks at 1e6 on the 40 m survey), so more would mostly spin; the rest
+/// of a larger pool sleeps, and a fork wakes it as before.
+const MAX_HELPERS: usize = 3;
+
+/// Helpers for a pool of `threads`: no more than the machine has other cores, or a pool
+/// larger than that (a test's, or `RAYON_NUM_THREADS` set high) would have its helpers spin
+/// on the owner's core, and no more than `MAX_HELPERS`.
+fn helpers_for(threads: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    threads.min(cores).saturating_sub(1).min(MAX_HELPERS)
 }
 
 /// A helper's loop: run whatever work the pool has, and spin while it has none.
@@ -142,7 +152,10 @@ mod tests {
     fn a_pool_larger_than_the_machine_keeps_no_more_helpers_than_it_has_other_cores() {
         let cores = std::thread::available_parallelism().map_or(1, usize::from);
         let awake = pool(cores + 2).install(|| with_helpers_awake(helpers_awake));
-        assert_eq!(awake, cores - 1);
+        assert_eq!(awake, (cores - 1).min(MAX_HELPERS));
+        // However many cores: at most `MAX_HELPERS` spin.
+        assert!(helpers_for(1_000) <= MAX_HELPERS);
+        assert_eq!(helpers_for(1), 0);
     }
 
     #[test]

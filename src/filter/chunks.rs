@@ -664,10 +664,13 @@ fn per_piece<A: Send, B: Send, R: Send>(
                 }
             }
         };
-        // A claimer on every other thread of the pool; one that finds nothing left ends.
-        let helpers = rayon::current_num_threads()
-            .min(parts.len())
-            .saturating_sub(1);
+        // A claimer on each helper kept awake, or else on every other thread of the pool;
+        // one that finds nothing left ends.
+        let others = match awake::helpers_awake() {
+            0 => rayon::current_num_threads().saturating_sub(1),
+            awake => awake,
+        };
+        let helpers = others.min(parts.len().saturating_sub(1));
         rayon::scope(|s| {
             for _ in 0..helpers {
                 s.spawn(|_| claim_until_done());
