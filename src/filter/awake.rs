@@ -22,9 +22,9 @@ pub fn helpers_awake() -> usize {
     HELPERS_AWAKE.with(Cell::get)
 }
 
-/// Run `work` with every other worker of the current rayon pool kept looking for work
-/// until it returns (or unwinds). On a thread outside a pool, or in a pool of one, `work`
-/// just runs.
+/// Run `work` with the current rayon pool's other workers (`helpers_for` says how many)
+/// kept looking for work until it returns (or unwinds). On a thread outside a pool, or in a
+/// pool of one, `work` just runs.
 pub fn with_helpers_awake<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     let Some(owner) = rayon::current_thread_index() else {
         return work();
@@ -98,8 +98,9 @@ fn keep_looking(owner: usize, stop: &AtomicBool) {
 }
 
 /// Idle looks between a helper's offers of its core to the scheduler: a look for work takes
-/// about 0.1 us, so it offers its core every few tens of microseconds, shorter than the
-/// serial part of a 1e5 reading, and a split waits on it rarely.
+/// about 60 ns here (measured), so it offers its core about every 15 us, shorter than the
+/// serial part of a 1e5 reading, and a split waits on it rarely (with nothing else to run,
+/// the offer returns at once).
 const YIELD_EVERY: u32 = 256;
 
 /// Stops the helpers and restores the owner's count when `work` is done.
