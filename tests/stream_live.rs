@@ -117,8 +117,23 @@ fn stream_stdin_with(
     extra: &[&str],
     pace: Option<Duration>,
 ) -> serde_json::Value {
+    stream_stdin_logged(mission_file, input, extra, pace, None)
+}
+
+/// `stream_stdin_with`, logging to `log` (no log without one).
+fn stream_stdin_logged(
+    mission_file: &std::path::Path,
+    input: &[u8],
+    extra: &[&str],
+    pace: Option<Duration>,
+    log: Option<&std::path::Path>,
+) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");
+    let logging = match log {
+        Some(path) => vec!["--log", path.to_str().unwrap()],
+        None => vec!["--no-log"],
+    };
     let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
         .args([
             "stream",
@@ -126,10 +141,10 @@ fn stream_stdin_with(
             "--listen",
             "-",
             "--no-tui",
-            "--no-log",
             "--report",
             report.to_str().unwrap(),
         ])
+        .args(logging)
         .args(extra)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -434,34 +449,20 @@ fn a_stream_logs_particles_when_a_snapshot_is_due_not_with_every_estimate_it_sho
     // particle snapshot (1-2 ms of the ingest at 1e5) is logged only when one is due, 500 ms
     // of wall clock after the last at the soonest, and with the last estimate
     // (`Recorder::on_shown_estimate`, `on_adopted_estimate`).
-    let input = simulated_lines().join("\n");
+    // Bursts of 50 readings 20 ms apart: the estimates started every 10 readings have time
+    // to be shown between bursts, and a burst still comes faster than a snapshot is due.
+    let input = simulated_lines().join("\n") + "\n";
     let dir = tempfile::tempdir().unwrap();
-    let (log, report) = (dir.path().join("s.mcap"), dir.path().join("r.json"));
+    let log = dir.path().join("s.mcap");
     let started = std::time::Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_radloc"))
-        .args(["stream", mission("live-two-sources.toml").to_str().unwrap()])
-        .args(["--listen", "-", "--no-tui", "--estimate-every", "10"])
-        .args(["--log", log.to_str().unwrap()])
-        .args(["--report", report.to_str().unwrap()])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // 50 readings every 20 ms: the estimates started every 10 readings have time to be
-    // shown between bursts, and a burst still comes faster than a snapshot is due.
-    let mut stdin = child.stdin.take().unwrap();
-    for burst in input.lines().collect::<Vec<_>>().chunks(50) {
-        stdin
-            .write_all((burst.join("\n") + "\n").as_bytes())
-            .unwrap();
-        stdin.flush().unwrap();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(stdin);
-    let out = child.wait_with_output().unwrap();
+    stream_stdin_logged(
+        &mission("live-two-sources.toml"),
+        input.as_bytes(),
+        &["--estimate-every", "10"],
+        Some(Duration::from_millis(20)),
+        Some(&log),
+    );
     let elapsed = started.elapsed().as_secs_f64();
-    assert!(out.status.success(), "{}", stderr(&out));
     let contents = radloc::log::reader::read_log(&log, &|_| false).unwrap();
     let count = |topic: &str| contents.channels.get(topic).map_or(0, |c| c.count);
     let (estimates, snapshots) = (

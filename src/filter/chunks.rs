@@ -234,7 +234,7 @@ pub struct Scratch {
 impl Scratch {
     /// Copy the subset's parameters, weights and ids in and weigh each member by the
     /// reading: one pass over the particles. `None` when no member has a usable weight.
-    /// `plan` is the subset's (`Plan::for_subset`), as `resample` takes it after.
+    /// `plan` is the subset's (`Plan::cut_for`), as `resample` takes it after.
     pub fn weigh(
         &mut self,
         store: &ParticleStore,
@@ -566,6 +566,7 @@ pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
 /// each chunk in equal runs of whole blocks, one a thread. Work done piece by piece gives the
 /// bits it gives done chunk by chunk: a piece's work is per member, and what is summed over
 /// a chunk is summed in order after.
+#[derive(Debug, Clone, Default)]
 pub struct Plan {
     pub pieces: Vec<Piece>,
     /// Whether the pieces run on the pool's threads rather than one after another here.
@@ -586,13 +587,20 @@ pub struct Piece {
 const PIECE_MIN: usize = 8 * BLOCK;
 
 impl Plan {
-    /// The plan for a subset of `len` members on this thread.
-    pub fn for_subset(len: usize) -> Plan {
-        Plan::new(len, awake::helpers_awake())
-    }
-
     /// The plan for a subset of `len` members with `helpers` other threads awake.
     pub fn new(len: usize, helpers: usize) -> Plan {
+        let mut plan = Plan::default();
+        plan.recut(len, helpers);
+        plan
+    }
+
+    /// Cut anew for a subset of `len` members on this thread, keeping the list (a plan is
+    /// made every reading).
+    pub fn cut_for(&mut self, len: usize) {
+        self.recut(len, awake::helpers_awake());
+    }
+
+    fn recut(&mut self, len: usize, helpers: usize) {
         let chunks = len.div_ceil(CHUNK);
         let threads = helpers + 1;
         let per_chunk = if helpers > 0 && chunks < threads {
@@ -600,7 +608,8 @@ impl Plan {
         } else {
             1
         };
-        let mut pieces = Vec::with_capacity(chunks * per_chunk);
+        let pieces = &mut self.pieces;
+        pieces.clear();
         for chunk in 0..chunks {
             let start = chunk * CHUNK;
             let size = CHUNK.min(len - start);
@@ -617,8 +626,7 @@ impl Plan {
                 }
             }
         }
-        let forks = pieces.len() > 1 && (helpers > 0 || forks_for(len));
-        Plan { pieces, forks }
+        self.forks = pieces.len() > 1 && (helpers > 0 || forks_for(len));
     }
 }
 

@@ -58,6 +58,8 @@ pub struct ParticleFilter {
     subset: Vec<u32>,
     spare_slots: Vec<u32>,
     scratch: Scratch,
+    /// How the current reading's subset is cut for parallel work (kept, as `scratch`).
+    plan: Plan,
     /// Buffers of the time step's re-sort, kept: allocated anew they were fresh pages
     /// every time step.
     sort_scratch: SortScratch,
@@ -88,6 +90,7 @@ impl ParticleFilter {
             subset: Vec::new(),
             spare_slots: Vec::new(),
             scratch: Scratch::default(),
+            plan: Plan::default(),
             sort_scratch: SortScratch::default(),
             prior: None,
             next_id,
@@ -250,8 +253,9 @@ impl ParticleFilter {
             strength,
             height: (self.geometry == Geometry::Volume).then_some(2),
         };
-        let plan = Plan::for_subset(subset.len());
-        let Some(totals) = self.scratch.weigh(&self.store, subset, &likelihood, &plan) else {
+        self.plan.cut_for(subset.len());
+        let plan = &self.plan;
+        let Some(totals) = self.scratch.weigh(&self.store, subset, &likelihood, plan) else {
             return false;
         };
         // The subset keeps its total weight: the particle density carries the posterior.
@@ -275,7 +279,8 @@ impl ParticleFilter {
         };
         let u = rng.random_range(0.0..1.0);
         let seed = rng.next_u64();
-        self.scratch.resample(totals.sum, u, seed, &jitter, &plan);
+        self.scratch
+            .resample(totals.sum, u, seed, &jitter, &self.plan);
         let new_weight = totals.mass / n as f64;
         // The new particles into their slots and into the index's cells: the index files
         // them from the drawn rows, so the two are independent and, with a helper awake,

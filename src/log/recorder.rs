@@ -9,15 +9,16 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 
 use super::messages as msg;
-use super::writer::Logger;
+use super::writer::{Failure, Logger};
 use crate::app::view::DensityGrid;
 use crate::engine::{Localizer, Params};
 
 /// Particle and heatmap snapshots: at most 2 Hz of wall-clock time and at most one per 2 s of
 /// survey time (plus one per estimate, `on_estimate`); the path: at most 1 Hz wall clock,
 /// one per 5 s of survey time. Both caps matter: a live survey is paced by survey time, a
-/// headless replay runs hours of survey time in milliseconds. Measured on the Table I 4-source run: one
-/// snapshot per 1 s reading made 13 MB per 1,000 readings and a 50x slower run.
+/// headless replay runs hours of survey time in milliseconds. Measured on the Table I
+/// 4-source run: one snapshot per 1 s reading made 13 MB per 1,000 readings and a 50x
+/// slower run.
 const SNAPSHOT_EVERY_S: f64 = 2.0;
 const SNAPSHOT_WALL: Duration = Duration::from_millis(500);
 const PATH_EVERY_S: f64 = 5.0;
@@ -36,10 +37,9 @@ pub struct Recorder {
     last_snapshot: Option<(f64, Instant)>,
     last_path: Option<(f64, Instant)>,
     path: VecDeque<crate::readings::Reading>,
-    /// The first write error, kept so a full disk is reported once, not per reading, and
-    /// the survey time it came at.
-    pub error: Option<String>,
-    failed_at: f64,
+    /// The first write error and the survey time it came at, kept so a full disk is
+    /// reported once, not per reading.
+    failure: Option<Failure>,
     /// The error has not been reported yet (`take_new_error`).
     unreported: bool,
     /// The frame of geographic readings, once known: `/robot/fix` and the `geo` metadata.
@@ -55,8 +55,7 @@ impl Recorder {
             last_snapshot: None,
             last_path: None,
             path: VecDeque::new(),
-            error: None,
-            failed_at: 0.0,
+            failure: None,
             unreported: false,
             geo: None,
         }
@@ -65,7 +64,7 @@ impl Recorder {
     /// The readings are geographic, in `frame`: record its origin (metadata `geo`) and log
     /// each reading's fix from now on. Later calls change nothing.
     pub fn set_geo(&mut self, frame: &crate::readings::bgeigie::GeoFrame) {
-        if self.geo.is_some() || self.error.is_some() {
+        if self.geo.is_some() || self.failure.is_some() {
             return;
         }
         self.geo = Some(frame.clone());
@@ -91,7 +90,7 @@ impl Recorder {
     }
 
     fn put(&mut self, topic: &str, value: Value) {
-        if self.error.is_some() {
+        if self.failure.is_some() {
             return;
         }
         if let Err(e) = self.logger.write(topic, self.now, value) {
@@ -100,7 +99,7 @@ impl Recorder {
     }
 
     fn flush(&mut self) {
-        if self.error.is_none()
+        if self.failure.is_none()
             && let Err(e) = self.logger.flush()
         {
             self.fail(format!("{e:#}"));
@@ -110,16 +109,16 @@ impl Recorder {
     /// A write failed: with the writer thread's own error and time when it met one (this
     /// call only found it stopped).
     fn fail(&mut self, why: String) {
-        match self.logger.failure() {
-            Some(f) => self.fail_at(f.error, f.t),
-            None => self.fail_at(why, self.now),
-        }
+        let failure = self.logger.failure().unwrap_or(Failure {
+            error: why,
+            t: self.now,
+        });
+        self.keep_first(failure);
     }
 
-    fn fail_at(&mut self, why: String, t: f64) {
-        if self.error.is_none() {
-            self.error = Some(why);
-            self.failed_at = t;
+    fn keep_first(&mut self, failure: Failure) {
+        if self.failure.is_none() {
+            self.failure = Some(failure);
             self.unreported = true;
         }
     }
@@ -135,16 +134,15 @@ impl Recorder {
     pub fn take_new_error(&mut self) -> Option<String> {
         // The file is written behind: an error met there since is this one.
         if let Some(f) = self.logger.failure() {
-            self.fail_at(f.error, f.t);
+            self.keep_first(f);
         }
         if !std::mem::take(&mut self.unreported) {
             return None;
         }
-        self.error.as_ref().map(|e| {
+        self.failure.as_ref().map(|Failure { error, t }| {
             format!(
-                "the log {} stopped being written at t = {:.0} s ({e}): the run goes on without it, the result is not affected",
+                "the log {} stopped being written at t = {t:.0} s ({error}): the run goes on without it, the result is not affected",
                 self.logger.path().display(),
-                self.failed_at
             )
         })
     }
@@ -300,8 +298,8 @@ impl Recorder {
 
     /// Finish the file (summary and footer). Returns the first error, if any.
     pub fn finish(self) -> Result<(), String> {
-        if let Some(e) = self.error {
-            return Err(e);
+        if let Some(f) = self.failure {
+            return Err(f.error);
         }
         self.logger.finish().map_err(|e| format!("{e:#}"))
     }

@@ -84,8 +84,7 @@ impl Logger {
     /// Create the log, with every schema and channel, the run's metadata and the mission,
     /// and start its writer thread.
     pub fn create(path: &Path, meta: &LogMeta<'_>) -> anyhow::Result<Logger> {
-        let file = LogFile::create(path, meta)?;
-        let channels = file.channels.clone();
+        let (file, channels) = LogFile::create(path, meta)?;
         let failed = Arc::new(Mutex::new(None));
         let (ops, inbox) = std::sync::mpsc::sync_channel(QUEUED_AT_MOST);
         let thread = {
@@ -245,12 +244,16 @@ fn first_failure(failed: &Mutex<Option<Failure>>) -> Option<Failure> {
 /// The MCAP file itself, written on the writer thread.
 struct LogFile {
     writer: mcap::Writer<Sink>,
-    channels: HashMap<&'static str, u16>,
     last_flush: Instant,
 }
 
 impl LogFile {
-    fn create(path: &Path, meta: &LogMeta<'_>) -> anyhow::Result<LogFile> {
+    /// The file with its schemas, channels, metadata and mission written, and each topic's
+    /// channel id (the `Logger` names the channel of each message it hands over).
+    fn create(
+        path: &Path,
+        meta: &LogMeta<'_>,
+    ) -> anyhow::Result<(LogFile, HashMap<&'static str, u16>)> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
@@ -319,11 +322,11 @@ impl LogFile {
                 .context("attaching the mission")?;
         }
         writer.flush().context("flushing the log")?;
-        Ok(LogFile {
+        let file = LogFile {
             writer,
-            channels,
             last_flush: Instant::now(),
-        })
+        };
+        Ok((file, channels))
     }
 
     fn apply(&mut self, op: Op) -> anyhow::Result<()> {
