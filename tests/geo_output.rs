@@ -142,6 +142,41 @@ fn a_real_drive_is_reported_and_drawn_at_its_own_coordinates() {
     }
 }
 
+#[test]
+fn a_real_drive_that_resolves_nothing_says_below_what_strength_a_source_would_go_unreported() {
+    // Pasadena, 1,700 bGeigie readings at background, about 32 m apart: no source, and no
+    // weak one could have been found; the summary must not let "0 sources" read as clean.
+    let drive =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/safecast/logs/2_028-0523.LOG");
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission("safecast-fukushima.toml").to_str().unwrap(),
+        "--readings",
+        drive.to_str().unwrap(),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = read_json(&report);
+    assert_eq!(r["sources"].as_array().map(Vec::len), Some(0));
+    let thresh = format!(
+        "estimate.source_thresh_uci {:.1} uCi",
+        r["params"]["source_thresh_uci"].as_f64().unwrap()
+    );
+    assert!(warned(&r, &thresh), "{}", r["warnings"]);
+    let summary = common::stdout(&out);
+    assert!(
+        summary
+            .lines()
+            .any(|l| l.starts_with("warning: no source resolved") && l.contains(&thresh)),
+        "{summary}"
+    );
+}
+
 /// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.
 fn sentence(i: u32, lat: f64, lon: f64, cpb: u64) -> String {
     let dm = |v: f64| {

@@ -103,6 +103,7 @@ impl Localizer {
                 if under.len() == 1 { "its strength" } else { "their strengths" },
             ));
         }
+        out.extend(self.empty_result_note());
         use crate::estimate::refit::{at_strength_cap, strength_cap};
         let cap = strength_cap(p.strength_max_uci);
         let capped = self
@@ -195,6 +196,19 @@ impl Localizer {
         )
     }
 
+    /// An estimate that resolved nothing rules out only sources over the reporting
+    /// threshold: on a drive whose readings lie 140 m apart that is over a curie (the
+    /// Safecast drives: 260 uCi to 1.3 Ci), so "0 sources" must not read as "a clean site".
+    fn empty_result_note(&self) -> Option<String> {
+        if self.stats().estimates == 0 || !self.resolved().is_empty() {
+            return None;
+        }
+        Some(format!(
+            "no source resolved, and only sources of estimate.source_thresh_uci {:.1} uCi or more are reported (by default the weakest that one reading detects from the worst place between the survey's lines): this result rules out no weaker source, nor one far from the track; to look for weaker sources lower estimate.source_thresh_uci (a candidate must still fit the readings), or survey lower, slower or along closer lines",
+            self.params().source_thresh_uci
+        ))
+    }
+
     /// Candidates left open (neither resolved nor rejected) inside the area for which `keep`
     /// holds, as "#id strength, c_k" for a warning.
     fn open_candidates(&self, keep: impl Fn(&Candidate) -> bool) -> Vec<String> {
@@ -236,6 +250,11 @@ mod tests {
             seed: 1,
             prior: None,
         })
+    }
+
+    /// The first warning that mentions `needle`.
+    fn warning(e: &Localizer, needle: &str) -> Option<String> {
+        e.warnings().into_iter().find(|w| w.contains(needle))
     }
 
     #[test]
@@ -290,12 +309,29 @@ mod tests {
     }
 
     #[test]
+    fn an_empty_result_names_the_reporting_threshold_and_a_found_source_silences_it() {
+        let note = |e: &Localizer| warning(e, "no source resolved");
+        let mut e = engine(20.0, 1000);
+        // Before any estimate there is no result to qualify.
+        assert_eq!(note(&e), None);
+        e.stats.estimates = 1;
+        let w = note(&e).expect("an estimate that resolved nothing");
+        let thresh = format!(
+            "estimate.source_thresh_uci {:.1} uCi",
+            e.params().source_thresh_uci
+        );
+        assert!(
+            w.contains(&thresh) && w.contains("lower estimate.source_thresh_uci"),
+            "{w}"
+        );
+        e.resolved
+            .push(crate::model::Source::ground(5.0, 5.0, 40.0));
+        assert_eq!(note(&e), None);
+    }
+
+    #[test]
     fn too_few_particles_per_fusion_range_is_said_with_advice_that_can_be_followed() {
-        let sparse = |e: &Localizer| {
-            e.warnings()
-                .into_iter()
-                .find(|w| w.contains("particles per fusion range"))
-        };
+        let sparse = |e: &Localizer| warning(e, "particles per fusion range");
         assert_eq!(sparse(&engine(20.0, 1000)), None);
         let w = sparse(&engine(200.0, 1000)).expect("a 200 m square with 1000 particles");
         assert!(w.contains("raise filter.particles to"), "{w}");
