@@ -11,8 +11,19 @@ const NAMED_OUTLIERS: usize = 8;
 /// A fitted background further than this from the mission's (relative) is reported.
 const BACKGROUND_TOLERANCE: f64 = 0.3;
 
-/// Fewer particles than this within one fusion range cannot form a cluster that counts.
-const MIN_PARTICLES_PER_FUSION_RANGE: f64 = 30.0;
+/// Fewer particles than this within one fusion range (over the prior's area) leave sources
+/// unfound. Measured on the 40 m survey (8 sources, 5 passes): the refit found all eight on
+/// 10 of 10 seeds at 5 a range and on 5 of 5 at 1.8, and lost most at 0.7 (F1 0.00-1.00,
+/// 4 seeds); on 14 field-like scenes (`scripts/make_scenes.py`, seeds 977 and 1231) it kept
+/// F1 1.00 at 2 a range. The paper's labelling, which scores each cluster alone, needs
+/// more: F1 0.78-1.00 at 5.3 a range on the same survey, 0.94-1.00 at 17.7. (One bound of
+/// 30 for both warned the shipped 40 m survey, 17.7 a range and F1 1.00 with the refit.)
+fn min_particles_per_fusion_range(method: Method) -> f64 {
+    match method {
+        Method::Refit => 5.0,
+        Method::Paper | Method::Naive => 30.0,
+    }
+}
 
 impl Localizer {
     /// Every condition under which the current result should not be trusted as it stands.
@@ -139,8 +150,9 @@ impl Localizer {
             .unwrap_or_else(|| (0..min.len().min(2)).map(|d| max[d] - min[d]).product());
         let per_range =
             p.particles as f64 * std::f64::consts::PI * p.fusion_range_m.powi(2) / area.max(1e-9);
-        if per_range < MIN_PARTICLES_PER_FUSION_RANGE {
-            let needed = (p.particles as f64 * MIN_PARTICLES_PER_FUSION_RANGE / per_range).ceil();
+        let least = min_particles_per_fusion_range(p.method);
+        if per_range < least {
+            let needed = (p.particles as f64 * least / per_range).ceil();
             // Advice that cannot be followed is no advice: past the particle limit, say so.
             let fix = if needed <= crate::engine::params::MAX_PARTICLES as f64 {
                 format!(
@@ -153,7 +165,7 @@ impl Localizer {
                 )
             };
             out.push(format!(
-                "only {per_range:.1} particles per fusion range over this area (a cluster needs {MIN_PARTICLES_PER_FUSION_RANGE:.0}): {fix} survey a smaller area"
+                "only {per_range:.1} particles per fusion range over this area (this method needs {least:.0} or more to find every source): {fix} survey a smaller area"
             ));
         }
         out
@@ -333,6 +345,18 @@ mod tests {
     fn too_few_particles_per_fusion_range_is_said_with_advice_that_can_be_followed() {
         let sparse = |e: &Localizer| warning(e, "particles per fusion range");
         assert_eq!(sparse(&engine(20.0, 1000)), None);
+        // 17.7 a fusion range on a 40 m square (the shipped survey): enough for the refit,
+        // not for the paper's labelling.
+        let mut e = engine(40.0, 1000);
+        assert_eq!(sparse(&e), None);
+        let mut params = e.params().clone();
+        params.method = crate::estimate::labeling::Method::Paper;
+        e.set_params(params).expect("valid parameters");
+        let w = sparse(&e).expect("a paper run at 17.7 a fusion range");
+        assert!(
+            w.contains("only 17.7 particles") && w.contains("needs 30"),
+            "{w}"
+        );
         let w = sparse(&engine(200.0, 1000)).expect("a 200 m square with 1000 particles");
         assert!(w.contains("raise filter.particles to"), "{w}");
         let w = sparse(&engine(20_000.0, 1000)).expect("a 20 km square");
