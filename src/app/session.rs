@@ -182,6 +182,30 @@ struct Start {
     on_pool: bool,
 }
 
+impl Start {
+    /// How a replay starts: its drive, on a pool worker when its subsets can fork.
+    fn replay(setup: ReplaySetup) -> Start {
+        let log_path = setup.recorder.as_ref().map(Recorder::path_display);
+        let on_pool = replay_forks(setup.engine.particles().len());
+        let drive =
+            Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
+        Start {
+            feed: Box::new(drive),
+            log_path,
+            mission: setup.mission,
+            truth: setup.truth,
+            map_plan: setup.map_plan,
+            cps_per_usv_h: setup.cps_per_usv_h,
+            speed: setup.speed,
+            rejected: setup.rejected,
+            events: setup.events,
+            publish_every: setup.publish_every,
+            ending: setup.ending,
+            on_pool,
+        }
+    }
+}
+
 /// How often a finished session republishes its view (for the clock in the status line).
 const IDLE_PUBLISH: Duration = Duration::from_secs(1);
 /// How long a live session waits for input before it looks at the commands again.
@@ -794,24 +818,7 @@ impl Session {
 
     /// Start replaying on a new thread; a headless replay runs when `wait_headless` is called.
     pub fn start_replay(setup: ReplaySetup) -> Session {
-        let log_path = setup.recorder.as_ref().map(Recorder::path_display);
-        let on_pool = replay_forks(setup.engine.particles().len());
-        let drive =
-            Drive::new(setup.engine, setup.passes, setup.recorder).with_schedule(setup.schedule);
-        Session::spawn(Start {
-            feed: Box::new(drive),
-            log_path,
-            mission: setup.mission,
-            truth: setup.truth,
-            map_plan: setup.map_plan,
-            cps_per_usv_h: setup.cps_per_usv_h,
-            speed: setup.speed,
-            rejected: setup.rejected,
-            events: setup.events,
-            publish_every: setup.publish_every,
-            ending: setup.ending,
-            on_pool,
-        })
+        Session::spawn(Start::replay(setup))
     }
 
     /// Start taking a live stream on a new thread; a headless one runs when `wait_headless`
@@ -997,6 +1004,79 @@ mod tests {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+
+    /// A feed that notes, at each piece of work, how many helpers its thread keeps awake.
+    struct AwakeProbe {
+        feed: Box<dyn ReadingFeed>,
+        most_awake: Arc<std::sync::atomic::AtomicUsize>,
+    }
+
+    impl ReadingFeed for AwakeProbe {
+        fn engine(&self) -> &Localizer {
+            self.feed.engine()
+        }
+        fn recorder(&mut self) -> Option<&mut Recorder> {
+            self.feed.recorder()
+        }
+        fn finished(&self) -> bool {
+            self.feed.finished()
+        }
+        fn is_live(&self) -> bool {
+            self.feed.is_live()
+        }
+        fn step(&self) -> u64 {
+            self.feed.step()
+        }
+        fn status(&self, speed: f64) -> (Feed, u64) {
+            self.feed.status(speed)
+        }
+        fn apply(&mut self, cmd: &Command) -> Vec<String> {
+            self.feed.apply(cmd)
+        }
+        fn work(&mut self, wait: Duration) -> Work {
+            let awake = crate::filter::awake::helpers_awake();
+            self.most_awake.fetch_max(awake, Ordering::Relaxed);
+            self.feed.work(wait)
+        }
+        fn settle(&mut self) {
+            self.feed.settle()
+        }
+        fn wind_up(&mut self) {
+            self.feed.wind_up()
+        }
+        fn close(self: Box<Self>) -> crate::app::feed::Closed {
+            self.feed.close()
+        }
+    }
+
+    #[test]
+    fn a_replay_that_can_fork_takes_its_readings_with_the_pools_helpers_awake() {
+        // The speed of a large replay rests on it: a lone chunk is split only for helpers
+        // kept awake (`filter::chunks::Plan`), and nothing else would fail without it.
+        let most_awake = |particles: usize| {
+            let mut setup = setup(f64::INFINITY);
+            let mut params = setup.engine.params().clone();
+            params.particles = particles;
+            setup.engine = Localizer::new(EngineConfig {
+                params,
+                ..setup.engine.config().clone()
+            });
+            let seen = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+            let mut start = Start::replay(setup);
+            start.feed = Box::new(AwakeProbe {
+                feed: start.feed,
+                most_awake: seen.clone(),
+            });
+            let session = Session::spawn(start);
+            assert!(wait_for(&session, |v| v.finished).finished);
+            session.finish().expect("the engine back");
+            seen.load(Ordering::Relaxed)
+        };
+        let helpers = crate::filter::awake::helpers_for(rayon::current_num_threads());
+        assert_eq!(most_awake(crate::filter::chunks::PARALLEL_FROM), helpers);
+        // One that cannot fork stays on its own thread, where nothing is kept awake.
+        assert_eq!(most_awake(1_000), 0);
     }
 
     #[test]

@@ -68,7 +68,7 @@ const MAX_HELPERS: usize = 3;
 /// Helpers for a pool of `threads`: no more than the machine has other cores, or a pool
 /// larger than that (a test's, or `RAYON_NUM_THREADS` set high) would have its helpers spin
 /// on the owner's core, and no more than `MAX_HELPERS`.
-fn helpers_for(threads: usize) -> usize {
+pub(crate) fn helpers_for(threads: usize) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     threads.min(cores).saturating_sub(1).min(MAX_HELPERS)
 }
