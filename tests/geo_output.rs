@@ -7,7 +7,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{mission, radloc, read_json, stderr, warned};
+use common::{mission, radloc, read_json, replay_readings, stderr, warned};
 
 fn fukushima_log() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -148,20 +148,7 @@ fn a_real_drive_that_resolves_nothing_says_below_what_strength_a_source_would_go
     // weak one could have been found; the summary must not let "0 sources" read as clean.
     let drive =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/safecast/logs/2_028-0523.LOG");
-    let dir = tempfile::tempdir().unwrap();
-    let report = dir.path().join("r.json");
-    let out = radloc(&[
-        "replay",
-        mission("safecast-fukushima.toml").to_str().unwrap(),
-        "--readings",
-        drive.to_str().unwrap(),
-        "--no-tui",
-        "--no-log",
-        "--report",
-        report.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let r = read_json(&report);
+    let (out, r) = replay_readings(&mission("safecast-fukushima.toml"), &drive);
     assert_eq!(r["sources"].as_array().map(Vec::len), Some(0));
     let thresh = format!(
         "estimate.source_thresh_uci {:.1} uCi",

@@ -8,7 +8,9 @@ use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::{mission, radloc, read_json, spawn_listening, stderr, stdout, warned};
+use common::{
+    mission, radloc, read_json, replay_readings, spawn_listening, stderr, stdout, warned,
+};
 
 /// Start a headless stream; returns the child and the address it bound.
 fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Child, String) {
@@ -333,19 +335,7 @@ fn replay_takes_a_bgeigie_log_and_a_mission_without_an_area() {
     .unwrap();
     let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/safecast/logs/8_safecast-20120701-094111.log");
-    let report = dir.path().join("r.json");
-    let out = radloc(&[
-        "replay",
-        m.to_str().unwrap(),
-        "--readings",
-        log.to_str().unwrap(),
-        "--no-tui",
-        "--no-log",
-        "--report",
-        report.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let r = read_json(&report);
+    let (_, r) = replay_readings(&m, &log);
     assert_eq!(r["input"]["readings"], 1046);
     assert!(r["readings"].as_u64().unwrap() > 0);
 }

@@ -279,8 +279,7 @@ impl ParticleFilter {
         };
         let u = rng.random_range(0.0..1.0);
         let seed = rng.next_u64();
-        self.scratch
-            .resample(totals.sum, u, seed, &jitter, &self.plan);
+        self.scratch.resample(totals.sum, u, seed, &jitter, plan);
         let new_weight = totals.mass / n as f64;
         // The new particles into their slots and into the index's cells: the index files
         // them from the drawn rows, so the two are independent and, with a helper awake,

@@ -40,6 +40,26 @@ pub fn warned(report: &serde_json::Value, needle: &str) -> bool {
     })
 }
 
+/// `radloc replay MISSION --readings READINGS --no-tui --no-log`, its report written to a
+/// temporary file; the run must succeed. Returns its output and the report.
+pub fn replay_readings(mission: &Path, readings: &Path) -> (Output, serde_json::Value) {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let report = dir.path().join("r.json");
+    let out = radloc(&[
+        "replay",
+        mission.to_str().expect("a UTF-8 path"),
+        "--readings",
+        readings.to_str().expect("a UTF-8 path"),
+        "--no-tui",
+        "--no-log",
+        "--report",
+        report.to_str().expect("a UTF-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = read_json(&report);
+    (out, r)
+}
+
 /// Spawn a `radloc stream` command; returns the child and the address it says it listens on
 /// (its first stderr line, `listening on tcp://...`). The rest of stderr is drained.
 pub fn spawn_listening(mut command: Command) -> (Child, String) {
