@@ -69,8 +69,15 @@ const MAX_HELPERS: usize = 3;
 /// larger than that (a test's, or `RAYON_NUM_THREADS` set high) would have its helpers spin
 /// on the owner's core, and no more than `MAX_HELPERS`.
 pub(crate) fn helpers_for(threads: usize) -> usize {
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    threads.min(cores).saturating_sub(1).min(MAX_HELPERS)
+    threads.min(cores()).saturating_sub(1).min(MAX_HELPERS)
+}
+
+/// The cores this process may run on, looked up once: `available_parallelism` reads the
+/// cgroup's quota files each call, 55 us here (measured), and a replay asks at every batch
+/// of readings (`app::session`), every 2 ms: 2.7 % of its time.
+pub fn cores() -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, usize::from))
 }
 
 /// A helper's loop: run whatever work the pool has, and spin while it has none.
@@ -137,8 +144,7 @@ mod tests {
                 let (a, b) = rayon::join(|| 1, || 2);
                 (helpers_awake(), a + b)
             });
-            let cores = std::thread::available_parallelism().map_or(1, usize::from);
-            assert_eq!(inside, (cores.min(2) - 1, 3));
+            assert_eq!(inside, (cores().min(2) - 1, 3));
             assert_eq!(helpers_awake(), 0);
         });
     }
@@ -151,9 +157,8 @@ mod tests {
 
     #[test]
     fn a_pool_larger_than_the_machine_keeps_no_more_helpers_than_it_has_other_cores() {
-        let cores = std::thread::available_parallelism().map_or(1, usize::from);
-        let awake = pool(cores + 2).install(|| with_helpers_awake(helpers_awake));
-        assert_eq!(awake, (cores - 1).min(MAX_HELPERS));
+        let awake = pool(cores() + 2).install(|| with_helpers_awake(helpers_awake));
+        assert_eq!(awake, (cores() - 1).min(MAX_HELPERS));
         // However many cores: at most `MAX_HELPERS` spin.
         assert!(helpers_for(1_000) <= MAX_HELPERS);
         assert_eq!(helpers_for(1), 0);

@@ -636,8 +636,7 @@ mod tests {
                 )
             })
         });
-        let cores = std::thread::available_parallelism().map_or(1, usize::from);
-        assert_eq!(helpers, cores.min(2) - 1);
+        assert_eq!(helpers, crate::filter::awake::cores().min(2) - 1);
         assert!(split == whole, "split and whole differ");
     }
 
