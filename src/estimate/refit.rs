@@ -658,14 +658,25 @@ fn backward(
     value: f64,
     params: &RefitParams,
 ) -> (Vec<Source>, f64) {
-    backward_forking_from(
+    let search = backward_forking_from(
         sites,
         detector,
         model,
         value,
         params,
         PARALLEL_BACKWARD_FROM,
-    )
+    );
+    (search.model, search.nll)
+}
+
+/// What backward elimination ends with, and the work it took.
+#[derive(Debug, Clone, PartialEq)]
+struct Backward {
+    model: Vec<Source>,
+    nll: f64,
+    /// Levenberg-Marquardt steps of all its fits: what stopping the fits that plainly keep
+    /// their source saves (`PLAINLY_ABOVE`), which changes no model, only this.
+    steps: usize,
 }
 
 /// `backward`, its fits in parallel when sites times sources reach `parallel_from`.
@@ -676,16 +687,19 @@ fn backward_forking_from(
     mut value: f64,
     params: &RefitParams,
     parallel_from: usize,
-) -> (Vec<Source>, f64) {
+) -> Backward {
     let per = params.geometry.param_dims();
+    let mut steps = 0;
     loop {
         let before = model.len();
         model.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
         if model.is_empty() {
-            return (model, nll(sites, detector, &[]));
+            let nll = nll(sites, detector, &[]);
+            return Backward { model, nll, steps };
         }
         if model.len() != before {
             let kept = fit(sites, detector, &model, params);
+            steps += kept.iterations;
             (model, value) = (kept.sources, kept.nll);
         }
         let phi = dispersion(sites, detector, &model, per);
@@ -708,12 +722,16 @@ fn backward_forking_from(
         } else {
             (0..model.len()).map(without).collect()
         };
+        steps += fits.iter().map(|(_, f)| f.iterations).sum::<usize>();
         let weakest = fits.into_iter().min_by(|a, b| a.0.total_cmp(&b.0));
         match weakest {
             Some((gain, refit)) if gain < params.min_gain => {
                 (model, value) = (refit.sources, refit.nll)
             }
-            _ => return (model, value),
+            _ => {
+                let nll = value;
+                return Backward { model, nll, steps };
+            }
         }
     }
 }
@@ -902,7 +920,7 @@ mod tests {
     }
 
     #[test]
-    fn backward_elimination_keeps_the_model_it_would_with_every_fit_converged() {
+    fn backward_elimination_keeps_the_model_it_would_with_every_fit_converged_in_fewer_steps() {
         let truth = [
             Source::ground(5.0, 5.0, 50.0),
             Source::ground(14.0, 13.0, 30.0),
@@ -919,8 +937,8 @@ mod tests {
             truth[2].clone(),
         ];
         let start = nll(&sites, DET, &model);
-        // Backward elimination with every fit run to convergence.
-        let (mut want, mut value) = (model.clone(), start);
+        // Backward elimination with every fit run to convergence, and its steps.
+        let (mut want, mut value, mut converged_steps) = (model.clone(), start, 0);
         loop {
             want.retain(|s| s.strength_uci > MIN_FIT_STRENGTH * 10.0);
             let phi = dispersion(&sites, DET, &want, 3);
@@ -929,6 +947,7 @@ mod tests {
                     let mut rest = want.clone();
                     rest.remove(j);
                     let refit = fit(&sites, DET, &rest, &params());
+                    converged_steps += refit.iterations;
                     ((refit.nll - value) / phi, refit)
                 })
                 .min_by(|a, b| a.0.total_cmp(&b.0));
@@ -940,9 +959,14 @@ mod tests {
             }
         }
         assert_eq!(want.len(), 3, "the ghost dropped: {want:?}");
-        assert_eq!(
-            backward(&sites, DET, model, start, &params()),
-            (want, value)
+        let search = backward_forking_from(&sites, DET, model, start, &params(), usize::MAX);
+        assert_eq!((search.model, search.nll), (want, value));
+        // The fits without a source it keeps stop once they plainly end above the cost
+        // that keeps it (`PLAINLY_ABOVE`): the same model in fewer steps.
+        assert!(
+            search.steps < converged_steps,
+            "{} steps against {converged_steps} with every fit converged",
+            search.steps
         );
     }
 
@@ -963,10 +987,13 @@ mod tests {
         let run =
             |from: usize| backward_forking_from(&sites, DET, model.clone(), start, &params(), from);
         let in_order = run(usize::MAX);
-        assert_eq!(in_order.0.len(), 2, "the ghosts dropped: {:?}", in_order.0);
+        let kept = &in_order.model;
+        assert_eq!(kept.len(), 2, "the ghosts dropped: {kept:?}");
         for t in &truth {
-            let kept = in_order.0.iter().any(|s| s.distance(t) < 0.3);
-            assert!(kept, "{t:?} missing in {:?}", in_order.0);
+            assert!(
+                kept.iter().any(|s| s.distance(t) < 0.3),
+                "{t:?} missing in {kept:?}"
+            );
         }
         for threads in [1, 3] {
             let pool = rayon::ThreadPoolBuilder::new()
