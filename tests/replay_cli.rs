@@ -232,6 +232,32 @@ fn bad_lines_are_skipped_counted_and_named_and_the_run_goes_on() {
     assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
 }
 
+#[test]
+fn readings_joined_out_of_time_order_are_said_by_line_and_still_localize() {
+    // The survey's second half logged first, as two logs joined in the wrong order: the
+    // readings are taken as they come, and the report and the summary say that is not
+    // time order, naming the first reading out of it.
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(mission("recorded-survey.ndjson")).unwrap();
+    let lines: Vec<&str> = good.lines().collect();
+    let (first, second) = lines.split_at(lines.len() / 2);
+    let file = dir.path().join("joined.ndjson");
+    std::fs::write(&file, [second, first].concat().join("\n")).unwrap();
+    let (out, r) = common::replay_readings(&mission("recorded-survey.toml"), &file);
+    let said =
+        "1 reading is timed before the reading before it (first at line 81: t = 0 after 318)";
+    assert!(warned(&r, said), "{}", r["warnings"]);
+    assert!(warned(&r, "sort their lines by t"), "{}", r["warnings"]);
+    assert!(stderr(&out).contains(said), "{}", stderr(&out));
+    assert_eq!(r["score"]["f1"].as_f64(), Some(1.0));
+    // In time order, nothing is said.
+    let (_, r) = common::replay_readings(
+        &mission("recorded-survey.toml"),
+        &mission("recorded-survey.ndjson"),
+    );
+    assert!(!warned(&r, "timed before"), "{}", r["warnings"]);
+}
+
 /// Run with a mission text and readings text; expect exit status 2 and a one-line message.
 #[test]
 fn implausible_readings_before_the_fig5_survey_are_rejected_by_line_and_reason() {

@@ -335,7 +335,7 @@ impl ReadingFeed for LiveFeed {
         notes.extend(self.live.warnings());
         let mut tally = std::mem::take(&mut self.live.tally);
         tally.geo = self.live.decoder.geo.clone();
-        notes.extend(tally.track_warning());
+        notes.extend(tally.track_warnings());
         let tally = Some(tally);
         Closed {
             engine: self.live.engine,

@@ -676,21 +676,28 @@ mod tests {
     }
 
     /// A gap in the track is named by the input line of the reading after it, as a
-    /// file's is (it said "line 0" for every stream).
+    /// file's is (it said "line 0" for every stream), and so is a step back in time.
     #[test]
-    fn a_gap_in_a_streamed_track_names_its_input_line() {
+    fn a_gap_and_a_step_back_in_time_in_a_streamed_track_name_their_input_lines() {
         let (mut live, _) = twice_surveyed();
         let lines = [
             r#"{"t": 0, "x": 1, "y": 1, "counts": 5}"#,
             r#"{"t": 1, "x": 2, "y": 1, "counts": 5}"#,
             "not a reading",
             r#"{"t": 900, "x": 400, "y": 1, "counts": 5}"#,
+            r#"{"t": 899, "x": 401, "y": 1, "counts": 5}"#,
         ];
         for (i, line) in lines.iter().enumerate() {
             live.line("stdin", i as u64 + 1, line.as_bytes());
         }
         assert_eq!(live.tally.track.gaps, 1);
         assert_eq!(live.tally.track.longest_gap.map(|(_, line)| line), Some(4));
+        let said = live.tally.track_warnings();
+        assert!(
+            said.iter()
+                .any(|w| w.contains("(first at line 5: t = 899 after 900)")),
+            "{said:?}"
+        );
     }
 
     /// A re-filter past the limit is said, with how many inputs waited and what to do;

@@ -274,7 +274,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         .unwrap_or_else(|| mission.path.display().to_string());
     warn_rejections(&loaded, &name);
     check_geographic_area(&mission, &loaded)?;
-    if let Some(w) = loaded.track_warning() {
+    for w in loaded.track_warnings() {
         crate::error::warn(&format!("warning: {name}: {w}"));
         input_warnings.push(w);
     }

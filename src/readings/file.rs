@@ -53,10 +53,12 @@ pub struct LoadedReadings {
 }
 
 impl LoadedReadings {
-    /// Gaps and jumps in a geographic track (a GPS's), said as a warning. A simulated or
-    /// local-frame survey's passes start over at will: its jumps are not glitches.
-    pub fn track_warning(&self) -> Option<String> {
-        self.geo.as_ref().and(self.track.warning())
+    /// Gaps and jumps in a geographic track (a GPS's), said as a warning (a simulated or
+    /// local-frame survey's passes start over at will: its jumps are not glitches), and
+    /// readings out of time order in any track.
+    pub fn track_warnings(&self) -> Vec<String> {
+        let gaps = self.geo.as_ref().and(self.track.warning());
+        gaps.into_iter().chain(self.track.order_warning()).collect()
     }
 
     /// Count a rejected line.

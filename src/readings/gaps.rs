@@ -2,6 +2,8 @@
 //! without a fix, a log that was not recording) and positions that jump farther than any
 //! survey vehicle moves (a GPS glitch). Nothing is known of sources along either, and a
 //! map carries its neighbours' intensity across them: the operator should know where.
+//! Also readings whose time runs backwards (logs joined out of order, a clock reset):
+//! they are taken in the order they came, which the operator should know is not time order.
 
 use super::Reading;
 
@@ -25,11 +27,19 @@ pub struct TrackGaps {
     pub jumps: u64,
     /// The longest jump (metres) and the input line of the reading after it.
     pub longest_jump: Option<(f64, u64)>,
+    /// Readings timed before the reading they follow, and the first: its line, its time
+    /// and the time before it.
+    pub backwards: u64,
+    pub first_backwards: Option<(u64, f64, f64)>,
 }
 
 impl TrackGaps {
     pub fn observe(&mut self, r: &Reading) {
         if let Some((t, x, y)) = self.last {
+            if r.t < t {
+                self.backwards += 1;
+                self.first_backwards.get_or_insert((r.line, r.t, t));
+            }
             let dt = (r.t - t).abs();
             let d = (r.x - x).hypot(r.y - y);
             if dt > MIN_GAP_S.max(GAP_DWELLS * r.dwell_s) && d > MIN_JUMP_M {
@@ -46,6 +56,19 @@ impl TrackGaps {
             }
         }
         self.last = Some((r.t, r.x, r.y));
+    }
+
+    /// Readings out of time order, said as a warning: the engine takes readings in the order
+    /// they came (that is the survey's order), the log records each at the latest time seen
+    /// so far, and the track is drawn in that order.
+    pub fn order_warning(&self) -> Option<String> {
+        let (line, t, before) = self.first_backwards?;
+        let n = self.backwards;
+        Some(format!(
+            "{n} reading{} timed before the reading before {} (first at line {line}: t = {t} after {before}): readings are taken in the order they came, not by time, and the log holds each at the latest time so far; if logs were joined out of order, sort their lines by t",
+            if n == 1 { " is" } else { "s are" },
+            if n == 1 { "it" } else { "them" },
+        ))
     }
 
     /// What to tell the operator, if there is anything.
@@ -107,6 +130,29 @@ mod tests {
             "{w}"
         );
         assert!(w.contains("resurvey"), "{w}");
+    }
+
+    #[test]
+    fn readings_out_of_time_order_are_counted_and_the_first_is_named_by_line() {
+        let mut track = TrackGaps::default();
+        for (i, t) in [0.0, 5.0, 5.0, 10.0].into_iter().enumerate() {
+            track.observe(&at(t, 0.0, i as u64 + 1));
+        }
+        // Equal times are not out of order.
+        assert_eq!(track.order_warning(), None);
+        // A second log joined after the first, which starts earlier.
+        track.observe(&at(2.0, 0.0, 5));
+        track.observe(&at(7.0, 0.0, 6));
+        track.observe(&at(1.0, 0.0, 7));
+        assert_eq!(track.backwards, 2);
+        let w = track.order_warning().unwrap();
+        assert!(
+            w.starts_with("2 readings are timed before the reading before them (first at line 5: t = 2 after 10)"),
+            "{w}"
+        );
+        assert!(w.contains("sort their lines by t"), "{w}");
+        // Going back in time is not a gap: the gaps' warning says nothing of it.
+        assert_eq!(track.warning(), None);
     }
 
     #[test]
