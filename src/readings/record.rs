@@ -56,6 +56,21 @@ pub const MAX_COORDINATE_M: f64 = 1e7;
 /// Highest or lowest detector z (metres): 20 km, above any drone or aircraft survey.
 pub const MAX_ABS_Z_M: f64 = 2e4;
 
+/// Latest (and earliest) reading time (seconds): 2^32 s, early 2106 as Unix time, where
+/// the log's Foxglove times (whole seconds in a `u32`) end. One reading timed past it set
+/// the log's clock (which never runs back) to the end of time for every message after it.
+pub const MAX_ABS_T_S: f64 = 4_294_967_296.0;
+
+/// A value for a message: as written when it is a reasonable number, in exponent form
+/// when it is huge (`1e300` was written out in 301 digits).
+fn shown(v: f64) -> String {
+    if v.abs() < 1e15 {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// A decoded reading is physically plausible: dwell in (0, 1 day], counts a detector can
 /// register in that dwell, efficiency in (0, 1], positions in a sane range. Every input
 /// format goes through this, so NDJSON, CSV and bGeigie refuse the same values.
@@ -63,7 +78,7 @@ pub fn check_plausible(r: &Reading) -> Result<(), String> {
     if !(r.dwell_s > 0.0 && r.dwell_s <= MAX_DWELL_S) {
         return Err(format!(
             "implausible `dwell_s` ({} s: must be in (0, {MAX_DWELL_S}] s)",
-            r.dwell_s
+            shown(r.dwell_s)
         ));
     }
     let max_counts = (MAX_COUNT_RATE_CPS * r.dwell_s).max(1.0);
@@ -81,18 +96,25 @@ pub fn check_plausible(r: &Reading) -> Result<(), String> {
     for (name, v) in [("x", r.x), ("y", r.y)] {
         if v.abs() > MAX_COORDINATE_M {
             return Err(format!(
-                "implausible `{name}` ({v} m: more than {MAX_COORDINATE_M:e} m from the origin)"
+                "implausible `{name}` ({} m: more than {MAX_COORDINATE_M:e} m from the origin)",
+                shown(v)
             ));
         }
     }
     if r.z.abs() > MAX_ABS_Z_M {
         return Err(format!(
             "implausible `z` ({} m: beyond +-{MAX_ABS_Z_M} m)",
-            r.z
+            shown(r.z)
         ));
     }
     if !r.t.is_finite() {
         return Err("`t` is not a finite number".into());
+    }
+    if r.t.abs() > MAX_ABS_T_S {
+        return Err(format!(
+            "implausible `t` ({} s: beyond +-{MAX_ABS_T_S:e} s, past the year 2106 as Unix time)",
+            shown(r.t)
+        ));
     }
     if let Some(s) = &r.sensor
         && s.len() > MAX_SENSOR_BYTES
@@ -243,12 +265,21 @@ mod tests {
                 r#"{"x": 1, "y": 2, "z": -1e9, "counts": 2}"#,
                 "implausible `z`",
             ),
+            (
+                r#"{"t": 1e308, "x": 1, "y": 2, "counts": 2}"#,
+                "implausible `t` (1e308 s",
+            ),
             ("not json", "bad JSON"),
         ];
         for (line, why) in cases {
             let err = reading(line).expect_err(line);
             assert!(err.contains(why), "{line}: {err}");
         }
+        // A huge value is shown in exponent form, not in its hundreds of digits.
+        let err = reading(r#"{"x": 1e300, "y": 2, "counts": 2}"#).expect_err("x");
+        assert!(err.starts_with("implausible `x` (1e300 m:"), "{err}");
+        // Today's Unix times are times.
+        assert!(reading(r#"{"t": 1766000000.5, "x": 1, "y": 2, "counts": 2}"#).is_ok());
     }
 
     #[test]
