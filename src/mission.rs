@@ -160,17 +160,29 @@ const DEFAULT_VOXEL_M: f64 = 0.1;
 
 /// `estimate.method`: one of the engine's methods, or "map": the refit's point sources
 /// with a contamination map always fitted to what they leave (`estimate::contamination`).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(untagged)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum MethodKey {
     Engine(Method),
-    Map(MapLiteral),
+    Map,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-enum MapLiteral {
-    Map,
+/// The names `estimate.method` takes, in the order an error lists them.
+const METHOD_NAMES: [&str; 4] = ["refit", "paper", "naive", "map"];
+
+/// By name, so that a wrong one is told the right ones, as every other named value is (as
+/// an untagged enum it got "data did not match any variant of untagged enum MethodKey").
+impl<'de> Deserialize<'de> for MethodKey {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        let engine = [Method::Refit, Method::Paper, Method::Naive]
+            .into_iter()
+            .find(|m| m.name() == name);
+        match (name.as_str(), engine) {
+            (_, Some(m)) => Ok(MethodKey::Engine(m)),
+            ("map", None) => Ok(MethodKey::Map),
+            (other, None) => Err(serde::de::Error::unknown_variant(other, &METHOD_NAMES)),
+        }
+    }
 }
 
 /// When the replay fits a contamination map.
@@ -640,7 +652,7 @@ impl Mission {
             match_radius_m: f.score.match_radius_m,
             geo_origin: f.geo.map(|g| g.origin),
             map: match f.estimate.method {
-                Some(MethodKey::Map(_)) => MapMode::Always,
+                Some(MethodKey::Map) => MapMode::Always,
                 _ => MapMode::Auto,
             },
             simulate: f.simulate,
@@ -888,7 +900,7 @@ impl Mission {
         set!(f.strength_max_uci => p.strength_max_uci);
         match e.method {
             Some(MethodKey::Engine(m)) => p.method = m,
-            Some(MethodKey::Map(_)) => p.method = Method::Refit,
+            Some(MethodKey::Map) => p.method = Method::Refit,
             None => {}
         }
         set!(e.clustering => p.clustering);

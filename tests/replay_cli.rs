@@ -367,6 +367,23 @@ fn malformed_toml_unknown_keys_and_wrong_types_are_exit_2_naming_the_key() {
         &["--set", "filter.fusion_rnge_m=3"],
         &["fusion_rnge_m"],
     );
+    // A wrong method is told the right ones.
+    expect_bad(
+        &format!("{GOOD}[estimate]\nmethod = \"mean-shift\"\n"),
+        Some(READINGS),
+        &[],
+        &[
+            "bad.toml",
+            "line 10",
+            "unknown variant `mean-shift`, expected one of `refit`, `paper`, `naive`, `map`",
+        ],
+    );
+    expect_bad(
+        GOOD,
+        Some(READINGS),
+        &["--set", "estimate.method=ml"],
+        &["estimate.method", "unknown variant `ml`"],
+    );
 }
 
 #[test]
