@@ -459,9 +459,15 @@ fn a_stream_logs_particles_when_a_snapshot_is_due_not_with_every_estimate_it_sho
         count("/estimator/candidates"),
         count("/estimator/particles"),
     );
-    assert!(estimates >= 20, "{estimates} estimates logged");
     // The first snapshot, one per 500 ms since, and the last estimate's.
     let due_at_most = 2 + (elapsed / 0.5) as u64;
+    // More estimates shown than snapshots can be due, so that a snapshot logged with each
+    // fails below. (How many are shown depends on the machine's load: a fixed 20 failed on
+    // a loaded one, with 13.)
+    assert!(
+        estimates > due_at_most,
+        "{estimates} estimates logged in {elapsed:.2} s"
+    );
     assert!(
         (1..=due_at_most).contains(&snapshots),
         "{snapshots} snapshots for {estimates} estimates in {elapsed:.2} s"
