@@ -165,6 +165,22 @@ fn a_real_drive_that_resolves_nothing_says_below_what_strength_a_source_would_go
 }
 
 /// A bGeigie sentence (NMEA checksum) at `lat`, `lon` with `cpb` counts, `i` seconds in.
+#[test]
+fn a_flight_whose_background_changes_with_altitude_is_not_taken_for_a_channel_dropping_out() {
+    // The flight's one background (6.5 cps, fitted over mostly airborne readings) expects no
+    // zeros; on the ground, at 25 CPM, 90 readings read 0. Their neighbours' rate expects
+    // them: no dropout is said.
+    let log =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/safecast/logs/204-0920.LOG");
+    let (_, r) = common::replay_readings(&mission("safecast-fukushima.toml"), &log);
+    assert!(
+        r["background_cps"].as_f64().is_some_and(|b| b > 3.0),
+        "{}",
+        r["background_cps"]
+    );
+    assert!(!warned(&r, "read 0 counts"), "{}", r["warnings"]);
+}
+
 fn sentence(i: u32, lat: f64, lon: f64, cpb: u64) -> String {
     let dm = |v: f64| {
         let d = v.abs().trunc();

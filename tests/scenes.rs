@@ -179,6 +179,18 @@ fn a_stuck_channel_is_screened_out_and_counted() {
     let r = run("stuck-channel");
     assert!(r.input.outliers >= 10, "{}", r.input.outliers);
     assert!(warned(&r, "treated as outliers"));
+    // The zeros between the sources contradict no neighbour, but their number tells.
+    assert!(
+        warned(&r, "readings read 0 counts where the background"),
+        "{:?}",
+        r.warnings
+    );
+    assert!(warned(&r, "a detector channel that drops out"));
+    // No other scene has a zero the model does not expect.
+    for other in ["glitch", "low-detector", "wrong-background"] {
+        let r = run(other);
+        assert!(!warned(&r, "read 0 counts"), "{other}: {:?}", r.warnings);
+    }
 }
 
 #[test]

@@ -106,6 +106,23 @@ pub struct Stats {
     pub outliers: usize,
     /// Supported clusters the last refit left out (beyond its candidate limit).
     pub candidates_left_out: usize,
+    /// Readings of 0 counts in the evidence at the last checksum, against what the
+    /// background and resolved sources expect (`warnings`: a channel that drops out).
+    pub zeros: ZeroCounts,
+}
+
+/// Readings each side of one in time whose mean rate bounds its expected counts in
+/// `ZeroCounts` (half a minute of a 5 s drive).
+const ZERO_WINDOW: usize = 6;
+
+/// The recent readings (outliers left out) that read 0 counts, and the Poisson expectation
+/// of that number and its variance: a reading of `I` expected counts reads 0 with
+/// probability `exp(-I)` (`Localizer::zero_counts` says which `I`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct ZeroCounts {
+    pub seen: usize,
+    pub expected: f64,
+    pub variance: f64,
 }
 
 /// The result of `solve`.
@@ -442,6 +459,7 @@ impl Localizer {
             expected += i;
             from_sources += i - r.dwell_s * det.background_cps;
         }
+        self.stats.zeros = self.zero_counts();
         let passes = self.passes.max(1) as f64;
         let (checksum, default_thresh) = if self.params.method == Method::Paper {
             let model = self.params.model_error * from_sources;
@@ -455,6 +473,45 @@ impl Localizer {
         };
         self.stats.checksum = checksum;
         self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
+    }
+
+    /// The recent readings' zeros against their expectation (`ZeroCounts`). Each reading's
+    /// expected counts are the lower of the model's (background and resolved sources) and
+    /// its neighbours' in time (`ZERO_WINDOW` each side): where the background itself varies
+    /// (a flight's altitude, a drive past granite) the model's single rate is too high, and
+    /// zeros there are no fault (the Safecast flight read 90 where the model expected none,
+    /// on the ground at 25 CPM). A channel that drops out now and then lowers its
+    /// neighbours' rates only by its share of zeros, so its zeros stay unexplained.
+    fn zero_counts(&self) -> ZeroCounts {
+        let det = self.detector();
+        let kept: Vec<&Reading> = self.evidence.kept_recent().collect();
+        let (mut counts, mut dwell) = (vec![0.0], vec![0.0]);
+        for r in &kept {
+            counts.push(counts[counts.len() - 1] + r.counts as f64);
+            dwell.push(dwell[dwell.len() - 1] + r.dwell_s);
+        }
+        let mut zeros = ZeroCounts::default();
+        for (k, r) in kept.iter().enumerate() {
+            let e = r.efficiency.unwrap_or(det.efficiency);
+            let model =
+                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
+            let (from, to) = (
+                k.saturating_sub(ZERO_WINDOW),
+                (k + ZERO_WINDOW + 1).min(kept.len()),
+            );
+            let around_counts = counts[to] - counts[from] - r.counts as f64;
+            let around_dwell = dwell[to] - dwell[from] - r.dwell_s;
+            let local = if around_dwell > 0.0 {
+                r.dwell_s * around_counts / around_dwell
+            } else {
+                model
+            };
+            let p0 = (-model.min(local)).exp();
+            zeros.seen += usize::from(r.counts == 0);
+            zeros.expected += p0;
+            zeros.variance += p0 * (1.0 - p0);
+        }
+        zeros
     }
 
     /// What clustering takes, and how many particles each point stands for. Above a

@@ -8,6 +8,14 @@ use crate::estimate::labeling::{Candidate, Method, Status};
 /// Outlier lines named in a warning at most; the rest are counted.
 const NAMED_OUTLIERS: usize = 8;
 
+/// Readings of 0 counts beyond the model's expectation that are reported as a channel
+/// dropping out: at least this many more, this many standard deviations over it, and this
+/// share over it (a model slightly off, or a background that varies over a site, leaves a
+/// few more zeros than Poisson with one rate; a stuck channel many more).
+const MIN_EXCESS_ZEROS: f64 = 10.0;
+const EXCESS_ZEROS_SD: f64 = 5.0;
+const EXCESS_ZEROS_RATIO: f64 = 1.5;
+
 /// A fitted background further than this from the mission's (relative) is reported.
 const BACKGROUND_TOLERANCE: f64 = 0.3;
 
@@ -64,6 +72,7 @@ impl Localizer {
                 if more > 0 { format!(" and {more} more") } else { String::new() }
             ));
         }
+        out.extend(self.dropout_note());
         if stats.candidates_left_out > 0 {
             out.push(format!(
                 "{} more particle clusters than the refit considers ({}): only the best-supported were fitted; noisy input or too few passes, check the readings",
@@ -218,6 +227,43 @@ impl Localizer {
         Some(format!(
             "no source resolved, and only sources of estimate.source_thresh_uci {:.1} uCi or more are reported (by default the weakest that one reading detects from the worst place between the survey's lines): this result rules out no weaker source, nor one far from the track; to look for weaker sources lower estimate.source_thresh_uci (a candidate must still fit the readings), or survey lower, slower or along closer lines",
             self.params().source_thresh_uci
+        ))
+    }
+
+    /// Far more readings of 0 counts than the model expects: a channel that drops out (stuck
+    /// at 0, a loose connector, a lock-up) reads low, and the outlier screen catches only the
+    /// zeros next to a source, where they contradict their neighbours; between sources a
+    /// zero is as likely as background allows, and only their number tells.
+    fn dropout_note(&self) -> Option<String> {
+        let z = self.stats().zeros;
+        let excess = z.seen as f64 - z.expected;
+        let sd = z.variance.sqrt();
+        let telling = excess >= MIN_EXCESS_ZEROS
+            && excess > EXCESS_ZEROS_SD * sd
+            && z.seen as f64 > EXCESS_ZEROS_RATIO * z.expected;
+        if !telling {
+            return None;
+        }
+        let lines: Vec<String> = self
+            .recent_readings()
+            .iter()
+            .filter(|r| r.counts == 0 && r.line > 0)
+            .take(NAMED_OUTLIERS)
+            .map(|r| format!("line {}", r.line))
+            .collect();
+        let named = if lines.is_empty() {
+            String::new()
+        } else {
+            format!(" (the first: {})", lines.join(", "))
+        };
+        let expected = if z.expected < 0.05 {
+            "next to none".to_string()
+        } else {
+            format!("{:.1} (+- {sd:.1})", z.expected)
+        };
+        Some(format!(
+            "{} readings read 0 counts where the background, the sources found and their neighbouring readings expect {expected}{named}: a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0",
+            z.seen
         ))
     }
 
