@@ -387,6 +387,51 @@ mod tests {
         assert_eq!(note(&e), None);
     }
 
+    /// An engine that took readings of `counts[k]` every 0.1 m along a line, 5 s each
+    /// (line k + 1), and its checksum and zero tally after them.
+    fn read(counts: &[u64]) -> Localizer {
+        let mut e = engine(20.0, 200);
+        for (k, &c) in counts.iter().enumerate() {
+            let mut r = crate::readings::Reading::new(
+                5.0 * k as f64,
+                [0.5 + 0.09 * k as f64, 10.0, 1.0],
+                c,
+                5.0,
+            );
+            r.line = k as u64 + 1;
+            e.observe(&r);
+        }
+        e.update_checksum();
+        e
+    }
+
+    #[test]
+    fn zeros_the_model_and_the_neighbours_do_not_expect_are_said_as_a_channel_dropping_out() {
+        let dropout = |e: &Localizer| warning(e, "read 0 counts");
+        // Background 2 cps over 5 s: 10 counts a reading, and every fifth reads 0.
+        let stuck: Vec<u64> = (0..200).map(|k| if k % 5 == 2 { 0 } else { 10 }).collect();
+        let e = read(&stuck);
+        assert_eq!(e.stats().zeros.seen, 40);
+        let w = dropout(&e).expect("40 zeros where next to none are expected");
+        assert!(
+            w.starts_with("40 readings read 0 counts where the background, the sources found and their neighbouring readings expect 0.1")
+                && w.contains("(the first: line 3, line 8, line 13"),
+            "{w}"
+        );
+        // A stretch where the background is far under the model's (0.5 counts a reading):
+        // its zeros are what its neighbours expect, though the model expects none.
+        let varying: Vec<u64> = (0..200)
+            .map(|k| if k < 100 { (k % 2) as u64 } else { 10 })
+            .collect();
+        let e = read(&varying);
+        let z = e.stats().zeros;
+        assert_eq!(z.seen, 50);
+        assert!(z.expected > 45.0, "{z:?}");
+        assert_eq!(dropout(&e), None);
+        // Zeros as counting noise allows, none.
+        assert_eq!(dropout(&read(&[10; 200])), None);
+    }
+
     #[test]
     fn too_few_particles_per_fusion_range_is_said_with_advice_that_can_be_followed() {
         let sparse = |e: &Localizer| warning(e, "particles per fusion range");
