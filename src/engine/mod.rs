@@ -106,8 +106,8 @@ pub struct Stats {
     pub outliers: usize,
     /// Supported clusters the last refit left out (beyond its candidate limit).
     pub candidates_left_out: usize,
-    /// Readings of 0 counts in the evidence at the last checksum, against what the
-    /// background and resolved sources expect (`warnings`: a channel that drops out).
+    /// Readings of 0 counts in the evidence at the last checksum, against what the model
+    /// and their neighbours expect (`zero_counts`; `warnings`: a channel that drops out).
     pub zeros: ZeroCounts,
 }
 
