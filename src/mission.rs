@@ -173,15 +173,17 @@ const METHOD_NAMES: [&str; 4] = ["refit", "paper", "naive", "map"];
 /// an untagged enum it got "data did not match any variant of untagged enum MethodKey").
 impl<'de> Deserialize<'de> for MethodKey {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::{Error, IntoDeserializer, value::StrDeserializer};
         let name = String::deserialize(d)?;
-        let engine = [Method::Refit, Method::Paper, Method::Naive]
-            .into_iter()
-            .find(|m| m.name() == name);
-        match (name.as_str(), engine) {
-            (_, Some(m)) => Ok(MethodKey::Engine(m)),
-            ("map", None) => Ok(MethodKey::Map),
-            (other, None) => Err(serde::de::Error::unknown_variant(other, &METHOD_NAMES)),
+        if name == "map" {
+            return Ok(MethodKey::Map);
         }
+        // The engine's methods by their own names (`Method`'s serde names).
+        let engine: StrDeserializer<'_, serde::de::value::Error> =
+            name.as_str().into_deserializer();
+        Method::deserialize(engine)
+            .map(MethodKey::Engine)
+            .map_err(|_| D::Error::unknown_variant(&name, &METHOD_NAMES))
     }
 }
 

@@ -451,9 +451,7 @@ impl Localizer {
         let det = self.detector();
         let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
         for r in self.evidence_readings() {
-            let e = r.efficiency.unwrap_or(det.efficiency);
-            let i =
-                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
+            let i = self.expected_counts(det, &r);
             excess += (r.counts as f64 - i).abs() - (2.0 * i / std::f64::consts::PI).sqrt();
             signed += r.counts as f64 - i;
             expected += i;
@@ -475,6 +473,13 @@ impl Localizer {
         self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
     }
 
+    /// Counts reading `r` is expected to have from `det`'s background and the resolved
+    /// sources (what the checksum and the zero tally measure readings against).
+    fn expected_counts(&self, det: Detector, r: &Reading) -> f64 {
+        let e = r.efficiency.unwrap_or(det.efficiency);
+        r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()))
+    }
+
     /// The recent readings' zeros against their expectation (`ZeroCounts`). Each reading's
     /// expected counts are the lower of the model's (background and resolved sources) and
     /// its neighbours' in time (`ZERO_WINDOW` each side): where the background itself varies
@@ -492,9 +497,7 @@ impl Localizer {
         }
         let mut zeros = ZeroCounts::default();
         for (k, r) in kept.iter().enumerate() {
-            let e = r.efficiency.unwrap_or(det.efficiency);
-            let model =
-                r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()));
+            let model = self.expected_counts(det, r);
             let (from, to) = (
                 k.saturating_sub(ZERO_WINDOW),
                 (k + ZERO_WINDOW + 1).min(kept.len()),

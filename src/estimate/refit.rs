@@ -729,8 +729,11 @@ fn backward_forking_from(
                 (model, value) = (refit.sources, refit.nll)
             }
             _ => {
-                let nll = value;
-                return Backward { model, nll, steps };
+                return Backward {
+                    model,
+                    nll: value,
+                    steps,
+                };
             }
         }
     }
