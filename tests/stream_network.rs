@@ -164,6 +164,32 @@ fn with_a_token_file_only_connections_sending_the_token_get_readings_in() {
 }
 
 #[test]
+fn a_connection_reset_mid_line_is_said_and_keeps_the_readings_before_it() {
+    // A robot whose link breaks: five readings, half a sixth, then a reset (RST, as a
+    // closed socket with linger 0 sends). Before, the stream ended it without a word.
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start(&report, 1024, &[]);
+    let mut robot = TcpStream::connect(&addr).unwrap();
+    let half = &READING[..READING.len() / 2];
+    let sent = format!("{READING}\n").repeat(5) + half;
+    robot.write_all(sent.as_bytes()).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    rustix::net::sockopt::set_socket_linger(&robot, Some(Duration::ZERO)).unwrap();
+    drop(robot);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let r = read_json(&report);
+    assert_eq!(r["input"]["readings"], 5, "{}", r["input"]);
+    assert_eq!(
+        r["input"]["rejected_by_reason"]["read failed"], 1,
+        "{}",
+        r["input"]
+    );
+    assert!(warned(&r, "read failed"), "{}", r["warnings"]);
+}
+
+#[test]
 fn a_short_token_file_or_a_token_on_udp_is_exit_2_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let short = token_file(dir.path(), "tooshort");

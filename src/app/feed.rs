@@ -210,8 +210,15 @@ impl LiveFeed {
             }
             Input::TooLong { source, line, len } => self.live.too_long(&source, line, len),
             Input::Note { source, text } => work.events.push(format!("{source} {text}")),
-            Input::Closed { source } => {
-                work.events.push(format!("{source} closed"));
+            Input::Closed { source, failed } => {
+                match failed {
+                    Some((line, error)) => {
+                        work.events
+                            .push(format!("{source} closed on line {line}: {error}"));
+                        self.live.read_failed(&source, line, &error);
+                    }
+                    None => work.events.push(format!("{source} closed")),
+                }
                 if self.inputs.ends_on_close {
                     self.end("input ended", work);
                 }

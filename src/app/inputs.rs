@@ -49,8 +49,13 @@ pub enum Input {
         line: u64,
         len: usize,
     },
-    /// A connection closed, or stdin ended.
-    Closed { source: Arc<str> },
+    /// A connection closed, or stdin ended: cleanly, or on a read error (a connection
+    /// reset, bytes with no line end in `MAX_UNTERMINATED_BYTES`), which the report says.
+    Closed {
+        source: Arc<str>,
+        /// The error and the number of the line it cut short.
+        failed: Option<(u64, String)>,
+    },
     /// Something the event log should say about a connection (refused, timed out).
     Note { source: Arc<str>, text: String },
 }
@@ -75,9 +80,10 @@ fn pump<R: Read>(reader: R, source: Arc<str>, tx: &SyncSender<Input>) {
     let mut reader = BufReader::new(reader);
     let mut buf = Vec::new();
     let mut line = 0u64;
-    loop {
+    let failed = loop {
         match read_bounded_line(&mut reader, &mut buf, MAX_LINE_BYTES) {
-            Ok(None) | Err(_) => break,
+            Ok(None) => break None,
+            Err(e) => break Some((line + 1, e.to_string())),
             Ok(Some(Ok(()))) => {
                 line += 1;
                 if tx
@@ -105,8 +111,8 @@ fn pump<R: Read>(reader: R, source: Arc<str>, tx: &SyncSender<Input>) {
                 }
             }
         }
-    }
-    let _ = tx.send(Input::Closed { source });
+    };
+    let _ = tx.send(Input::Closed { source, failed });
 }
 
 /// Start listening.
@@ -174,5 +180,31 @@ mod tests {
         assert_eq!(parse_listen("-").unwrap(), Listen::Stdin);
         assert!(parse_listen("http://x").is_err());
         assert!(parse_listen("tcp://").is_err());
+    }
+
+    /// Two lines, then a read error, as a pipe or a device can give.
+    struct FailsAfterTwoLines(std::io::Cursor<&'static [u8]>);
+
+    impl Read for FailsAfterTwoLines {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            match self.0.read(buf)? {
+                0 => Err(std::io::Error::other("device gone")),
+                n => Ok(n),
+            }
+        }
+    }
+
+    #[test]
+    fn stdin_that_fails_is_closed_with_the_error_and_the_line_it_cut_short() {
+        let (tx, rx) = sync_channel(8);
+        let reader = FailsAfterTwoLines(std::io::Cursor::new(b"a\nb\n"));
+        pump(reader, Arc::from("stdin"), &tx);
+        let got: Vec<Input> = rx.try_iter().collect();
+        assert_eq!(got.len(), 3);
+        let Input::Closed { source, failed } = &got[2] else {
+            panic!("the last input is not the close")
+        };
+        assert_eq!(&**source, "stdin");
+        assert_eq!(failed, &Some((3, "device gone".to_string())));
     }
 }

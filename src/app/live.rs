@@ -303,6 +303,16 @@ impl Live {
         self.reject(source, line_no, format!("line too long ({len} bytes)"));
     }
 
+    /// An input that ended on a read error: the line it cut short is lost, and nothing
+    /// after it was read, which the rejection tally (and so the report) says.
+    pub fn read_failed(&mut self, source: &str, line_no: u64, error: &str) {
+        self.reject(
+            source,
+            line_no,
+            format!("read failed ({error}): this input was closed there, and no more of it read"),
+        );
+    }
+
     fn reject(&mut self, source: &str, line_no: u64, reason: String) {
         self.tally.lines += 1;
         if let Some(rec) = self.recorder.as_mut() {

@@ -396,6 +396,7 @@ async fn serve_connection(
         }
     }
     let mut line = 0u64;
+    let mut failed = None;
     loop {
         let next = tokio::time::timeout(
             ctx.options.connection_timeout,
@@ -410,7 +411,11 @@ async fn serve_connection(
                     .await;
                 break;
             }
-            Ok(Err(_) | Ok(None)) => break,
+            Ok(Ok(None)) => break,
+            Ok(Err(e)) => {
+                failed = Some((line + 1, e.to_string()));
+                break;
+            }
             Ok(Ok(Some(Ok(())))) => {
                 line += 1;
                 Input::Line {
@@ -432,7 +437,7 @@ async fn serve_connection(
             return;
         }
     }
-    let _ = ctx.tx.send(Input::Closed { source }).await;
+    let _ = ctx.tx.send(Input::Closed { source, failed }).await;
 }
 
 /// One reading per datagram; when the queue is full the datagram is dropped and counted
@@ -451,7 +456,16 @@ async fn receive_datagrams(socket: std::net::UdpSocket, ctx: Arc<Ctx>) {
     let source: Arc<str> = Arc::from("udp");
     let mut buf = vec![0u8; 65_536];
     let mut line = 0u64;
-    while let Ok((n, _)) = socket.recv_from(&mut buf).await {
+    loop {
+        let n = match socket.recv_from(&mut buf).await {
+            Ok((n, _)) => n,
+            Err(e) => {
+                // Said, not retried: an error here is not transient, and a retry would spin.
+                let failed = Some((line + 1, e.to_string()));
+                let _ = ctx.tx.send(Input::Closed { source, failed }).await;
+                return;
+            }
+        };
         line += 1;
         let input = Input::Line {
             source: source.clone(),
