@@ -200,6 +200,7 @@ fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
         "{}",
         r["input"]
     );
+    assert!(!warned(&r, "no reading came in"), "{}", r["warnings"]);
     // A stream places its result on the Earth and, asked for a map, fits one too.
     assert!(r["geo"]["origin"].is_array(), "{}", r["geo"]);
     std::fs::write(&mission_file, "[area]\nmin = [-500.0, -500.0]\nmax = [500.0, 500.0]\n[detector]\nefficiency = 1e-4\nbackground_cps = 0.3\n[filter]\nparticles = 2000\n[estimate]\nmethod = \"map\"\n").unwrap();
@@ -213,6 +214,29 @@ fn bgeigie_sentences_on_stdin_are_localised_about_the_first_fix() {
         r["map"]["cells"][0]["lat"].is_number(),
         "{}",
         r["map"]["cells"][0]
+    );
+}
+
+#[test]
+fn a_stream_that_gets_no_reading_says_it_localized_nothing_and_why() {
+    // "0 sources" from a stream that read nothing is no result: the robot sent to the wrong
+    // port, or sent lines radloc cannot read. Before, the report said nothing.
+    let junk = b"{\"event\":\"end_pass\"}\nnot a reading\n";
+    let r = stream_stdin(&mission("live-two-sources.toml"), junk);
+    assert_eq!(r["input"]["readings"], 0, "{}", r["input"]);
+    assert!(
+        warned(
+            &r,
+            "nothing was localized (0 sources says nothing about the site): its 2 lines held no reading (1 rejected)"
+        ),
+        "{}",
+        r["warnings"]
+    );
+    let r = stream_stdin(&mission("live-two-sources.toml"), b"");
+    assert!(
+        warned(&r, "stdin ended without a line"),
+        "{}",
+        r["warnings"]
     );
 }
 

@@ -118,6 +118,20 @@ fn connections_beyond_the_bound_are_refused_silent_ones_time_out_and_few_threads
     );
 }
 
+#[test]
+fn a_stream_no_robot_connected_to_says_so_naming_its_address() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start(&report, 1024, &[]);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let r = read_json(&report);
+    let said = format!(
+        "nothing was localized (0 sources says nothing about the site): no robot connected to tcp://{addr}"
+    );
+    assert!(warned(&r, &said), "{}", r["warnings"]);
+}
+
 fn token_file(dir: &Path, token: &str) -> std::path::PathBuf {
     let path = dir.join("token");
     std::fs::write(&path, format!("{token}\n")).unwrap();
@@ -180,6 +194,7 @@ fn a_connection_reset_mid_line_is_said_and_keeps_the_readings_before_it() {
     let status = child.wait().unwrap();
     assert!(status.success(), "{status:?}");
     let r = read_json(&report);
+    assert!(!warned(&r, "no reading came in"), "{}", r["warnings"]);
     assert_eq!(r["input"]["readings"], 5, "{}", r["input"]);
     assert_eq!(
         r["input"]["rejected_by_reason"]["read failed"], 1,

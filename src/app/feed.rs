@@ -336,6 +336,7 @@ impl ReadingFeed for LiveFeed {
             .udp_inode
             .and_then(super::udp_drops::kernel_drops);
         let mut notes = counters.warnings();
+        notes.extend(super::stream::no_readings_note(&self.inputs.bound, &input));
         if self.inputs.bound.starts_with("udp://") {
             notes.push(super::stream::udp_note(input.kernel_dropped));
         }

@@ -76,6 +76,36 @@ pub fn udp_note(kernel_dropped: Option<u64>) -> String {
     }
 }
 
+/// A stream that ended without a reading localized nothing: say so, and where the fault
+/// likely is, rather than report "0 sources" as if the site were clean.
+pub fn no_readings_note(bound: &str, input: &crate::report::InputCounts) -> Option<String> {
+    if input.readings > 0 {
+        return None;
+    }
+    let (lines, were) = match input.lines {
+        1 => ("its one line".to_string(), "was"),
+        n => (format!("its {n} lines"), "were"),
+    };
+    let why = if input.lines > 0 && input.rejected == input.lines {
+        format!(
+            "{lines} {were} rejected (the reasons: stderr, /rad/rejected and the report's input.rejected_by_reason)"
+        )
+    } else if input.lines > 0 {
+        format!("{lines} held no reading ({} rejected)", input.rejected)
+    } else if bound == "-" {
+        "stdin ended without a line".to_string()
+    } else if bound.starts_with("tcp://") && input.connections == 0 {
+        format!(
+            "no robot connected to {bound}: check the address and port the robot sends to (an SSH forward, a firewall)"
+        )
+    } else {
+        format!("no line came in on {bound}: check that the robot sends NDJSON or bGeigie lines")
+    };
+    Some(format!(
+        "no reading came in, so nothing was localized (0 sources says nothing about the site): {why}"
+    ))
+}
+
 /// Refuse to listen beyond this machine unless asked: the listener has no access control,
 /// so anyone who can reach the address can inject readings and end time steps.
 pub fn check_listen_scope(
@@ -375,4 +405,46 @@ pub fn feed(file: &Path, to: &str, speed: f64, token_file: Option<&Path>) -> any
             .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
     }
     Ok(sent)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::InputCounts;
+
+    fn counts(lines: u64, readings: u64, rejected: u64, connections: u64) -> InputCounts {
+        InputCounts {
+            lines,
+            readings,
+            rejected,
+            connections,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_stream_without_a_reading_is_said_with_the_likely_fault() {
+        let note = |bound: &str, c: InputCounts| no_readings_note(bound, &c).unwrap_or_default();
+        assert_eq!(note("tcp://127.0.0.1:9", counts(40, 39, 1, 1)), "");
+        assert!(note("-", counts(3, 0, 3, 0)).ends_with(
+            "its 3 lines were rejected (the reasons: stderr, /rad/rejected and the report's input.rejected_by_reason)"
+        ));
+        assert!(note("-", counts(1, 0, 1, 0)).contains("its one line was rejected"));
+        assert!(
+            note("-", counts(2, 0, 0, 0)).ends_with("its 2 lines held no reading (0 rejected)")
+        );
+        assert!(note("-", counts(0, 0, 0, 0)).ends_with("stdin ended without a line"));
+        assert!(
+            note("tcp://127.0.0.1:9", counts(0, 0, 0, 0))
+                .contains("no robot connected to tcp://127.0.0.1:9")
+        );
+        assert!(
+            note("tcp://127.0.0.1:9", counts(0, 0, 0, 2))
+                .contains("no line came in on tcp://127.0.0.1:9")
+        );
+        assert!(
+            note("udp://127.0.0.1:9", counts(0, 0, 0, 0))
+                .contains("no line came in on udp://127.0.0.1:9")
+        );
+    }
 }
