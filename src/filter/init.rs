@@ -31,11 +31,15 @@ impl ParamBounds {
     /// Draw one strength. Log-uniform: a window of 1-1000 uCi must not put 99.9 % of the
     /// particles above 1 uCi, so each decade gets the same share.
     pub fn sample_strength<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
-        let (lo, hi) = (self.strength_min.ln(), self.strength_max.ln());
-        if hi > lo {
-            rng.random_range(lo..hi).exp()
-        } else {
-            self.strength_min
+        self.log_window().sample(rng)
+    }
+
+    /// The strength window on the log scale it is drawn on, for many draws.
+    pub fn log_window(&self) -> LogWindow {
+        LogWindow {
+            lo: self.strength_min.ln(),
+            hi: self.strength_max.ln(),
+            min: self.strength_min,
         }
     }
 
@@ -43,6 +47,18 @@ impl ParamBounds {
     pub fn sample_uniform<R: Rng + ?Sized>(
         &self,
         geometry: Geometry,
+        rng: &mut R,
+        out: &mut [f64],
+    ) {
+        self.sample_uniform_in(geometry, &self.log_window(), rng, out);
+    }
+
+    /// `sample_uniform` with the strength window's logarithms taken once: their two `ln`
+    /// were a third of drawing a particle (measured, 1e5 particles).
+    fn sample_uniform_in<R: Rng + ?Sized>(
+        &self,
+        geometry: Geometry,
+        window: &LogWindow,
         rng: &mut R,
         out: &mut [f64],
     ) {
@@ -54,7 +70,26 @@ impl ParamBounds {
                 lo
             };
         }
-        out[geometry.strength_index()] = self.sample_strength(rng);
+        out[geometry.strength_index()] = window.sample(rng);
+    }
+}
+
+/// A strength window's logarithms (`ParamBounds::log_window`).
+#[derive(Debug, Clone, Copy)]
+pub struct LogWindow {
+    lo: f64,
+    hi: f64,
+    min: f64,
+}
+
+impl LogWindow {
+    /// One strength, log-uniform in the window (`ParamBounds::sample_strength`).
+    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+        if self.hi > self.lo {
+            rng.random_range(self.lo..self.hi).exp()
+        } else {
+            self.min
+        }
     }
 }
 
@@ -65,11 +100,12 @@ pub fn uniform<R: Rng + ?Sized>(
     bounds: &ParamBounds,
     rng: &mut R,
 ) -> ParticleStore {
-    let mut store = ParticleStore::new(geometry.param_dims());
+    let mut store = ParticleStore::with_capacity(geometry.param_dims(), n);
     let mut p = vec![0.0; geometry.param_dims()];
     let w = 1.0 / n.max(1) as f64;
+    let window = bounds.log_window();
     for i in 0..n {
-        bounds.sample_uniform(geometry, rng, &mut p);
+        bounds.sample_uniform_in(geometry, &window, rng, &mut p);
         store.push(&p, w, i as u32);
     }
     store
@@ -150,7 +186,7 @@ pub fn guided<R: Rng + ?Sized>(
     rng: &mut R,
 ) -> Option<ParticleStore> {
     let sampler = PriorSampler::new(prior)?;
-    let mut store = ParticleStore::new(geometry.param_dims());
+    let mut store = ParticleStore::with_capacity(geometry.param_dims(), n);
     let mut p = vec![0.0; geometry.param_dims()];
     let w = 1.0 / n.max(1) as f64;
     for i in 0..n {

@@ -79,7 +79,9 @@ impl ParticleFilter {
         bounds: ParamBounds,
         fusion_range_m: f64,
     ) -> Self {
-        let index = Self::index_for(&store, &bounds, fusion_range_m);
+        // The grid without its members: the spatial sort below files every particle (filed
+        // here too, they were filed twice; a third of making a filter, measured at 1e5).
+        let index = Self::grid_for(&bounds, fusion_range_m);
         let next_id = store.ids().iter().max().map_or(0, |m| m.saturating_add(1));
         let mut filter = ParticleFilter {
             geometry,
@@ -147,17 +149,24 @@ impl ParticleFilter {
             start[c as usize] += 1;
         }
         self.store.permute(order, spare);
-        self.index
-            .refile_all(self.store.column(0), self.store.column(1));
+        // Each cell's count was added to its start above: `start[c]` is now its end.
+        self.index.refile_sorted(&start[..self.index.cell_count()]);
     }
 
     /// Grid cells of half the fusion range: a query scans ~2x the circle's area rather
     /// than ~4x with cells as wide as the range.
     fn index_for(store: &ParticleStore, bounds: &ParamBounds, fusion_range_m: f64) -> GridIndex {
+        let mut index = Self::grid_for(bounds, fusion_range_m);
+        index.refile_all(store.column(0), store.column(1));
+        index
+    }
+
+    /// `index_for`'s grid with no particle filed.
+    fn grid_for(bounds: &ParamBounds, fusion_range_m: f64) -> GridIndex {
         let cell = 0.5 * fusion_range_m;
         GridIndex::build(
-            store.column(0),
-            store.column(1),
+            &[],
+            &[],
             [bounds.min[0], bounds.min[1]],
             [bounds.max[0], bounds.max[1]],
             cell,
