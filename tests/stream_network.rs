@@ -132,6 +132,39 @@ fn a_stream_no_robot_connected_to_says_so_naming_its_address() {
     assert!(warned(&r, &said), "{}", r["warnings"]);
 }
 
+#[test]
+fn feed_to_a_receiver_that_goes_away_says_how_far_it_got() {
+    // A receiver that takes one read, then resets the connection: the rehearsal's feed must
+    // say where it stopped, so that it can resume there.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    let receiver = std::thread::spawn(move || {
+        let (mut s, _) = listener.accept().unwrap();
+        let mut first = [0u8; 4096];
+        let _ = s.read(&mut first);
+        rustix::net::sockopt::set_socket_linger(&s, Some(Duration::ZERO)).unwrap();
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let lines = dir.path().join("robot.ndjson");
+    std::fs::write(&lines, format!("{READING}\n").repeat(200_000)).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_radloc"))
+        .args(["feed", lines.to_str().unwrap(), "--speed", "0"])
+        .args(["--to", &format!("tcp://{addr}")])
+        .output()
+        .unwrap();
+    receiver.join().unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let said = stderr(&out);
+    let written: u64 = said
+        .split(", after ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no line count in: {said}"));
+    assert!(written < 200_000, "{said}");
+    assert!(said.contains("robot.ndjson were written"), "{said}");
+}
+
 fn token_file(dir: &Path, token: &str) -> std::path::PathBuf {
     let path = dir.join("token");
     std::fs::write(&path, format!("{token}\n")).unwrap();

@@ -368,6 +368,13 @@ pub fn feed(file: &Path, to: &str, speed: f64, token_file: Option<&Path>) -> any
         Listen::Stdin => return Err(bad_input("--to takes tcp://HOST:PORT or udp://HOST:PORT")),
     };
     let (mut sent, mut previous) = (0u64, None::<f64>);
+    // A send that fails names the last line written, so that a rehearsal can resume there.
+    let lost = |e: std::io::Error, sent: u64| {
+        bad_input(format!(
+            "--to {to}: {e}, after {sent} lines of {} were written (the last few may not have arrived)",
+            file.display()
+        ))
+    };
     let started = Instant::now();
     let mut schedule = 0.0f64;
     for line in reader.split(b'\n') {
@@ -380,8 +387,7 @@ pub fn feed(file: &Path, to: &str, speed: f64, token_file: Option<&Path>) -> any
                 let due = Duration::from_secs_f64(schedule);
                 if let Some(wait) = due.checked_sub(started.elapsed()) {
                     if let Sink::Tcp(w) = &mut sink {
-                        w.flush()
-                            .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+                        w.flush().map_err(|e| lost(e, sent))?;
                     }
                     std::thread::sleep(wait);
                 }
@@ -392,17 +398,15 @@ pub fn feed(file: &Path, to: &str, speed: f64, token_file: Option<&Path>) -> any
             Sink::Tcp(w) => w
                 .write_all(&line)
                 .and_then(|_| w.write_all(b"\n"))
-                .map_err(|e| bad_input(format!("--to {to}: {e}")))?,
+                .map_err(|e| lost(e, sent))?,
             Sink::Udp(s, addr) => {
-                s.send_to(&line, addr.as_str())
-                    .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+                s.send_to(&line, addr.as_str()).map_err(|e| lost(e, sent))?;
             }
         }
         sent += 1;
     }
     if let Sink::Tcp(w) = &mut sink {
-        w.flush()
-            .map_err(|e| bad_input(format!("--to {to}: {e}")))?;
+        w.flush().map_err(|e| lost(e, sent))?;
     }
     Ok(sent)
 }
