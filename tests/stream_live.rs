@@ -272,6 +272,34 @@ fn feed_plays_a_file_into_a_udp_stream() {
 }
 
 #[test]
+fn a_udp_datagram_of_several_lines_gives_each_its_own_reading() {
+    // A robot that batches four readings a datagram; before, each batch was one bad line.
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let (mut child, addr) = start_stream(
+        "udp://127.0.0.1:0",
+        &report,
+        &["--set", "filter.particles=500"],
+    );
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let lines = simulated_lines();
+    for batch in lines[..40].chunks(4) {
+        let datagram = batch.join("\n") + "\n";
+        socket
+            .send_to(datagram.as_bytes(), addr.trim_start_matches("udp://"))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(child.wait().unwrap().success());
+    let r = read_json(&report);
+    let got = r["input"]["readings"].as_u64().unwrap();
+    let dropped = r["input"]["dropped"].as_u64().unwrap_or(0);
+    assert_eq!(r["input"]["rejected"], 0, "{}", r["input"]);
+    assert_eq!(got + dropped, 40, "{}", r["input"]);
+    assert!(got > 0, "{}", r["input"]);
+}
+
+#[test]
 fn a_udp_flood_accounts_for_every_datagram_taken_or_dropped() {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");

@@ -147,7 +147,7 @@ pub struct NetCounters {
     pub idle_closed: AtomicU64,
     /// `accept` failures (descriptors exhausted, ...).
     pub accept_errors: AtomicU64,
-    /// UDP datagrams received but dropped because the engine's queue was full.
+    /// UDP lines (a datagram each, or a batch's) received but dropped because the engine's queue was full.
     pub udp_dropped: AtomicU64,
     /// The connection bound in force (`MAX_CONNECTIONS` or lower for the descriptor limit).
     pub max_connections: AtomicU64,
@@ -466,18 +466,22 @@ async fn receive_datagrams(socket: std::net::UdpSocket, ctx: Arc<Ctx>) {
                 return;
             }
         };
-        line += 1;
-        let input = Input::Line {
-            source: source.clone(),
-            line,
-            bytes: buf[..n].to_vec(),
-        };
-        match ctx.tx.try_send(input) {
-            Ok(()) => {}
-            Err(mpsc::error::TrySendError::Full(_)) => {
-                ctx.counters.udp_dropped.fetch_add(1, Ordering::Relaxed);
+        // A datagram may carry several lines (a robot that batches its readings): each is
+        // a line of its own, as on TCP. (Taken whole, a batch was one bad JSON line.)
+        for part in buf[..n].split_inclusive(|&b| b == b'\n') {
+            line += 1;
+            let input = Input::Line {
+                source: source.clone(),
+                line,
+                bytes: part.to_vec(),
+            };
+            match ctx.tx.try_send(input) {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    ctx.counters.udp_dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => return,
             }
-            Err(mpsc::error::TrySendError::Closed(_)) => break,
         }
     }
 }
