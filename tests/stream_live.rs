@@ -29,6 +29,15 @@ fn start_stream(listen: &str, report: &std::path::Path, extra: &[&str]) -> (Chil
     spawn_listening(command)
 }
 
+/// `start_stream` on an ephemeral UDP port, with 500 particles.
+fn start_udp_stream(report: &std::path::Path) -> (Child, String) {
+    start_stream(
+        "udp://127.0.0.1:0",
+        report,
+        &["--set", "filter.particles=500"],
+    )
+}
+
 fn simulated_lines() -> Vec<String> {
     simulated_lines_of("live-two-sources.toml")
 }
@@ -246,11 +255,7 @@ fn feed_plays_a_file_into_a_udp_stream() {
     let file = dir.path().join("live.ndjson");
     std::fs::write(&file, simulated_lines()[..300].join("\n")).unwrap();
     let report = dir.path().join("r.json");
-    let (mut child, addr) = start_stream(
-        "udp://127.0.0.1:0",
-        &report,
-        &["--set", "filter.particles=500"],
-    );
+    let (mut child, addr) = start_udp_stream(&report);
     let out = radloc(&[
         "feed",
         file.to_str().unwrap(),
@@ -276,11 +281,7 @@ fn a_udp_datagram_of_several_lines_gives_each_its_own_reading() {
     // A robot that batches four readings a datagram; before, each batch was one bad line.
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");
-    let (mut child, addr) = start_stream(
-        "udp://127.0.0.1:0",
-        &report,
-        &["--set", "filter.particles=500"],
-    );
+    let (mut child, addr) = start_udp_stream(&report);
     let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let lines = simulated_lines();
     for batch in lines[..40].chunks(4) {
@@ -303,11 +304,7 @@ fn a_udp_datagram_of_several_lines_gives_each_its_own_reading() {
 fn a_udp_flood_accounts_for_every_datagram_taken_or_dropped() {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("r.json");
-    let (mut child, addr) = start_stream(
-        "udp://127.0.0.1:0",
-        &report,
-        &["--set", "filter.particles=500"],
-    );
+    let (mut child, addr) = start_udp_stream(&report);
     let target = addr.trim_start_matches("udp://").to_string();
     let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     // Far faster than radloc takes them: the socket buffer and the queue overflow.
