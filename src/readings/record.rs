@@ -111,9 +111,17 @@ pub fn check_plausible(r: &Reading) -> Result<(), String> {
         return Err("`t` is not a finite number".into());
     }
     if r.t.abs() > MAX_ABS_T_S {
+        // A clock in milliseconds is the likely slip: say so, or every line is refused
+        // with only the year to go on.
+        let in_ms = (1e12..=MAX_ABS_T_S * 1e3).contains(&r.t);
         return Err(format!(
-            "implausible `t` ({} s: beyond +-{MAX_ABS_T_S:e} s, past the year 2106 as Unix time)",
-            shown(r.t)
+            "implausible `t` ({} s: beyond +-{MAX_ABS_T_S:e} s, past the year 2106 as Unix time){}",
+            shown(r.t),
+            if in_ms {
+                "; it reads as Unix time in milliseconds, and `t` is in seconds: divide by 1000"
+            } else {
+                ""
+            }
         ));
     }
     if let Some(s) = &r.sensor
@@ -278,8 +286,15 @@ mod tests {
         // A huge value is shown in exponent form, not in its hundreds of digits.
         let err = reading(r#"{"x": 1e300, "y": 2, "counts": 2}"#).expect_err("x");
         assert!(err.starts_with("implausible `x` (1e300 m:"), "{err}");
-        // Today's Unix times are times.
+        // Today's Unix times are times; in milliseconds they are refused, saying so.
         assert!(reading(r#"{"t": 1766000000.5, "x": 1, "y": 2, "counts": 2}"#).is_ok());
+        let err = reading(r#"{"t": 1766000000500, "x": 1, "y": 2, "counts": 2}"#).expect_err("ms");
+        assert!(err.contains("Unix time in milliseconds"), "{err}");
+        assert!(
+            !reading(r#"{"t": 1e308, "x": 1, "y": 2, "counts": 2}"#)
+                .expect_err("t")
+                .contains("milli")
+        );
     }
 
     #[test]
