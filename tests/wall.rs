@@ -36,6 +36,11 @@ fn the_wall_is_one_line_source_with_its_ends_and_strength_beside_the_point() {
         );
         let p = &points[0].position;
         assert!((p[0] - 15.0).hypot(p[1] - 5.0) < 0.5, "seed {seed}: {p:?}");
+        assert!(
+            !r.warnings.iter().any(|w| w.contains("in a row")),
+            "seed {seed}: {:?}",
+            r.warnings
+        );
     }
 }
 
@@ -49,6 +54,9 @@ fn without_line_models_the_wall_is_a_row_of_points_and_unknown_models_are_refuse
     .expect("runs");
     assert!(r.sources.iter().all(|s| s.kind == "point"));
     assert!(r.sources.len() >= 3, "{:?}", r.sources);
+    // The row is said, with how to test for a line; with lines among the models it is not.
+    let row = |w: &String| w.contains("lie in a row") && w.contains("source_models");
+    assert!(r.warnings.iter().any(row), "{:?}", r.warnings);
     for (value, needle) in [
         ("[\"point\", \"blob\"]", "blob"),
         ("[\"line\"]", "must include"),

@@ -3,6 +3,7 @@
 //! One list feeds the report's `warnings`, the headless summary and the console's event log.
 
 use super::Localizer;
+use super::params::SourceModel;
 use crate::estimate::labeling::{Candidate, Method, Status};
 
 /// Outlier lines named in a warning at most; the rest are counted.
@@ -124,6 +125,7 @@ impl Localizer {
             ));
         }
         out.extend(self.empty_result_note());
+        out.extend(self.row_of_points_note());
         use crate::estimate::refit::{at_strength_cap, strength_cap};
         let cap = strength_cap(p.strength_max_uci);
         let capped = self
@@ -217,6 +219,41 @@ impl Localizer {
         )
     }
 
+    /// Three or more point sources resolved in a row, with lines not among the models: a
+    /// wall, a pipe or a row of drums comes out as a row of points (the Fig. 7 wall with
+    /// points only: three points along it, F1 0.67; with lines, one source, F1 1.00), so
+    /// say how to try a line. A row: a middle source between two others, each within
+    /// `ROW_GAP` fusion ranges of it, and off the line through them by under `ROW_OFF`
+    /// bandwidths.
+    fn row_of_points_note(&self) -> Option<String> {
+        let p = self.params();
+        if p.source_models.contains(&SourceModel::Line) {
+            return None;
+        }
+        let (points, ids): (Vec<&[f64]>, Vec<usize>) = self
+            .resolved_records()
+            .iter()
+            .filter(|c| c.source.extent.is_none())
+            .map(|c| (c.source.position.as_slice(), c.id))
+            .unzip();
+        let row = (0..points.len()).find_map(|m| {
+            let neighbours: Vec<usize> = (0..points.len())
+                .filter(|&o| o != m && distance(points[o], points[m]) <= ROW_GAP * p.fusion_range_m)
+                .collect();
+            neighbours.iter().enumerate().find_map(|(k, &a)| {
+                neighbours[k + 1..]
+                    .iter()
+                    .find(|&&b| between(points[a], points[m], points[b], ROW_OFF * p.bandwidth_m))
+                    .map(|&b| [a, m, b])
+            })
+        })?;
+        let numbers: Vec<String> = row.iter().map(|&i| ids[i].to_string()).collect();
+        Some(format!(
+            "resolved sources {} lie in a row, as one bulk source (a wall, a pipe, a row of drums) does when the model has only points; to test for one, set estimate.source_models = [\"point\", \"line\"] (the refit keeps a line only where it explains the readings better)",
+            numbers.join(", ")
+        ))
+    }
+
     /// An estimate that resolved nothing rules out only sources over the reporting
     /// threshold: on a drive whose readings lie 140 m apart that is over a curie (the
     /// Safecast drives: 260 uCi to 1.3 Ci), so "0 sources" must not read as "a clean site".
@@ -283,10 +320,58 @@ impl Localizer {
     }
 }
 
+/// Gaps between the points a line source comes out as, in fusion ranges: 0.9-1.4 measured
+/// (the Fig. 7 wall, a fresh 8 m line). Point sources a row of three at 2 ranges did
+/// happen (`table1-4src` seed 27: 5.8 and 3.9 m apart, 3 m range), so no wider.
+const ROW_GAP: f64 = 1.5;
+
+/// How far off the line through its neighbours a middle point may be, in bandwidths (the
+/// lines measured: under 0.05).
+const ROW_OFF: f64 = 0.25;
+
+fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(u, v)| (u - v).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Whether `m` lies between `a` and `b` (its projection inside the segment) and within
+/// `off` of the line through them.
+fn between(a: &[f64], m: &[f64], b: &[f64], off: f64) -> bool {
+    let ab: Vec<f64> = a.iter().zip(b).map(|(u, v)| v - u).collect();
+    let am: Vec<f64> = a.iter().zip(m).map(|(u, v)| v - u).collect();
+    let len2: f64 = ab.iter().map(|v| v * v).sum();
+    if len2 <= 0.0 {
+        return false;
+    }
+    let t = ab.iter().zip(&am).map(|(u, v)| u * v).sum::<f64>() / len2;
+    let foot: Vec<f64> = ab.iter().map(|v| t * v).collect();
+    (0.0..=1.0).contains(&t) && distance(&foot, &am) <= off
+}
+
 #[cfg(test)]
 mod tests {
+    use super::between;
     use crate::engine::{EngineConfig, Localizer, Params, SurveyShape};
     use crate::model::{Detector, Geometry};
+
+    #[test]
+    fn a_point_is_between_two_others_only_inside_their_segment_and_near_its_line() {
+        let (a, b) = ([0.0, 0.0], [4.0, 0.0]);
+        assert!(between(&a, &[2.0, 0.2], &b, 0.25));
+        assert!(!between(&a, &[2.0, 0.3], &b, 0.25), "off the line");
+        assert!(!between(&a, &[5.0, 0.0], &b, 0.25), "beyond an end");
+        assert!(!between(&a, &[-0.1, 0.0], &b, 0.25), "before the start");
+        assert!(between(
+            &[0.0, 0.0, 0.0],
+            &[1.0, 1.0, 1.1],
+            &[2.0, 2.0, 2.0],
+            0.25
+        ));
+        assert!(!between(&a, &a, &a, 1.0), "no segment");
+    }
 
     fn engine(side_m: f64, particles: usize) -> Localizer {
         let mut params = Params::derive(SurveyShape {
