@@ -165,4 +165,28 @@ fn predict_writes_expected_counts_for_every_reading_of_the_other_file() {
     let summary = String::from_utf8_lossy(&run.stdout);
     assert!(summary.contains("contamination map"), "{summary}");
     assert!(summary.contains("nearest training reading"), "{summary}");
+    assert!(!summary.contains("compares nothing"), "{summary}");
+}
+
+#[test]
+fn predicting_the_readings_the_model_was_fitted_on_is_said_to_compare_nothing() {
+    // The baseline is the nearest training reading: at a training reading, itself.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pred.ndjson");
+    let survey = mission("recorded-survey.ndjson");
+    let run = radloc(&[
+        "predict",
+        mission("recorded-survey.toml").to_str().unwrap(),
+        "--at",
+        survey.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let summary = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        summary.contains("160 of the 160 positions are readings the model was fitted on"),
+        "{summary}"
+    );
+    assert!(summary.contains("compares nothing"), "{summary}");
 }

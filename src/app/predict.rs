@@ -38,6 +38,9 @@ pub struct Prediction {
     pub deviance: f64,
     pub baseline_deviance: f64,
     pub model: String,
+    /// Positions that are readings of the training set itself (the same time, place and
+    /// counts): the baseline predicts those from themselves.
+    pub in_training: usize,
 }
 
 /// The fitted model's expected counts for a reading.
@@ -101,7 +104,7 @@ pub fn predict(opts: &PredictOptions) -> anyhow::Result<Prediction> {
         std::fs::File::create(&opts.out)
             .map_err(|e| bad_input(format!("{}: cannot write: {e}", opts.out.display())))?,
     );
-    let (mut deviance, mut baseline) = (0.0, 0.0);
+    let (mut deviance, mut baseline, mut in_training) = (0.0, 0.0, 0);
     let nearest = NearestReading::new(&train);
     for r in &at.readings {
         let expected = model.expected_counts(r);
@@ -114,7 +117,9 @@ pub fn predict(opts: &PredictOptions) -> anyhow::Result<Prediction> {
         writeln!(out, "{line}")
             .map_err(|e| bad_input(format!("{}: cannot write: {e}", opts.out.display())))?;
         deviance += poisson_deviance(r.counts as f64, expected);
-        baseline += poisson_deviance(r.counts as f64, nearest.expected_counts(r));
+        let near = nearest.nearest(r);
+        baseline += poisson_deviance(r.counts as f64, NearestReading::rate_of(near, r));
+        in_training += usize::from(near.is_some_and(|n| same_reading(n, r)));
     }
     out.flush()
         .map_err(|e| bad_input(format!("{}: cannot write: {e}", opts.out.display())))?;
@@ -123,7 +128,13 @@ pub fn predict(opts: &PredictOptions) -> anyhow::Result<Prediction> {
         deviance,
         baseline_deviance: baseline,
         model: model.name(),
+        in_training,
     })
+}
+
+/// Whether two readings are one: the same time, place and counts.
+fn same_reading(a: &Reading, b: &Reading) -> bool {
+    (a.t, a.position(), a.counts) == (b.t, b.position(), b.counts)
 }
 
 /// The baseline predictor: the count rate of the nearest training reading.
@@ -137,15 +148,25 @@ impl<'a> NearestReading<'a> {
     }
 
     pub fn expected_counts(&self, r: &Reading) -> f64 {
+        Self::rate_of(self.nearest(r), r)
+    }
+
+    /// The training reading nearest to `r`'s position.
+    pub fn nearest(&self, r: &Reading) -> Option<&'a Reading> {
         let p = r.position();
-        let best = self.train.iter().min_by(|a, b| {
-            let d = |q: &Reading| {
-                let s = q.position();
-                (s[0] - p[0]).powi(2) + (s[1] - p[1]).powi(2) + (s[2] - p[2]).powi(2)
-            };
-            d(a).total_cmp(&d(b))
-        });
-        best.map_or(0.0, |n| n.counts as f64 / n.dwell_s * r.dwell_s)
+        let d = |q: &Reading| {
+            let s = q.position();
+            (s[0] - p[0]).powi(2) + (s[1] - p[1]).powi(2) + (s[2] - p[2]).powi(2)
+        };
+        self.train
+            .iter()
+            .copied()
+            .min_by(|a, b| d(a).total_cmp(&d(b)))
+    }
+
+    /// `nearest`'s count rate over `r`'s dwell.
+    fn rate_of(nearest: Option<&Reading>, r: &Reading) -> f64 {
+        nearest.map_or(0.0, |n| n.counts as f64 / n.dwell_s * r.dwell_s)
     }
 }
 
@@ -159,8 +180,16 @@ pub fn summary(p: &Prediction, out: &Path) -> String {
     } else {
         String::new()
     };
+    let trained_on = if 2 * p.in_training >= p.positions && p.in_training > 0 {
+        format!(
+            "\nwarning: {} of the {} positions are readings the model was fitted on, which the baseline predicts from themselves: this compares nothing; predict readings held out of the fit (--readings TRAIN without them, or scripts/heldout.py)",
+            p.in_training, p.positions
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "predicted {} readings to {} from {}\nPoisson deviance {:.1}; nearest training reading {:.1}{gain}",
+        "predicted {} readings to {} from {}\nPoisson deviance {:.1}; nearest training reading {:.1}{gain}{trained_on}",
         p.positions,
         out.display(),
         p.model,
