@@ -102,6 +102,17 @@ fn on_held_out_blocks_of_a_real_drive_the_map_predicts_better_than_the_nearest_r
     );
 }
 
+/// `radloc predict MISSION --at AT --out OUT EXTRA...` for a shipped mission; it must succeed.
+fn predict(mission_file: &str, at: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mission_path = mission(mission_file);
+    let mut args = vec!["predict", mission_path.to_str().unwrap()];
+    args.extend(["--at", at.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    args.extend(extra);
+    let run = radloc(&args);
+    assert!(run.status.success(), "{}", stderr(&run));
+    run
+}
+
 #[test]
 fn predict_writes_expected_counts_for_every_reading_of_the_other_file() {
     let dir = tempfile::tempdir().unwrap();
@@ -124,19 +135,17 @@ fn predict_writes_expected_counts_for_every_reading_of_the_other_file() {
     };
     let (train, test_file) = (write("train.log", &train), write("test.log", &test));
     let out = dir.path().join("pred.ndjson");
-    let run = radloc(&[
-        "predict",
-        mission("safecast-fukushima.toml").to_str().unwrap(),
-        "--readings",
-        train.to_str().unwrap(),
-        "--at",
-        test_file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--set",
-        "estimate.method=\"map\"",
-    ]);
-    assert!(run.status.success(), "{}", stderr(&run));
+    let run = predict(
+        "safecast-fukushima.toml",
+        &test_file,
+        &out,
+        &[
+            "--readings",
+            train.to_str().unwrap(),
+            "--set",
+            "estimate.method=\"map\"",
+        ],
+    );
     let text = std::fs::read_to_string(&out).unwrap();
     let preds: Vec<serde_json::Value> = text
         .lines()
@@ -174,15 +183,7 @@ fn predicting_the_readings_the_model_was_fitted_on_is_said_to_compare_nothing() 
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("pred.ndjson");
     let survey = mission("recorded-survey.ndjson");
-    let run = radloc(&[
-        "predict",
-        mission("recorded-survey.toml").to_str().unwrap(),
-        "--at",
-        survey.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(run.status.success(), "{}", stderr(&run));
+    let run = predict("recorded-survey.toml", &survey, &out, &[]);
     let summary = String::from_utf8_lossy(&run.stdout);
     assert!(
         summary.contains("160 of the 160 positions are readings the model was fitted on"),
