@@ -72,8 +72,8 @@ impl LogArgs {
 /// How the console looks.
 #[derive(Args, Clone, Copy)]
 struct ConsoleArgs {
-    /// Console: frames per second at most.
-    #[arg(long, default_value_t = 25.0)]
+    /// Console: frames per second at most (1-120).
+    #[arg(long, default_value_t = 25.0, value_parser = frames_per_second)]
     fps: f64,
     /// Console: colour theme.
     #[arg(long, value_enum, default_value_t = ThemeKind::Default)]
@@ -81,6 +81,17 @@ struct ConsoleArgs {
     /// Console: particle marker, for fonts without braille.
     #[arg(long, value_enum, default_value_t = MarkerKind::Braille)]
     marker: MarkerKind,
+}
+
+/// `--fps`: a positive, finite number (a NaN made the frame time a panic). Over 120 the
+/// console draws at 120, under 1 at 1.
+fn frames_per_second(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "must be a positive number of frames a second (got {text})"
+        )),
+    }
 }
 
 impl ConsoleArgs {

@@ -342,6 +342,18 @@ fn a_missing_mission_file_is_exit_2_naming_it() {
 }
 
 #[test]
+fn a_frame_rate_that_is_not_a_positive_number_is_exit_2_naming_fps() {
+    // `--fps nan` panicked in the console: a NaN frame time.
+    let fig5 = mission("fig5-three-sources.toml");
+    for fps in ["nan", "0", "-3", "inf"] {
+        let fps_arg = format!("--fps={fps}");
+        let out = radloc(&["replay", fig5.to_str().unwrap(), "--no-log", &fps_arg]);
+        assert_eq!(out.status.code(), Some(2), "{fps}: {}", stderr(&out));
+        assert!(stderr(&out).contains("--fps"), "{fps}: {}", stderr(&out));
+    }
+}
+
+#[test]
 fn malformed_toml_unknown_keys_and_wrong_types_are_exit_2_naming_the_key() {
     expect_bad(
         "[area\nmin = [0.0]",

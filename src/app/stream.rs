@@ -47,7 +47,8 @@ pub fn net_options(opts: &StreamOptions, listen: &Listen) -> anyhow::Result<NetO
     let s = opts.connection_timeout_s;
     if !(s.is_finite() && s > 0.0 && s <= 1e6) {
         return Err(bad_input(format!(
-            "--connection-timeout must be a number of seconds in (0, 1e6] (got {s})"
+            "--connection-timeout must be a number of seconds in (0, 1e6] (got {})",
+            crate::readings::record::shown(s)
         )));
     }
     let token = match (&opts.token_file, listen) {

@@ -63,7 +63,7 @@ pub const MAX_ABS_T_S: f64 = 4_294_967_296.0;
 
 /// A value for a message: as written when it is a reasonable number, in exponent form
 /// when it is huge (`1e300` was written out in 301 digits).
-fn shown(v: f64) -> String {
+pub fn shown(v: f64) -> String {
     if v.abs() < 1e15 {
         format!("{v}")
     } else {
