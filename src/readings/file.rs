@@ -298,7 +298,10 @@ pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedR
             parsed.map_err(|e| format!("bad CSV header: {e}"))?;
             for needed in ["x", "y", "counts"] {
                 if !record.iter().any(|h| h == needed) {
-                    return Err(format!("CSV header has no `{needed}` column"));
+                    return Err(format!(
+                        "CSV header has no `{needed}` column{}",
+                        other_separator(&record)
+                    ));
                 }
             }
             headers = Some(record.clone());
@@ -320,6 +323,26 @@ pub fn parse_csv<R: Read>(input: R, defaults: ReadingDefaults) -> Result<LoadedR
         return Err("CSV header has no `x` column (the file is empty)".into());
     }
     Ok(out)
+}
+
+/// A header read as one column that another separator would split (a spreadsheet in a
+/// locale that writes `;`): say so, or "no `x` column" leaves the user to guess why.
+fn other_separator(header: &csv::StringRecord) -> String {
+    let [only] = header.iter().collect::<Vec<_>>()[..] else {
+        return String::new();
+    };
+    match [';', '\t', '|'].into_iter().find(|&c| only.contains(c)) {
+        Some(c) => format!(
+            " (the header `{}` is one column: fields are separated by commas, not {})",
+            only.chars().take(60).collect::<String>(),
+            if c == '\t' {
+                "tabs".to_string()
+            } else {
+                format!("`{c}`")
+            }
+        ),
+        None => String::new(),
+    }
 }
 
 /// Load a readings file: `.csv` is CSV; anything else is lines of NDJSON or bGeigie
@@ -461,10 +484,21 @@ mod tests {
 
     #[test]
     fn csv_without_a_counts_column_is_an_error() {
+        let err = parse_csv("x,y\n1,2\n".as_bytes(), D).unwrap_err();
         assert!(
-            parse_csv("x,y\n1,2\n".as_bytes(), D)
-                .unwrap_err()
-                .contains("counts")
+            err.contains("counts") && !err.contains("separated"),
+            "{err}"
         );
+    }
+
+    #[test]
+    fn a_csv_separated_by_semicolons_or_tabs_is_told_the_separator() {
+        for (text, said) in [
+            ("t;x;y;counts\n0;1;2;3\n", "not `;`"),
+            ("t\tx\ty\tcounts\n0\t1\t2\t3\n", "not tabs"),
+        ] {
+            let err = parse_csv(text.as_bytes(), D).unwrap_err();
+            assert!(err.contains("is one column") && err.contains(said), "{err}");
+        }
     }
 }
