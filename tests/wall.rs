@@ -77,3 +77,20 @@ fn without_line_models_the_wall_is_a_row_of_points_and_unknown_models_are_refuse
         );
     }
 }
+
+#[test]
+fn point_sources_near_each_other_but_not_in_a_row_are_not_said_to_be_one() {
+    // Table I's four sources include pairs within 1.5 fusion ranges: a pair is no row.
+    for name in ["table1-4src.toml", "table1-3src.toml"] {
+        let r = replay(&ReplayOptions {
+            mission: common::mission(name),
+            ..ReplayOptions::default()
+        })
+        .expect("runs");
+        assert!(
+            !r.warnings.iter().any(|w| w.contains("in a row")),
+            "{name}: {:?}",
+            r.warnings
+        );
+    }
+}

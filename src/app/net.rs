@@ -147,7 +147,8 @@ pub struct NetCounters {
     pub idle_closed: AtomicU64,
     /// `accept` failures (descriptors exhausted, ...).
     pub accept_errors: AtomicU64,
-    /// UDP lines (a datagram each, or a batch's) received but dropped because the engine's queue was full.
+    /// UDP lines (a datagram each, or a batch's) received but dropped because the engine's
+    /// queue was full.
     pub udp_dropped: AtomicU64,
     /// The connection bound in force (`MAX_CONNECTIONS` or lower for the descriptor limit).
     pub max_connections: AtomicU64,
@@ -440,7 +441,7 @@ async fn serve_connection(
     let _ = ctx.tx.send(Input::Closed { source, failed }).await;
 }
 
-/// One reading per datagram; when the queue is full the datagram is dropped and counted
+/// A datagram's lines, a reading each; when the queue is full a line is dropped and counted
 /// (a UDP sender cannot be held back).
 async fn receive_datagrams(socket: std::net::UdpSocket, ctx: Arc<Ctx>) {
     let socket = match socket

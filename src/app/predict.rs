@@ -147,10 +147,6 @@ impl<'a> NearestReading<'a> {
         NearestReading { train }
     }
 
-    pub fn expected_counts(&self, r: &Reading) -> f64 {
-        Self::rate_of(self.nearest(r), r)
-    }
-
     /// The training reading nearest to `r`'s position.
     pub fn nearest(&self, r: &Reading) -> Option<&'a Reading> {
         let p = r.position();

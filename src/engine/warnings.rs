@@ -230,24 +230,36 @@ impl Localizer {
         if p.source_models.contains(&SourceModel::Line) {
             return None;
         }
-        let (points, ids): (Vec<&[f64]>, Vec<usize>) = self
+        let points: Vec<&Candidate> = self
             .resolved_records()
             .iter()
             .filter(|c| c.source.extent.is_none())
-            .map(|c| (c.source.position.as_slice(), c.id))
-            .unzip();
-        let row = (0..points.len()).find_map(|m| {
-            let neighbours: Vec<usize> = (0..points.len())
-                .filter(|&o| o != m && distance(points[o], points[m]) <= ROW_GAP * p.fusion_range_m)
+            .collect();
+        let row = points.iter().find_map(|m| {
+            let neighbours: Vec<&Candidate> = points
+                .iter()
+                .copied()
+                .filter(|o| {
+                    !std::ptr::eq(*o, *m)
+                        && o.source.distance(&m.source) <= ROW_GAP * p.fusion_range_m
+                })
                 .collect();
-            neighbours.iter().enumerate().find_map(|(k, &a)| {
+            neighbours.iter().enumerate().find_map(|(k, a)| {
+                let off = ROW_OFF * p.bandwidth_m;
                 neighbours[k + 1..]
                     .iter()
-                    .find(|&&b| between(points[a], points[m], points[b], ROW_OFF * p.bandwidth_m))
-                    .map(|&b| [a, m, b])
+                    .find(|b| {
+                        between(
+                            &a.source.position,
+                            &m.source.position,
+                            &b.source.position,
+                            off,
+                        )
+                    })
+                    .map(|b| [a.id, m.id, b.id])
             })
         })?;
-        let numbers: Vec<String> = row.iter().map(|&i| ids[i].to_string()).collect();
+        let numbers: Vec<String> = row.iter().map(usize::to_string).collect();
         Some(format!(
             "resolved sources {} lie in a row, as one bulk source (a wall, a pipe, a row of drums) does when the model has only points; to test for one, set estimate.source_models = [\"point\", \"line\"] (the refit keeps a line only where it explains the readings better)",
             numbers.join(", ")
@@ -329,26 +341,17 @@ const ROW_GAP: f64 = 1.5;
 /// lines measured: under 0.05).
 const ROW_OFF: f64 = 0.25;
 
-fn distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(u, v)| (u - v).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
-
 /// Whether `m` lies between `a` and `b` (its projection inside the segment) and within
 /// `off` of the line through them.
 fn between(a: &[f64], m: &[f64], b: &[f64], off: f64) -> bool {
-    let ab: Vec<f64> = a.iter().zip(b).map(|(u, v)| v - u).collect();
-    let am: Vec<f64> = a.iter().zip(m).map(|(u, v)| v - u).collect();
-    let len2: f64 = ab.iter().map(|v| v * v).sum();
-    if len2 <= 0.0 {
-        return false;
+    let (mut along, mut len2, mut from_a2) = (0.0, 0.0, 0.0);
+    for ((&a, &m), &b) in a.iter().zip(m).zip(b) {
+        along += (b - a) * (m - a);
+        len2 += (b - a) * (b - a);
+        from_a2 += (m - a) * (m - a);
     }
-    let t = ab.iter().zip(&am).map(|(u, v)| u * v).sum::<f64>() / len2;
-    let foot: Vec<f64> = ab.iter().map(|v| t * v).collect();
-    (0.0..=1.0).contains(&t) && distance(&foot, &am) <= off
+    // `m`'s squared distance from the line: its distance from `a` less the part along it.
+    len2 > 0.0 && (0.0..=len2).contains(&along) && from_a2 - along * along / len2 <= off * off
 }
 
 #[cfg(test)]
