@@ -131,6 +131,28 @@ fn a_weak_source_beside_a_strong_one_is_kept_at_25_and_50_to_1() {
 }
 
 #[test]
+fn a_weak_source_that_leaves_no_mode_of_its_own_is_found_at_every_particle_count() {
+    // Issue 14's survey, seed 5: 30 uCi 3.2 m from 87 uCi. From 1e4 particles up, the
+    // particles gave one candidate for the pair, and 6 of 8 sources were found.
+    let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/survey40-8src.toml");
+    for particles in [1_000, 10_000, 30_000] {
+        let r = replay(&ReplayOptions {
+            mission: mission.clone(),
+            seed: Some(5),
+            sets: vec![("filter.particles".into(), particles.to_string())],
+            ..ReplayOptions::default()
+        })
+        .expect("the survey runs");
+        assert_eq!(f1(&r), 1.0, "{particles} particles: {:?}", r.sources);
+        assert!(
+            !warned(&r, "unexplained"),
+            "{particles} particles: {:?}",
+            r.warnings
+        );
+    }
+}
+
+#[test]
 fn a_glitch_is_one_outlier_named_by_its_line_and_does_not_move_the_result() {
     let r = run("glitch");
     assert_eq!(r.input.outliers, 1, "{:?}", r.warnings);

@@ -511,6 +511,7 @@ pub fn fit_and_select(
         ..params.clone()
     };
     let mut selection = select(sites, detector, init, &fixed);
+    selection = add_at_residual_peaks(sites, detector, selection, &fixed);
     if !params.fit_background {
         return selection;
     }
@@ -560,6 +561,96 @@ fn select(sites: &[Site], detector: Detector, init: &[Source], params: &RefitPar
         background_cps: detector.background_cps,
         background_sd_cps: None,
     }
+}
+
+/// A site whose counts the model under-predicts by this many standard deviations (Poisson,
+/// widened by the dispersion) calls for a source near it. Under a correct model the largest
+/// of 400 sites is about 3 (at 2, the true model of the unit test has peaks).
+const RESIDUAL_PEAK_Z: f64 = 5.0;
+
+/// Sources added at residual peaks per selection at most.
+const MAX_RESIDUAL_PEAKS: usize = 4;
+
+/// Offer the selection a source where the readings call for one that no candidate offered,
+/// and keep it when the model with it is better by `min_gain` (per unit dispersion).
+///
+/// Why: a weak source beside a strong one can leave no mode of its own among the particles
+/// (each is a single-source hypothesis, and near the pair they settle on the stronger),
+/// so the candidates hold one source for two. Its fit sits between them with their summed
+/// strength and a low `c_k`, and both went unreported (issue 14's survey, seed 5, at 1e4-3e5
+/// particles: 6 of 8 found, where 1e3 particles happened to give both modes).
+fn add_at_residual_peaks(
+    sites: &[Site],
+    detector: Detector,
+    mut selection: Selection,
+    params: &RefitParams,
+) -> Selection {
+    for _ in 0..MAX_RESIDUAL_PEAKS {
+        let Some(peak) = residual_peak(sites, detector, &selection, params) else {
+            break;
+        };
+        let mut pool = selection.sources.clone();
+        pool.push(peak);
+        let trial = select(sites, detector, &pool, params);
+        let gain = (selection.nll - trial.nll) / trial.dispersion;
+        if gain < params.min_gain {
+            break;
+        }
+        selection = trial;
+    }
+    selection
+}
+
+/// A point source under the site that the selection most under-predicts, strong enough to
+/// make up the difference there, when that site is a `RESIDUAL_PEAK_Z` peak.
+fn residual_peak(
+    sites: &[Site],
+    detector: Detector,
+    selection: &Selection,
+    params: &RefitParams,
+) -> Option<Source> {
+    // The variance at least one count: where next to nothing is expected (no background),
+    // a single count is no peak.
+    let standard_residual = |s: &Site| {
+        let expected = s.expected(detector, &selection.sources);
+        (s.counts - expected) / (expected.max(1.0) * selection.dispersion).sqrt()
+    };
+    let (site, z) = sites
+        .iter()
+        .map(|s| (s, standard_residual(s)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    if z.is_nan() || z < RESIDUAL_PEAK_Z || site.dwell_s <= 0.0 {
+        return None;
+    }
+    let excess_cps = (site.counts - site.expected(detector, &selection.sources)) / site.dwell_s;
+    // On the ground below the site, or in a volume 1 m below it: a source at the detector
+    // itself would fit any strength.
+    let dims = params.geometry.position_dims();
+    let mut position: Vec<f64> = site.position[..dims].to_vec();
+    if dims == 3 {
+        position[2] -= 1.0;
+    }
+    for (d, v) in position.iter_mut().enumerate() {
+        *v = v.clamp(params.bounds.min[d], params.bounds.max[d]);
+    }
+    let r2: f64 = (0..3)
+        .map(|d| site.position[d] - position.get(d).copied().unwrap_or(0.0))
+        .map(|v| v * v)
+        .sum();
+    let strength = crate::model::physics::strength_for_rate(
+        site.efficiency,
+        excess_cps,
+        r2.max(crate::model::physics::MIN_DISTANCE_SQ),
+    );
+    Some(Source {
+        position,
+        strength_uci: strength.clamp(
+            MIN_FIT_STRENGTH * 10.0,
+            strength_cap(params.bounds.strength_max),
+        ),
+        extent: None,
+        dipole: None,
+    })
 }
 
 /// Forward selection (the background held at the detector's): each candidate in turn joins
@@ -1005,6 +1096,60 @@ mod tests {
                 .expect("a pool");
             let forked = pool.install(|| run(0));
             assert_eq!(forked, in_order, "{threads} threads");
+        }
+    }
+
+    /// A 30 uCi source 3.2 m from an 87 uCi one (issue 14's survey, seed 5), and the one
+    /// candidate the particles gave for both: between them, with their summed strength.
+    fn pair_behind_one_candidate() -> ([Source; 2], Source) {
+        let truth = [
+            Source::ground(10.4, 8.2, 87.0),
+            Source::ground(8.8, 10.9, 30.0),
+        ];
+        (truth, Source::ground(10.2, 8.6, 118.0))
+    }
+
+    #[test]
+    fn a_weak_source_that_no_candidate_offered_is_found_where_the_counts_call_for_it() {
+        let (truth, merged) = pair_behind_one_candidate();
+        for seed in 1..=5 {
+            let sites = noisy_sites(&truth, 5, seed);
+            let sel = fit_and_select(&sites, DET, std::slice::from_ref(&merged), &params());
+            assert_eq!(sel.sources.len(), 2, "seed {seed}: {:?}", sel.sources);
+            for t in &truth {
+                assert!(
+                    sel.sources.iter().any(|s| s.distance(t) < 0.3),
+                    "seed {seed}: {t:?} missing in {:?}",
+                    sel.sources
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_residual_peak_is_called_only_where_the_model_leaves_counts_out() {
+        let (truth, _) = pair_behind_one_candidate();
+        for seed in 1..=10 {
+            let sites = noisy_sites(&truth, 5, seed);
+            let with = |sources: &[Source]| Selection {
+                dispersion: dispersion(&sites, DET, sources, 3),
+                sources: sources.to_vec(),
+                nll: nll(&sites, DET, sources),
+                background_cps: DET.background_cps,
+                background_sd_cps: None,
+            };
+            assert_eq!(
+                residual_peak(&sites, DET, &with(&truth), &params()),
+                None,
+                "seed {seed}: the true model"
+            );
+            let peak = residual_peak(&sites, DET, &with(&truth[..1]), &params());
+            let peak = peak.unwrap_or_else(|| panic!("seed {seed}: no peak without the weak one"));
+            assert!(peak.distance(&truth[1]) < 1.5, "seed {seed}: {peak:?}");
+            assert!(
+                (10.0..=100.0).contains(&peak.strength_uci),
+                "seed {seed}: {peak:?}"
+            );
         }
     }
 
