@@ -233,6 +233,47 @@ fn bad_lines_are_skipped_counted_and_named_and_the_run_goes_on() {
 }
 
 #[test]
+fn a_bad_line_of_the_missions_own_readings_file_is_named_in_that_file_not_the_mission() {
+    // The mission's `[readings] file`, not `--readings`: its line 4 is the readings file's.
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(mission("recorded-survey.ndjson")).unwrap();
+    let mut lines: Vec<&str> = good.lines().collect();
+    lines.insert(3, "garbage");
+    std::fs::write(dir.path().join("dirty.ndjson"), lines.join("\n")).unwrap();
+    let text = std::fs::read_to_string(mission("recorded-survey.toml")).unwrap();
+    let text = text.replace("recorded-survey.ndjson", "dirty.ndjson");
+    let toml = dir.path().join("yard.toml");
+    std::fs::write(&toml, text).unwrap();
+    let log = dir.path().join("yard.mcap");
+    let out = radloc(&[
+        "replay",
+        toml.to_str().unwrap(),
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(err.contains("dirty.ndjson line 4: unknown format"), "{err}");
+    assert!(!err.contains("yard.toml line"), "{err}");
+    // The log's /rad/rejected says the same file.
+    let contents = radloc::log::reader::read_log(&log, &|t| t == "/rad/rejected").unwrap();
+    let rejected: Vec<serde_json::Value> = contents
+        .messages
+        .iter()
+        .filter(|m| m.topic == "/rad/rejected")
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect();
+    assert_eq!(rejected.len(), 1);
+    assert!(
+        rejected[0]["source"]
+            .as_str()
+            .is_some_and(|s| s.ends_with("dirty.ndjson")),
+        "{rejected:?}"
+    );
+    assert_eq!(rejected[0]["line"], 4);
+}
+
+#[test]
 fn readings_joined_out_of_time_order_are_said_by_line_and_still_localize() {
     // The survey's second half logged first, as two logs joined in the wrong order: the
     // readings are taken as they come, and the report and the summary say that is not

@@ -53,6 +53,33 @@ fn show(
     Ok((finished, shown?.end))
 }
 
+/// The event log's first lines on rejected input: how many, and the first few by file and
+/// line.
+fn rejection_events(prep: &crate::app::replay::Prepared) -> Vec<crate::app::view::Event> {
+    use crate::app::view::Event;
+    if prep.input.rejected == 0 {
+        return Vec::new();
+    }
+    let mut events = vec![Event {
+        t: 0.0,
+        text: format!(
+            "input: {} of {} lines rejected",
+            prep.input.rejected, prep.input.lines
+        ),
+    }];
+    // The file's name without its directories: the event pane is narrow.
+    let file = std::path::Path::new(&prep.readings_name)
+        .file_name()
+        .map_or(prep.readings_name.clone(), |f| {
+            f.to_string_lossy().into_owned()
+        });
+    events.extend(prep.first_rejections.iter().map(|r| Event {
+        t: 0.0,
+        text: format!("{file} line {}: {}", r.line, r.reason),
+    }));
+    events
+}
+
 /// `radloc replay` in the console: the engine on its thread, the TUI on this one.
 pub fn replay(
     opts: &ReplayOptions,
@@ -86,21 +113,7 @@ pub fn replay(
             text: format!("logging to {p}"),
         });
     }
-    if prep.input.rejected > 0 {
-        events.push(Event {
-            t: 0.0,
-            text: format!(
-                "input: {} of {} lines rejected",
-                prep.input.rejected, prep.input.lines
-            ),
-        });
-        for r in &prep.first_rejections {
-            events.push(Event {
-                t: 0.0,
-                text: format!("input line {}: {}", r.line, r.reason),
-            });
-        }
-    }
+    events.extend(rejection_events(&prep));
     let started = std::time::Instant::now();
     let session = Session::start_replay(ReplaySetup {
         engine: crate::engine::Localizer::new(prep.config.clone()),
@@ -187,4 +200,40 @@ pub fn stream(
     let geojson = opts.geojson.as_deref();
     crate::app::geojson::write(geojson, &run.report, &finished.engine, finished.geo())?;
     Ok(run)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejected_lines_are_named_by_the_readings_file_they_are_in() {
+        // The mission's own `[readings] file`, with a bad fourth line.
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let missions = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions");
+        let good = std::fs::read_to_string(missions.join("recorded-survey.ndjson"))
+            .expect("the shipped readings");
+        let mut lines: Vec<&str> = good.lines().collect();
+        lines.insert(3, "garbage");
+        std::fs::write(dir.path().join("dirty.ndjson"), lines.join("\n")).expect("written");
+        let text = std::fs::read_to_string(missions.join("recorded-survey.toml"))
+            .expect("the shipped mission")
+            .replace("recorded-survey.ndjson", "dirty.ndjson");
+        let toml = dir.path().join("yard.toml");
+        std::fs::write(&toml, text).expect("written");
+        let prep = prepare(&ReplayOptions {
+            mission: toml,
+            ..ReplayOptions::default()
+        })
+        .expect("the mission prepares");
+        let texts: Vec<String> = rejection_events(&prep)
+            .into_iter()
+            .map(|e| e.text)
+            .collect();
+        assert_eq!(texts[0], "input: 1 of 161 lines rejected");
+        assert!(
+            texts[1].starts_with("dirty.ndjson line 4: unknown format"),
+            "{texts:?}"
+        );
+    }
 }

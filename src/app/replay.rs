@@ -176,6 +176,8 @@ pub struct Prepared {
     pub truth: Option<Vec<crate::model::Source>>,
     /// The first rejected input lines, for the console's event log.
     pub first_rejections: Vec<crate::readings::file::Rejection>,
+    /// The file those lines are in (the mission's, when it simulates its readings).
+    pub readings_name: String,
     /// What the report must say about the input besides rejected lines (a truncated log).
     pub input_warnings: Vec<String>,
     /// The frame geographic readings were projected into (lat/lon in the report).
@@ -267,11 +269,13 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         }
         _ => Default::default(),
     };
-    let name = opts
-        .readings
-        .as_ref()
-        .map(|p| p.display().to_string())
-        .unwrap_or_else(|| mission.path.display().to_string());
+    // The file whose lines the rejections and the track's gaps count: the mission's own
+    // `[readings] file` is named, not the mission (its line 112 is no reading).
+    let name = match (&readings_log, &opts.readings, &mission.readings) {
+        (Some((path, _)), _, _) | (None, Some(path), _) => path.display().to_string(),
+        (None, None, Some(ReadingsSource::File(path))) => path.display().to_string(),
+        (None, None, _) => mission.path.display().to_string(),
+    };
     warn_rejections(&loaded, &name);
     check_geographic_area(&mission, &loaded)?;
     for w in loaded.track_warnings() {
@@ -319,6 +323,7 @@ pub fn prepare(opts: &ReplayOptions) -> anyhow::Result<Prepared> {
         input,
         truth,
         first_rejections,
+        readings_name: name,
         input_warnings,
         geo,
     })
@@ -376,7 +381,7 @@ pub fn open_recorder(
         return Ok(None);
     };
     for r in &prep.first_rejections {
-        rec.rejected(&prep.mission.name, r.line, &r.reason);
+        rec.rejected(&prep.readings_name, r.line, &r.reason);
     }
     if let Some(frame) = &prep.geo {
         rec.set_geo(frame);
