@@ -945,13 +945,7 @@ mod tests {
         let sel = fit_and_select(&sites, DET, &init, &params());
         assert_eq!(sel.sources.len(), 2, "{:?}", sel.sources);
         assert!(sel.dispersion < 2.0);
-        for t in &truth {
-            assert!(
-                sel.sources.iter().any(|s| s.distance(t) < 0.3),
-                "{t:?} missing in {:?}",
-                sel.sources
-            );
-        }
+        assert_each_found(&sel.sources, &truth, "");
     }
 
     #[test]
@@ -1083,12 +1077,7 @@ mod tests {
         let in_order = run(usize::MAX);
         let kept = &in_order.model;
         assert_eq!(kept.len(), 2, "the ghosts dropped: {kept:?}");
-        for t in &truth {
-            assert!(
-                kept.iter().any(|s| s.distance(t) < 0.3),
-                "{t:?} missing in {kept:?}"
-            );
-        }
+        assert_each_found(kept, &truth, "");
         for threads in [1, 3] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -1096,6 +1085,16 @@ mod tests {
                 .expect("a pool");
             let forked = pool.install(|| run(0));
             assert_eq!(forked, in_order, "{threads} threads");
+        }
+    }
+
+    /// Every true source has one found within 0.3 m of it.
+    fn assert_each_found(found: &[Source], truth: &[Source], context: &str) {
+        for t in truth {
+            assert!(
+                found.iter().any(|s| s.distance(t) < 0.3),
+                "{context}: {t:?} missing in {found:?}"
+            );
         }
     }
 
@@ -1116,13 +1115,7 @@ mod tests {
             let sites = noisy_sites(&truth, 5, seed);
             let sel = fit_and_select(&sites, DET, std::slice::from_ref(&merged), &params());
             assert_eq!(sel.sources.len(), 2, "seed {seed}: {:?}", sel.sources);
-            for t in &truth {
-                assert!(
-                    sel.sources.iter().any(|s| s.distance(t) < 0.3),
-                    "seed {seed}: {t:?} missing in {:?}",
-                    sel.sources
-                );
-            }
+            assert_each_found(&sel.sources, &truth, &format!("seed {seed}"));
         }
     }
 
