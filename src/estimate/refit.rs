@@ -196,11 +196,13 @@ fn limits(a: usize, sources: usize, params: &RefitParams) -> (f64, f64) {
     }
 }
 
-/// Keep parameters in their box (`limits`).
+/// Keep parameters in their box (`limits`). Not `clamp`, which panics on an empty box: a
+/// strength cap under `MIN_FIT_STRENGTH` (`filter.strength_max_uci` under 1e-4) makes one,
+/// and the cap wins.
 fn project(theta: &mut [f64], sources: usize, params: &RefitParams) {
     for (a, v) in theta.iter_mut().enumerate() {
         let (lo, hi) = limits(a, sources, params);
-        *v = v.clamp(lo, hi);
+        *v = v.max(lo).min(hi);
     }
 }
 
@@ -631,7 +633,7 @@ fn residual_peak(
         position[2] -= 1.0;
     }
     for (d, v) in position.iter_mut().enumerate() {
-        *v = v.clamp(params.bounds.min[d], params.bounds.max[d]);
+        *v = v.max(params.bounds.min[d]).min(params.bounds.max[d]);
     }
     let r2: f64 = (0..3)
         .map(|d| site.position[d] - position.get(d).copied().unwrap_or(0.0))
@@ -644,10 +646,10 @@ fn residual_peak(
     );
     Some(Source {
         position,
-        strength_uci: strength.clamp(
-            MIN_FIT_STRENGTH * 10.0,
-            strength_cap(params.bounds.strength_max),
-        ),
+        // Not `clamp`: the cap may lie under the floor (`project`), and then it wins.
+        strength_uci: strength
+            .max(MIN_FIT_STRENGTH * 10.0)
+            .min(strength_cap(params.bounds.strength_max)),
         extent: None,
         dipole: None,
     })
@@ -1116,6 +1118,26 @@ mod tests {
             let sel = fit_and_select(&sites, DET, std::slice::from_ref(&merged), &params());
             assert_eq!(sel.sources.len(), 2, "seed {seed}: {:?}", sel.sources);
             assert_each_found(&sel.sources, &truth, &format!("seed {seed}"));
+        }
+    }
+
+    #[test]
+    fn a_strength_cap_under_the_fits_floor_caps_every_strength_without_a_panic() {
+        // `filter.strength_max_uci` = 5e-5 passes the mission's checks; its cap (5e-4) is
+        // under `MIN_FIT_STRENGTH`, an empty box for `clamp`, which panicked on it.
+        let (truth, merged) = pair_behind_one_candidate();
+        let sites = noisy_sites(&truth, 5, 1);
+        let mut p = params();
+        p.bounds.strength_max = 5e-5;
+        let cap = strength_cap(p.bounds.strength_max);
+        let sel = fit_and_select(&sites, DET, std::slice::from_ref(&merged), &p);
+        let with = Selection {
+            sources: vec![],
+            ..sel.clone()
+        };
+        let peak = residual_peak(&sites, DET, &with, &p).expect("the pair's counts are a peak");
+        for s in sel.sources.iter().chain([&peak]) {
+            assert!(s.strength_uci <= cap, "{s:?} over the cap {cap}");
         }
     }
 
