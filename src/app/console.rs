@@ -53,31 +53,32 @@ fn show(
     Ok((finished, shown?.end))
 }
 
-/// The event log's first lines on rejected input: how many, and the first few by file and
-/// line.
-fn rejection_events(prep: &crate::app::replay::Prepared) -> Vec<crate::app::view::Event> {
+/// The event log's first lines on rejected input: how many of the input's lines, and the
+/// first few by line of `readings_name`.
+fn rejection_events(
+    readings_name: &str,
+    input: &crate::report::InputCounts,
+    first: &[crate::readings::file::Rejection],
+) -> Vec<crate::app::view::Event> {
     use crate::app::view::Event;
-    if prep.input.rejected == 0 {
+    if input.rejected == 0 {
         return Vec::new();
     }
-    let mut events = vec![Event {
-        t: 0.0,
-        text: format!(
-            "input: {} of {} lines rejected",
-            prep.input.rejected, prep.input.lines
-        ),
-    }];
+    let count = format!(
+        "input: {} of {} lines rejected",
+        input.rejected, input.lines
+    );
     // The file's name without its directories: the event pane is narrow.
-    let file = std::path::Path::new(&prep.readings_name)
+    let file = std::path::Path::new(readings_name)
         .file_name()
-        .map_or(prep.readings_name.clone(), |f| {
-            f.to_string_lossy().into_owned()
-        });
-    events.extend(prep.first_rejections.iter().map(|r| Event {
-        t: 0.0,
-        text: format!("{file} line {}: {}", r.line, r.reason),
-    }));
-    events
+        .map_or(readings_name.into(), |f| f.to_string_lossy());
+    let lines = first
+        .iter()
+        .map(|r| format!("{file} line {}: {}", r.line, r.reason));
+    std::iter::once(count)
+        .chain(lines)
+        .map(|text| Event { t: 0.0, text })
+        .collect()
 }
 
 /// `radloc replay` in the console: the engine on its thread, the TUI on this one.
@@ -113,7 +114,11 @@ pub fn replay(
             text: format!("logging to {p}"),
         });
     }
-    events.extend(rejection_events(&prep));
+    events.extend(rejection_events(
+        &prep.readings_name,
+        &prep.input,
+        &prep.first_rejections,
+    ));
     let started = std::time::Instant::now();
     let session = Session::start_replay(ReplaySetup {
         engine: crate::engine::Localizer::new(prep.config.clone()),
@@ -205,35 +210,31 @@ pub fn stream(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::readings::file::Rejection;
 
     #[test]
     fn rejected_lines_are_named_by_the_readings_file_they_are_in() {
-        // The mission's own `[readings] file`, with a bad fourth line.
-        let dir = tempfile::tempdir().expect("a temporary directory");
-        let missions = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions");
-        let good = std::fs::read_to_string(missions.join("recorded-survey.ndjson"))
-            .expect("the shipped readings");
-        let mut lines: Vec<&str> = good.lines().collect();
-        lines.insert(3, "garbage");
-        std::fs::write(dir.path().join("dirty.ndjson"), lines.join("\n")).expect("written");
-        let text = std::fs::read_to_string(missions.join("recorded-survey.toml"))
-            .expect("the shipped mission")
-            .replace("recorded-survey.ndjson", "dirty.ndjson");
-        let toml = dir.path().join("yard.toml");
-        std::fs::write(&toml, text).expect("written");
-        let prep = prepare(&ReplayOptions {
-            mission: toml,
-            ..ReplayOptions::default()
-        })
-        .expect("the mission prepares");
-        let texts: Vec<String> = rejection_events(&prep)
+        let input = crate::report::InputCounts {
+            lines: 161,
+            rejected: 1,
+            ..Default::default()
+        };
+        let first = [Rejection {
+            line: 4,
+            reason: "unknown format".into(),
+        }];
+        let texts: Vec<String> = rejection_events("/site/logs/dirty.ndjson", &input, &first)
             .into_iter()
             .map(|e| e.text)
             .collect();
-        assert_eq!(texts[0], "input: 1 of 161 lines rejected");
-        assert!(
-            texts[1].starts_with("dirty.ndjson line 4: unknown format"),
-            "{texts:?}"
+        assert_eq!(
+            texts,
+            [
+                "input: 1 of 161 lines rejected",
+                "dirty.ndjson line 4: unknown format"
+            ]
         );
+        let none = crate::report::InputCounts::default();
+        assert!(rejection_events("dirty.ndjson", &none, &[]).is_empty());
     }
 }

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use super::sites::Site;
 use crate::filter::ParamBounds;
 use crate::model::fastmath;
-use crate::model::physics::point_rate_and_gradient;
+use crate::model::physics::{self, point_rate_and_gradient};
 use crate::model::poisson::MIN_EXPECTED;
 use crate::model::{Detector, Geometry, Source};
 
@@ -613,18 +613,17 @@ fn residual_peak(
 ) -> Option<Source> {
     // The variance at least one count: where next to nothing is expected (no background),
     // a single count is no peak.
-    let standard_residual = |s: &Site| {
-        let expected = s.expected(detector, &selection.sources);
-        (s.counts - expected) / (expected.max(1.0) * selection.dispersion).sqrt()
-    };
-    let (site, z) = sites
+    let (site, expected, z) = sites
         .iter()
-        .map(|s| (s, standard_residual(s)))
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        .map(|s| {
+            let expected = s.expected(detector, &selection.sources);
+            let z = (s.counts - expected) / (expected.max(1.0) * selection.dispersion).sqrt();
+            (s, expected, z)
+        })
+        .max_by(|a, b| a.2.total_cmp(&b.2))?;
     if z.is_nan() || z < RESIDUAL_PEAK_Z || site.dwell_s <= 0.0 {
         return None;
     }
-    let excess_cps = (site.counts - site.expected(detector, &selection.sources)) / site.dwell_s;
     // On the ground below the site, or in a volume 1 m below it: a source at the detector
     // itself would fit any strength.
     let dims = params.geometry.position_dims();
@@ -635,18 +634,15 @@ fn residual_peak(
     for (d, v) in position.iter_mut().enumerate() {
         *v = v.max(params.bounds.min[d]).min(params.bounds.max[d]);
     }
-    let r2: f64 = (0..3)
-        .map(|d| site.position[d] - position.get(d).copied().unwrap_or(0.0))
-        .map(|v| v * v)
-        .sum();
-    let strength = crate::model::physics::strength_for_rate(
-        site.efficiency,
-        excess_cps,
-        r2.max(crate::model::physics::MIN_DISTANCE_SQ),
-    );
+    let [px, py, pz] = site.position;
+    let sz = position.get(2).copied().unwrap_or(0.0);
+    let r2 = physics::distance_sq(px, py, pz, position[0], position[1], sz);
+    let excess_cps = (site.counts - expected) / site.dwell_s;
+    let strength = physics::strength_for_rate(site.efficiency, excess_cps, r2);
     Some(Source {
         position,
-        // Not `clamp`: the cap may lie under the floor (`project`), and then it wins.
+        // Off the fit's floor, where a parameter on its bound would be held (`project`);
+        // not `clamp`: the cap may lie under the floor, and then it wins.
         strength_uci: strength
             .max(MIN_FIT_STRENGTH * 10.0)
             .min(strength_cap(params.bounds.strength_max)),
