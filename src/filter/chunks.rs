@@ -223,8 +223,9 @@ pub struct Scratch {
     pub drawn_ids: Vec<u32>,
     /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
     chunk_totals: Vec<Totals>,
-    /// Each piece's largest `ln p*` (kept, as `chunk_totals`).
-    piece_maxima: Vec<f64>,
+    /// Each piece's totals, or only its largest `ln p*` when its chunk is cut (kept, as
+    /// `chunk_totals`).
+    piece_totals: Vec<Totals>,
     /// Member k's cumulative posterior weight on the subset's scale, for resampling's
     /// parent search: one flat list read in order, where working it out per step (its
     /// chunk's offset and scale looked up, bounds-checked) was half of that search.
@@ -247,13 +248,17 @@ impl Scratch {
         self.params.resize(subset.len() * dims, 0.0);
         self.members.resize(subset.len(), Member::default());
         let (priors, ids, columns) = (store.weights(), store.ids(), store.columns());
-        let mut maxima = std::mem::take(&mut self.piece_maxima);
+        // A piece that is a whole chunk knows its chunk's largest `ln p*` when weighed, and
+        // finishes the chunk there, on its own thread (on the runner alone this was a
+        // twelfth of its time at 1e6 particles); a chunk cut in pieces waits for all of them.
+        let whole_chunks = plan.pieces.len() == subset.len().div_ceil(CHUNK);
+        let mut pieces = std::mem::take(&mut self.piece_totals);
         per_piece(
             &mut self.params,
             dims,
             &mut self.members,
             plan,
-            &mut maxima,
+            &mut pieces,
             |piece, rows, members| {
                 let slots = &subset[piece.start..];
                 // The two geometries' row lengths as constants: the gather (inlined)
@@ -267,21 +272,33 @@ impl Scratch {
                     member.prior = priors[slot as usize];
                     member.id = ids[slot as usize];
                 }
-                ln_weigh_piece(rows, dims, members, lik)
+                let max = ln_weigh_piece(rows, dims, members, lik);
+                if whole_chunks {
+                    finish_chunk(members, max)
+                } else {
+                    Totals {
+                        max,
+                        ..Totals::EMPTY
+                    }
+                }
             },
         );
         // Each chunk on the scale of its largest `ln p*`, its pieces' largest.
         let mut per = std::mem::take(&mut self.chunk_totals);
         per.clear();
-        let mut pieces = plan.pieces.iter().zip(&maxima).peekable();
-        for (c, members) in self.members.chunks_mut(CHUNK).enumerate() {
-            let mut max = f64::NEG_INFINITY;
-            while let Some((_, &m)) = pieces.next_if(|(p, _)| p.chunk == c) {
-                max = max.max(m);
+        if whole_chunks {
+            per.extend_from_slice(&pieces);
+        } else {
+            let mut cut = plan.pieces.iter().zip(&pieces).peekable();
+            for (c, members) in self.members.chunks_mut(CHUNK).enumerate() {
+                let mut max = f64::NEG_INFINITY;
+                while let Some((_, t)) = cut.next_if(|(p, _)| p.chunk == c) {
+                    max = max.max(t.max);
+                }
+                per.push(finish_chunk(members, max));
             }
-            per.push(finish_chunk(members, max));
         }
-        self.piece_maxima = maxima;
+        self.piece_totals = pieces;
         // Chunks were weighed each on its own scale: bring them to the largest.
         let max = per.iter().map(|t| t.max).fold(f64::NEG_INFINITY, f64::max);
         self.chunk_totals = per;

@@ -83,12 +83,21 @@ impl Normals {
     #[inline(always)]
     pub fn next_batch(&mut self) -> [f64; BATCH] {
         let words = self.next_u64s();
-        let mut out = [0.0; BATCH];
-        let (first, second) = out.split_at_mut(LANES);
+        // Each type's work in a loop of its own: the words' halves narrowed to `u32`, the
+        // `f32` arithmetic, the widening to `f64`. In one loop the widest type set the
+        // vector width, and the `f32` arithmetic ran four lanes to a register at AVX2, half
+        // of what one holds (the jitter's share of a 1e5 replay 18.7 -> 16.3 %, perf).
+        let mut high = [0u32; LANES];
+        let mut low = [0u32; LANES];
+        for ((h, l), &w) in high.iter_mut().zip(&mut low).zip(&words) {
+            (*h, *l) = ((w >> 32) as u32, w as u32);
+        }
+        let mut cos_side = [0.0f32; LANES];
+        let mut sin_side = [0.0f32; LANES];
         for l in 0..LANES {
             // 24 bits each, from the two halves: u1 in (0, 1], so ln u1 is finite; u2 in
             // [0, 1). Through `i32`, whose conversion to `f32` is one vector instruction.
-            let (high, low) = ((words[l] >> 32) as u32, words[l] as u32);
+            let (high, low) = (high[l], low[l]);
             let u1 = ((high >> 8) as i32 + 1) as f32 * (1.0 / (1u32 << 24) as f32);
             let u2 = (low >> 8) as i32 as f32 * (1.0 / (1u32 << 24) as f32);
             let r = (-2.0 * fastmath::ln_f32(u1)).sqrt();
@@ -101,8 +110,12 @@ impl Normals {
             );
             // Signs from the two low bits of the low half, which u2 does not use.
             let sign = |bit: u32| f32::from_bits(((low >> bit) & 1) << 31 | 1f32.to_bits());
-            first[l] = f64::from(sign(0) * r * cos_q);
-            second[l] = f64::from(sign(1) * r * sin_q);
+            cos_side[l] = sign(0) * r * cos_q;
+            sin_side[l] = sign(1) * r * sin_q;
+        }
+        let mut out = [0.0; BATCH];
+        for (o, &v) in out.iter_mut().zip(cos_side.iter().chain(&sin_side)) {
+            *o = f64::from(v);
         }
         out
     }
