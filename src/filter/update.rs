@@ -292,12 +292,24 @@ impl ParticleFilter {
         let new_weight = totals.mass / n as f64;
         // The new particles into their slots and into the index's cells: the index files
         // them from the drawn rows, so the two are independent and, with a helper awake,
-        // run side by side.
+        // run side by side. The filing is the shorter, so its side writes the last column
+        // too (the scatter alone was 5 % of a 1e5 replay's samples, the filing 3 %, perf).
         let (store, index, scratch) = (&mut self.store, &mut self.index, &self.scratch);
         let dims = store.dims();
+        let (columns, weights, ids) = store.parts_mut();
+        let (first, last) = columns.split_at_mut(dims - 1);
         super::awake::join(
-            || scatter(store, subset, scratch, new_weight),
-            || index.file_rows(&scratch.drawn, dims, subset),
+            || {
+                scatter_columns(first, 0, dims, subset, &scratch.drawn);
+                for (&slot, &id) in subset.iter().zip(&scratch.drawn_ids) {
+                    ids[slot as usize] = id;
+                    weights[slot as usize] = new_weight;
+                }
+            },
+            || {
+                index.file_rows(&scratch.drawn, dims, subset);
+                scatter_columns(last, dims - 1, dims, subset, &scratch.drawn);
+            },
         );
         true
     }
@@ -344,30 +356,31 @@ struct SortScratch {
     spare: PermuteSpare,
 }
 
-/// Write the resampled particles into their slots, a column at a time: one pass per column
-/// over the subset (with the dimensions as the inner loop, the slot loop's bounds checks and
-/// index arithmetic were 9 % of a replay at 1e5 particles, measured).
-fn scatter(store: &mut ParticleStore, subset: &[u32], scratch: &Scratch, new_weight: f64) {
-    let dims = store.dims();
-    let (columns, weights, ids) = store.parts_mut();
-    for (d, column) in columns.iter_mut().enumerate() {
+/// Write value `first + k` of each resampled particle's row (`dims` values) into its slot of
+/// `columns[k]`, a column at a time: one pass per column over the subset (with the
+/// dimensions as the inner loop, the slot loop's bounds checks and index arithmetic were 9 %
+/// of a replay at 1e5 particles, measured).
+fn scatter_columns(
+    columns: &mut [Vec<f64>],
+    first: usize,
+    dims: usize,
+    subset: &[u32],
+    drawn: &[f64],
+) {
+    for (k, column) in columns.iter_mut().enumerate() {
+        let d = first + k;
         // As a slice: writing through the `Vec`, each store read its length back (the
         // store might have changed it, as far as the compiler knew).
         let column = column.as_mut_slice();
         match dims {
-            3 => scatter_column::<3>(column, subset, &scratch.drawn, d),
-            4 => scatter_column::<4>(column, subset, &scratch.drawn, d),
+            3 => scatter_column::<3>(column, subset, drawn, d),
+            4 => scatter_column::<4>(column, subset, drawn, d),
             _ => {
-                let drawn = scratch.drawn.iter().skip(d).step_by(dims);
-                for (&slot, &v) in subset.iter().zip(drawn) {
+                for (&slot, &v) in subset.iter().zip(drawn.iter().skip(d).step_by(dims)) {
                     column[slot as usize] = v;
                 }
             }
         }
-    }
-    for (&slot, &id) in subset.iter().zip(&scratch.drawn_ids) {
-        ids[slot as usize] = id;
-        weights[slot as usize] = new_weight;
     }
 }
 
