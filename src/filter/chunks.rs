@@ -126,16 +126,19 @@ impl Likelihood<'_> {
         // vectorises: the modes and their table rows (held inside the table), the table
         // lookups, the rest. A mean past the table then takes the exact function. (As one
         // loop, with `get`'s branch, it ran a lane at a time: a fifth of the weighing.)
+        const TWO_52: f64 = 4_503_599_627_370_496.0;
         let table = self.ln_fact.table();
         let last = (table.len() - 1) as f64;
         let mut mode = [0.0; BLOCK];
-        let mut row = [0i32; BLOCK];
+        let mut row = [0u32; BLOCK];
         let mut ln_mode_factorial = [0.0; BLOCK];
         let mut beyond = false;
         for ((f, r), &m) in mode[..n].iter_mut().zip(&mut row[..n]).zip(&mean[..n]) {
             *f = floor_positive(m);
             beyond |= *f > last;
-            *r = f.min(last) as i32;
+            // The row as the low bits of `mode + 2^52`, an integer below 2^32 here: `as`
+            // casts saturate, in a sequence per lane (7 instructions a particle, callgrind).
+            *r = (f.min(last) + TWO_52).to_bits() as u32;
         }
         for (v, &r) in ln_mode_factorial[..n].iter_mut().zip(&row[..n]) {
             *v = table[r as usize];

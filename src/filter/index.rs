@@ -15,6 +15,8 @@ pub struct GridIndex {
     per_metre: f64,
     nx: usize,
     ny: usize,
+    /// The last column's and row's numbers as floats, for `cell_coords`' clamp.
+    last: [f64; 2],
     cells: Vec<Vec<u32>>,
 }
 
@@ -37,6 +39,7 @@ impl GridIndex {
             per_metre: 1.0 / cell,
             nx,
             ny,
+            last: [(nx - 1) as f64, (ny - 1) as f64],
             cells: vec![Vec::new(); nx * ny],
         };
         index.refile_all(xs, ys);
@@ -81,11 +84,7 @@ impl GridIndex {
     fn cell_coords(&self, x: f64, y: f64) -> (usize, usize) {
         let cx = (x - self.origin[0]) * self.per_metre;
         let cy = (y - self.origin[1]) * self.per_metre;
-        // Truncation is floor here (negatives and NaN go to 0), without libm's floor call;
-        // through `i32` (a grid has at most 4e6 cells), which is one instruction, where a
-        // float-to-`usize` cast is a sequence below AVX-512 (a third of filing a particle).
-        let clamp = |v: f64, n: usize| (v as i32).clamp(0, n as i32 - 1) as usize;
-        (clamp(cx, self.nx), clamp(cy, self.ny))
+        (cell_number(cx, self.last[0]), cell_number(cy, self.last[1]))
     }
 
     /// Index of the cell holding `(x, y)` (row-major).
@@ -186,6 +185,20 @@ impl GridIndex {
     }
 }
 
+/// `v` truncated to a whole number and clamped to `0..=last` (negatives and NaN to 0), as
+/// `(v as i32).clamp(0, last)` gives it, in float arithmetic: clamped first, floored with
+/// `2^52` (as `poisson::floor_positive`), read off the low bits of `floor + 2^52`. A float's
+/// `as` cast saturates, in a sequence per value: with the clamp, 13 instructions for the two
+/// of a particle's cell at each filing (callgrind).
+#[inline(always)]
+fn cell_number(v: f64, last: f64) -> usize {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let v = v.max(0.0).min(last);
+    let nearest = (v + TWO_52) - TWO_52;
+    let floor = nearest - if nearest > v { 1.0 } else { 0.0 };
+    (floor + TWO_52).to_bits() as u32 as usize
+}
+
 /// Move the members for which `taken` holds to the end of `out`, keeping the others: both in
 /// their order, as `retain` with a push would, but without a branch on the test. Each member
 /// is written to both places and only the cursor of the one it belongs to advances; on a
@@ -267,6 +280,21 @@ mod tests {
         assert_eq!(index.cell_of(20.0, 20.0), last);
         assert_eq!(index.cell_of(1e30, f64::INFINITY), last);
         assert_eq!(index.cell_of(1e12, -1e12), 13);
+    }
+
+    #[test]
+    fn a_cell_number_is_the_clamped_truncation_of_its_coordinate() {
+        let eps = f64::EPSILON;
+        let mut values = vec![f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0, 0.0, 1e300];
+        for k in [0.0, 1.0, 2.0, 13.0, 14.0, 15.0, 1e9] {
+            values.extend([k, k - 0.5, k + 0.5, k * (1.0 - eps), k * (1.0 + eps), -k]);
+        }
+        for last in [0usize, 1, 13, 2_000] {
+            for &v in &values {
+                let cast = (v as i32).clamp(0, last as i32) as usize;
+                assert_eq!(cell_number(v, last as f64), cast, "{v} with last {last}");
+            }
+        }
     }
 
     #[test]
