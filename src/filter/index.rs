@@ -111,11 +111,15 @@ impl GridIndex {
         let (x1, y1) = self.cell_coords(x + radius, y + radius);
         for cy in y0..=y1 {
             for cx in x0..=x1 {
-                let inside = self.inside(cx, cy, [x, y], radius);
+                let reach = self.reach(cx, cy, [x, y], radius);
                 let members = &mut self.cells[cy * self.nx + cx];
-                if inside {
-                    out.append(members);
-                    continue;
+                match reach {
+                    Reach::Inside => {
+                        out.append(members);
+                        continue;
+                    }
+                    Reach::Outside => continue,
+                    Reach::Edge => {}
                 }
                 split_off_within(members, out, |i| {
                     let (dx, dy) = (xs[i as usize] - x, ys[i as usize] - y);
@@ -144,20 +148,34 @@ impl GridIndex {
     }
 
     /// Whether cell `(cx, cy)` lies wholly within `radius` of `center`, so that every member
-    /// is in range without a distance test. Border cells never do: they may hold particles
-    /// clamped into them from outside.
+    /// is in range without a distance test, or wholly beyond it, so that none is. Border
+    /// cells are neither: they may hold particles clamped into them from outside.
     #[inline]
-    fn inside(&self, cx: usize, cy: usize, [x, y]: [f64; 2], radius: f64) -> bool {
+    fn reach(&self, cx: usize, cy: usize, [x, y]: [f64; 2], radius: f64) -> Reach {
         let interior = cx > 0 && cy > 0 && cx + 1 < self.nx && cy + 1 < self.ny;
-        let far = |v: f64, origin: f64, c: usize| {
+        if !interior {
+            return Reach::Edge;
+        }
+        // The nearest and farthest distance of the cell's points from the centre, per axis;
+        // the nearest a hair short of the edge, where rounding may file a point either side.
+        let span = |v: f64, origin: f64, c: usize| {
             let (lo, hi) = (
                 origin + c as f64 * self.cell,
                 origin + (c + 1) as f64 * self.cell,
             );
-            (v - lo).abs().max((v - hi).abs())
+            let near = ((lo - v).max(v - hi) - 1e-9 * self.cell).max(0.0);
+            (near, (v - lo).abs().max((v - hi).abs()))
         };
-        let (dx, dy) = (far(x, self.origin[0], cx), far(y, self.origin[1], cy));
-        interior && dx * dx + dy * dy <= radius * radius
+        let ((near_x, far_x), (near_y, far_y)) =
+            (span(x, self.origin[0], cx), span(y, self.origin[1], cy));
+        let r2 = radius * radius;
+        if far_x * far_x + far_y * far_y <= r2 {
+            Reach::Inside
+        } else if near_x * near_x + near_y * near_y > r2 {
+            Reach::Outside
+        } else {
+            Reach::Edge
+        }
     }
 
     /// Indices of particles within horizontal distance `radius` of `(x, y)`, into `out`.
@@ -170,9 +188,13 @@ impl GridIndex {
         for cy in y0..=y1 {
             for cx in x0..=x1 {
                 let members = &self.cells[cy * self.nx + cx];
-                if self.inside(cx, cy, [x, y], radius) {
-                    out.extend_from_slice(members);
-                    continue;
+                match self.reach(cx, cy, [x, y], radius) {
+                    Reach::Inside => {
+                        out.extend_from_slice(members);
+                        continue;
+                    }
+                    Reach::Outside => continue,
+                    Reach::Edge => {}
                 }
                 for &i in members {
                     let (dx, dy) = (xs[i as usize] - x, ys[i as usize] - y);
@@ -183,6 +205,16 @@ impl GridIndex {
             }
         }
     }
+}
+
+/// How a query's circle meets a cell (`GridIndex::reach`).
+enum Reach {
+    /// Every member is in range.
+    Inside,
+    /// No member is.
+    Outside,
+    /// Each member needs its distance tested.
+    Edge,
 }
 
 /// `v` truncated to a whole number and clamped to `0..=last` (negatives and NaN to 0), as
