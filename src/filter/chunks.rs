@@ -19,7 +19,9 @@ use super::normals::Normals;
 use super::store::ParticleStore;
 use crate::model::fastmath;
 use crate::model::physics::{distance_sq, source_rate};
-use crate::model::poisson::{LnFactorial, MIN_EXPECTED, floor_positive, ln_pstar_given_ln_mean};
+use crate::model::poisson::{
+    LnFactorial, MIN_EXPECTED, floor_positive, ln_pstar_given_ln_mean, whole_to_u32,
+};
 
 /// Particles per chunk: large enough that a chunk's fork and RNG set-up are noise, small
 /// enough that a dense subset (1e4-1e5 particles) splits over every core.
@@ -126,7 +128,6 @@ impl Likelihood<'_> {
         // vectorises: the modes and their table rows (held inside the table), the table
         // lookups, the rest. A mean past the table then takes the exact function. (As one
         // loop, with `get`'s branch, it ran a lane at a time: a fifth of the weighing.)
-        const TWO_52: f64 = 4_503_599_627_370_496.0;
         let table = self.ln_fact.table();
         let last = (table.len() - 1) as f64;
         let mut mode = [0.0; BLOCK];
@@ -136,9 +137,7 @@ impl Likelihood<'_> {
         for ((f, r), &m) in mode[..n].iter_mut().zip(&mut row[..n]).zip(&mean[..n]) {
             *f = floor_positive(m);
             beyond |= *f > last;
-            // The row as the low bits of `mode + 2^52`, an integer below 2^32 here: `as`
-            // casts saturate, in a sequence per lane (7 instructions a particle, callgrind).
-            *r = (f.min(last) + TWO_52).to_bits() as u32;
+            *r = whole_to_u32(f.min(last));
         }
         for (v, &r) in ln_mode_factorial[..n].iter_mut().zip(&row[..n]) {
             *v = table[r as usize];

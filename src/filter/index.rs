@@ -5,6 +5,8 @@
 //! the cells the reading's query scanned and files them again where they land, where a tree
 //! would need a rebuild or a remove-and-insert with rebalancing per particle.
 
+use crate::model::poisson::{floor_below_2_52, whole_to_u32};
+
 /// Particle index by horizontal position.
 #[derive(Debug, Clone)]
 pub struct GridIndex {
@@ -218,17 +220,13 @@ enum Reach {
 }
 
 /// `v` truncated to a whole number and clamped to `0..=last` (negatives and NaN to 0), as
-/// `(v as i32).clamp(0, last)` gives it, in float arithmetic: clamped first, floored with
-/// `2^52` (as `poisson::floor_positive`), read off the low bits of `floor + 2^52`. A float's
-/// `as` cast saturates, in a sequence per value: with the clamp, 13 instructions for the two
-/// of a particle's cell at each filing (callgrind).
+/// `(v as i32).clamp(0, last)` gives it, in float arithmetic: a float's `as` cast
+/// saturates, in a sequence per value (with the clamp, 13 instructions for a particle's two
+/// coordinates at each filing, callgrind).
 #[inline(always)]
 fn cell_number(v: f64, last: f64) -> usize {
-    const TWO_52: f64 = 4_503_599_627_370_496.0;
-    let v = v.max(0.0).min(last);
-    let nearest = (v + TWO_52) - TWO_52;
-    let floor = nearest - if nearest > v { 1.0 } else { 0.0 };
-    (floor + TWO_52).to_bits() as u32 as usize
+    // `max` first: it takes 0 for NaN. A grid has at most 4e6 cells, so `last < 2^52`.
+    whole_to_u32(floor_below_2_52(v.max(0.0).min(last))) as usize
 }
 
 /// Move the members for which `taken` holds to the end of `out`, keeping the others: both in

@@ -180,10 +180,28 @@ pub fn ln_pstar_given_ln_mean(
 /// From 2^52 on every f64 is whole.
 #[inline(always)]
 pub fn floor_positive(x: f64) -> f64 {
-    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    if x < TWO_52 { floor_below_2_52(x) } else { x }
+}
+
+/// `floor_positive` for `0 <= x < 2^52`, where the caller has bounded `x` already (a grid
+/// cell's coordinate: without the test, 24 million fewer instructions on a 1e5 survey).
+#[inline(always)]
+pub fn floor_below_2_52(x: f64) -> f64 {
     let nearest = (x + TWO_52) - TWO_52;
-    let floor = nearest - if nearest > x { 1.0 } else { 0.0 };
-    if x < TWO_52 { floor } else { x }
+    nearest - if nearest > x { 1.0 } else { 0.0 }
+}
+
+/// 2^52: the float from which every f64 is whole, and to which adding a whole number below
+/// it puts that number in the low mantissa bits.
+const TWO_52: f64 = 4_503_599_627_370_496.0;
+
+/// A whole number `0 <= w < 2^32` held as a float, as a `u32`: the low bits of `w + 2^52`.
+/// A float's `as` cast saturates, in a sequence of instructions per value (7 a particle
+/// where the weighing reads its ln-factorial row, callgrind); this is an add and a move,
+/// and vectorises.
+#[inline(always)]
+pub fn whole_to_u32(w: f64) -> u32 {
+    (w + TWO_52).to_bits() as u32
 }
 
 /// Poisson deviance of a count `y` against its mean `mu`: `2 (y ln(y / mu) - (y - mu))`,
@@ -197,6 +215,13 @@ pub fn deviance(y: f64, mu: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_whole_float_below_two_to_the_32_reads_as_its_u32() {
+        for w in [0u32, 1, 2, 3, 1_023, 16_384, 1 << 31, u32::MAX] {
+            assert_eq!(whole_to_u32(f64::from(w)), w);
+        }
+    }
 
     #[test]
     fn floor_positive_is_the_floor_of_every_positive_float() {
