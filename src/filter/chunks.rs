@@ -209,20 +209,25 @@ pub struct Jitter<'a> {
     pub strength_rel: f64,
 }
 
-/// Buffers of one reading's subset, reused across readings.
+/// Buffers of one reading's subset, reused across readings. The per-member buffers only
+/// grow: the subset's first `len` members are this reading's. (Resized to each subset,
+/// a large one after a small one zero-filled the difference first: 3 % of a 1e5 replay's
+/// instructions, callgrind.)
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
     dims: usize,
+    /// Members in the current subset.
+    len: usize,
     /// Parameters of the subset's particles, `dims` per particle, in subset order.
-    pub params: Vec<f64>,
-    pub members: Vec<Member>,
+    params: Vec<f64>,
+    members: Vec<Member>,
     /// Per chunk: the factor from its weights to the subset's scale, and the posterior
     /// weight of all earlier chunks on that scale.
     scales: Vec<f64>,
     offsets: Vec<f64>,
-    /// The resampled particles (`dims` each) and their parents' ids.
-    pub drawn: Vec<f64>,
-    pub drawn_ids: Vec<u32>,
+    /// The resampled particles (`dims` each) and their parents' ids (`drawn`, `drawn_ids`).
+    drawn: Vec<f64>,
+    drawn_ids: Vec<u32>,
     /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
     chunk_totals: Vec<Totals>,
     /// Each piece's totals, or only its largest `ln p*` when its chunk is cut (kept, as
@@ -245,10 +250,11 @@ impl Scratch {
         lik: &Likelihood,
         plan: &Plan,
     ) -> Option<Totals> {
-        let dims = store.dims();
+        let (dims, n) = (store.dims(), subset.len());
         self.dims = dims;
-        self.params.resize(subset.len() * dims, 0.0);
-        self.members.resize(subset.len(), Member::default());
+        self.len = n;
+        grow_to(&mut self.params, n * dims);
+        grow_to(&mut self.members, n);
         let (priors, ids, columns) = (store.weights(), store.ids(), store.columns());
         // A piece that is a whole chunk knows its chunk's largest `ln p*` when weighed, and
         // finishes the chunk there, on its own thread (on the runner alone this was a
@@ -256,9 +262,9 @@ impl Scratch {
         let whole_chunks = plan.pieces.len() == subset.len().div_ceil(CHUNK);
         let mut pieces = std::mem::take(&mut self.piece_totals);
         per_piece(
-            &mut self.params,
+            &mut self.params[..n * dims],
             dims,
-            &mut self.members,
+            &mut self.members[..n],
             plan,
             &mut pieces,
             |piece, rows, members| {
@@ -292,7 +298,7 @@ impl Scratch {
             per.extend_from_slice(&pieces);
         } else {
             let mut cut = plan.pieces.iter().zip(&pieces).peekable();
-            for (c, members) in self.members.chunks_mut(CHUNK).enumerate() {
+            for (c, members) in self.members[..n].chunks_mut(CHUNK).enumerate() {
                 let mut max = f64::NEG_INFINITY;
                 while let Some((_, t)) = cut.next_if(|(p, _)| p.chunk == c) {
                     max = max.max(t.max);
@@ -333,8 +339,7 @@ impl Scratch {
     /// Sum of the posterior weights of members `0..=k`, for every k, into `cumulative`.
     fn fill_cumulative(&mut self) {
         self.cumulative.clear();
-        let chunks = self
-            .members
+        let chunks = self.members[..self.len]
             .chunks(CHUNK)
             .zip(&self.scales)
             .zip(&self.offsets);
@@ -348,22 +353,22 @@ impl Scratch {
     /// descends from the member whose cumulative weight first reaches `(u + j) total / n`,
     /// jittered. Fills `drawn` and `drawn_ids`.
     pub fn resample(&mut self, total: f64, u: f64, seed: u64, jitter: &Jitter, plan: &Plan) {
-        let (n, dims) = (self.members.len(), self.dims);
+        let (n, dims) = (self.len, self.dims);
         let step = total / n as f64;
         self.fill_cumulative();
         let mut drawn = std::mem::take(&mut self.drawn);
         let mut drawn_ids = std::mem::take(&mut self.drawn_ids);
-        drawn.resize(n * dims, 0.0);
-        drawn_ids.resize(n, 0);
-        let (params, members) = (&self.params[..], &self.members[..]);
+        grow_to(&mut drawn, n * dims);
+        grow_to(&mut drawn_ids, n);
+        let (params, members) = (&self.params[..n * dims], &self.members[..n]);
         let cumulative = &self.cumulative[..n];
         // The last member takes every target past the total (rounding).
         let last = n.saturating_sub(1);
         let noise_per_block = (jitter.positions + 1) * BLOCK;
         per_piece(
-            &mut drawn,
+            &mut drawn[..n * dims],
             dims,
-            &mut drawn_ids,
+            &mut drawn_ids[..n],
             plan,
             &mut Vec::new(),
             |piece, rows, out_ids| {
@@ -397,6 +402,24 @@ impl Scratch {
         );
         self.drawn = drawn;
         self.drawn_ids = drawn_ids;
+    }
+
+    /// The resampled particles, `dims` values each, in subset order (after `resample`).
+    pub fn drawn(&self) -> &[f64] {
+        &self.drawn[..self.len * self.dims]
+    }
+
+    /// The ids of the resampled particles' parents (after `resample`).
+    pub fn drawn_ids(&self) -> &[u32] {
+        &self.drawn_ids[..self.len]
+    }
+}
+
+/// Lengthen `buffer` to at least `len`, never shortening it: what the reading leaves past
+/// its subset is not read.
+fn grow_to<T: Clone + Default>(buffer: &mut Vec<T>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, T::default());
     }
 }
 
@@ -600,10 +623,12 @@ pub struct Piece {
     pub len: usize,
 }
 
-/// The least a piece holds when a chunk is cut. Chosen, not tuned: a hand-over to a worker
-/// kept awake takes about a microsecond (`super::awake`), and 512 members take 10-20 us
-/// of each phase, so a cut that small still pays.
-const PIECE_MIN: usize = 8 * BLOCK;
+/// The least a piece holds when a chunk is cut: a hand-over to a worker kept awake takes
+/// about a microsecond (`super::awake`), and 128 members take 3-5 us of each phase. Half the
+/// 40 m survey's readings at 1e5 particles have fewer than 1,024 members in range, which at
+/// 512 a piece stayed on one core: survey40 at 1e5, 24 interleaved replays each, medians
+/// 0.1987 s at 128, 0.2028 at 256, 0.2066 at 512 (0.2209 against 0.2231 s at 64 and 128).
+const PIECE_MIN: usize = 2 * BLOCK;
 
 impl Plan {
     /// The plan for a subset of `len` members with `helpers` other threads awake.
@@ -915,9 +940,9 @@ mod tests {
         scratch.resample(totals.sum, 0.37, 11, &ground_jitter(&b, 0.0, 0.0), &plan);
         let n = subset.len();
         let mut copies = vec![0usize; n];
-        for (j, &id) in scratch.drawn_ids.iter().enumerate() {
+        for (j, &id) in scratch.drawn_ids().iter().enumerate() {
             copies[id as usize] += 1;
-            let row = &scratch.drawn[j * 3..j * 3 + 3];
+            let row = &scratch.drawn()[j * 3..j * 3 + 3];
             let parent: Vec<f64> = (0..3).map(|d| store.get(d, id as usize)).collect();
             assert_eq!(row, &parent[..], "a still jitter copies the parent");
         }
@@ -951,7 +976,7 @@ mod tests {
         scratch.resample(totals.sum, 0.5, 3, &ground_jitter(&b, 0.1, 0.05), &plan);
         let n = 6_000.0;
         let column = |d: usize| -> Vec<f64> {
-            let values = scratch.drawn.chunks_exact(3).map(|row| row[d]);
+            let values = scratch.drawn().chunks_exact(3).map(|row| row[d]);
             if d == 2 {
                 values.map(|a| (a / 50.0).ln()).collect()
             } else {
@@ -1046,6 +1071,41 @@ mod tests {
     }
 
     #[test]
+    fn a_scratch_used_for_a_larger_subset_before_gives_what_a_fresh_one_gives() {
+        // The buffers only grow: after 5,000 members, a subset of 700 must neither read
+        // nor hand back anything the larger one left past its 700th member.
+        let table = LnFactorial::new(1 << 12);
+        let (store, _, mut used, _, lik) = weighed(&table);
+        let b = bounds();
+        let jitter = ground_jitter(&b, 0.2, 0.1);
+        let big = Plan::new(5_000, 0);
+        let all = used.weigh(&store, &(0..5_000).collect::<Vec<u32>>(), &lik, &big);
+        used.resample(all.expect("usable").sum, 0.3, 9, &jitter, &big);
+        let subset: Vec<u32> = (0..700).map(|i| i * 7).collect();
+        // Cut in two, as with a helper awake: the chunk's sums then come after the pieces.
+        let plan = Plan::new(subset.len(), 1);
+        assert_eq!(plan.pieces.len(), 2);
+        let mut fresh = Scratch::default();
+        let mut results = Vec::new();
+        for scratch in [&mut used, &mut fresh] {
+            let totals = scratch.weigh(&store, &subset, &lik, &plan).expect("usable");
+            scratch.resample(totals.sum, 0.61, 5, &jitter, &plan);
+            let weights: Vec<f64> = (0..subset.len()).map(|j| scratch.weight(j)).collect();
+            results.push((
+                totals,
+                weights,
+                scratch.drawn().to_vec(),
+                scratch.drawn_ids().to_vec(),
+            ));
+        }
+        assert_eq!(results[0].2.len(), 700 * 3);
+        assert!(
+            results[0] == results[1],
+            "a reused scratch differs from a fresh one"
+        );
+    }
+
+    #[test]
     fn a_chunk_weighed_and_resampled_in_pieces_gives_the_bits_it_gives_whole() {
         // 1,900 members, one chunk: whole, and in two and three pieces (a helper's plan,
         // forked onto rayon's pool), with jitter, so each piece's normals are its own. The
@@ -1070,7 +1130,12 @@ mod tests {
                     .weigh(&store, &subset, &lik, &plan)
                     .expect("usable weights");
                 scratch.resample(totals.sum, 0.61, 5, &ground_jitter(&b, 0.2, 0.1), &plan);
-                (plan.pieces.len(), totals, scratch.drawn, scratch.drawn_ids)
+                (
+                    plan.pieces.len(),
+                    totals,
+                    scratch.drawn().to_vec(),
+                    scratch.drawn_ids().to_vec(),
+                )
             };
             let (one, whole, drawn, ids) = run(0);
             assert_eq!(one, 1);

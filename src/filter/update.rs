@@ -300,15 +300,15 @@ impl ParticleFilter {
         let (first, last) = columns.split_at_mut(dims - 1);
         super::awake::join(
             || {
-                scatter_columns(first, 0, dims, subset, &scratch.drawn);
-                for (&slot, &id) in subset.iter().zip(&scratch.drawn_ids) {
+                scatter_columns(first, 0, dims, subset, scratch.drawn());
+                for (&slot, &id) in subset.iter().zip(scratch.drawn_ids()) {
                     ids[slot as usize] = id;
                     weights[slot as usize] = new_weight;
                 }
             },
             || {
-                index.file_rows(&scratch.drawn, dims, subset);
-                scatter_columns(last, dims - 1, dims, subset, &scratch.drawn);
+                index.file_rows(scratch.drawn(), dims, subset);
+                scatter_columns(last, dims - 1, dims, subset, scratch.drawn());
             },
         );
         true
