@@ -2,9 +2,10 @@
 //! fusion-range subset, the posterior weights with their running sums, and systematic
 //! resampling with jitter.
 //!
-//! Chunks are the unit of random streams and of sums. Their size never depends on the
-//! thread count, each chunk draws its jitter from its own random stream, and partial sums
-//! are combined in chunk order, so a run gives the same bits on 1, 2 or 64 threads. The
+//! Chunks are the unit of random streams, and their blocks (`BLOCK` members) the unit of
+//! sums. Neither size depends on the thread count, each chunk draws its jitter from its own
+//! random stream, and partial sums are combined in block order, so a run gives the same
+//! bits on 1, 2 or 64 threads. The
 //! unit of parallel work is a piece (`Plan`): a chunk whole, or, with the pool's other
 //! workers kept awake (`super::awake`), a run of its blocks, which draws the normals the
 //! chunk would have drawn there.
@@ -29,10 +30,10 @@ pub const CHUNK: usize = 2048;
 
 /// Subsets at least this large run their chunks on all cores, when the caller is one of
 /// rayon's workers with none of the others kept awake; smaller ones on the calling thread.
-/// (A replay's runner keeps them awake, and forks from two pieces: `Plan`.) The chunks, and
-/// so the results, are the same either way. Inside the pool a fork costs a few
-/// microseconds, and the caller works through the chunks itself meanwhile (`per_piece`).
-/// Not from two chunks: on this VM the second vCPU sleeps through a
+/// (A replay's runner keeps them awake, and shares out any subset of two runs: `Plan`.)
+/// The chunks, and so the results, are the same either way. Inside the pool a fork costs a
+/// few microseconds, and the caller works through the chunks itself meanwhile
+/// (`per_piece`). Not from two chunks: on this VM the second vCPU sleeps through a
 /// reading's serial part and can wake later than a 7,000-particle reading lasts, and the
 /// filter alone on such readings measured 0.92-0.95x in the pool (medians; the 1e6 survey
 /// replay, 18,000 a reading, 1.16-1.22x).
@@ -169,15 +170,15 @@ impl Likelihood<'_> {
 pub struct Member {
     /// Its weight before the reading.
     pub prior: f64,
-    /// The linear posterior weight `prior p*`, divided by the largest `p*` of its chunk.
+    /// The linear posterior weight `prior p*`, divided by the largest `p*` of its block.
     pub weight: f64,
-    /// Sum of the chunk's posterior weights up to and including this one.
+    /// Sum of the block's posterior weights up to and including this one.
     pub running: f64,
     /// The particle's id (its lineage), for the particles resampled from it.
     pub id: u32,
 }
 
-/// Sums over the subset (or one chunk of it) after weighing.
+/// Sums over the subset (or one block of it) after weighing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Totals {
     /// The largest `ln p*`: the scale of `sum` and `sum2` is `exp(-max)`.
@@ -221,18 +222,17 @@ pub struct Scratch {
     /// Parameters of the subset's particles, `dims` per particle, in subset order.
     params: Vec<f64>,
     members: Vec<Member>,
-    /// Per chunk: the factor from its weights to the subset's scale, and the posterior
-    /// weight of all earlier chunks on that scale.
+    /// Per block: the factor from its weights to the subset's scale, and the posterior
+    /// weight of all earlier blocks on that scale.
     scales: Vec<f64>,
     offsets: Vec<f64>,
     /// The resampled particles (`dims` each) and their parents' ids (`drawn`, `drawn_ids`).
     drawn: Vec<f64>,
     drawn_ids: Vec<u32>,
-    /// Each chunk's sums after weighing (kept: a new list was an allocation a reading).
-    chunk_totals: Vec<Totals>,
-    /// Each piece's totals, or only its largest `ln p*` when its chunk is cut (kept, as
-    /// `chunk_totals`).
-    piece_totals: Vec<Totals>,
+    /// Each block's sums after weighing (kept: a new list was an allocation a reading).
+    block_totals: Vec<Totals>,
+    /// Each piece's blocks' sums (kept, as `block_totals`).
+    piece_totals: Vec<PieceTotals>,
     /// Member k's cumulative posterior weight on the subset's scale, for resampling's
     /// parent search: one flat list read in order, where working it out per step (its
     /// chunk's offset and scale looked up, bounds-checked) was half of that search.
@@ -256,10 +256,6 @@ impl Scratch {
         grow_to(&mut self.params, n * dims);
         grow_to(&mut self.members, n);
         let (priors, ids, columns) = (store.weights(), store.ids(), store.columns());
-        // A piece that is a whole chunk knows its chunk's largest `ln p*` when weighed, and
-        // finishes the chunk there, on its own thread (on the runner alone this was a
-        // twelfth of its time at 1e6 particles); a chunk cut in pieces waits for all of them.
-        let whole_chunks = plan.pieces.len() == subset.len().div_ceil(CHUNK);
         let mut pieces = std::mem::take(&mut self.piece_totals);
         per_piece(
             &mut self.params[..n * dims],
@@ -280,36 +276,21 @@ impl Scratch {
                     member.prior = priors[slot as usize];
                     member.id = ids[slot as usize];
                 }
-                let max = ln_weigh_piece(rows, dims, members, lik);
-                if whole_chunks {
-                    finish_chunk(members, max)
-                } else {
-                    Totals {
-                        max,
-                        ..Totals::EMPTY
-                    }
-                }
+                weigh_piece(rows, dims, members, lik)
             },
         );
-        // Each chunk on the scale of its largest `ln p*`, its pieces' largest.
-        let mut per = std::mem::take(&mut self.chunk_totals);
-        per.clear();
-        if whole_chunks {
-            per.extend_from_slice(&pieces);
-        } else {
-            let mut cut = plan.pieces.iter().zip(&pieces).peekable();
-            for (c, members) in self.members[..n].chunks_mut(CHUNK).enumerate() {
-                let mut max = f64::NEG_INFINITY;
-                while let Some((_, t)) = cut.next_if(|(p, _)| p.chunk == c) {
-                    max = max.max(t.max);
-                }
-                per.push(finish_chunk(members, max));
-            }
+        // Each block was weighed on the scale of its own largest `ln p*`: bring them to the
+        // subset's largest, summing in block order.
+        let blocks = &mut self.block_totals;
+        blocks.clear();
+        for piece in &pieces {
+            blocks.extend_from_slice(piece.blocks());
         }
         self.piece_totals = pieces;
-        // Chunks were weighed each on its own scale: bring them to the largest.
-        let max = per.iter().map(|t| t.max).fold(f64::NEG_INFINITY, f64::max);
-        self.chunk_totals = per;
+        let max = blocks
+            .iter()
+            .map(|t| t.max)
+            .fold(f64::NEG_INFINITY, f64::max);
         if !max.is_finite() {
             return None;
         }
@@ -319,7 +300,7 @@ impl Scratch {
             max,
             ..Totals::EMPTY
         };
-        for t in &self.chunk_totals {
+        for t in blocks.iter() {
             let scale = (t.max - max).exp();
             self.scales.push(scale);
             self.offsets.push(total.sum);
@@ -333,14 +314,14 @@ impl Scratch {
     /// Member j's posterior weight on the subset's scale.
     #[inline]
     pub fn weight(&self, j: usize) -> f64 {
-        self.members[j].weight * self.scales[j / CHUNK]
+        self.members[j].weight * self.scales[j / BLOCK]
     }
 
     /// Sum of the posterior weights of members `0..=k`, for every k, into `cumulative`.
     fn fill_cumulative(&mut self) {
         self.cumulative.clear();
         let chunks = self.members[..self.len]
-            .chunks(CHUNK)
+            .chunks(BLOCK)
             .zip(&self.scales)
             .zip(&self.offsets);
         for ((members, &scale), &offset) in chunks {
@@ -448,60 +429,83 @@ fn gather_fixed<const N: usize>(columns: &[Vec<f64>], slots: &[u32], rows: &mut 
     }
 }
 
-/// `ln p*` of a piece's members, whose rows are gathered, into their `weight`, in
-/// vectorised blocks; returns the largest. Compiled also for AVX2 and AVX-512, chosen at run
-/// time (AVX2: the weighing 21 -> 16 ns a particle at 1e5, measured; AVX-512 the same
-/// within noise). No fused multiply-add is ever formed, so every variant gives the same bits.
-#[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
-fn ln_weigh_piece(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> f64 {
-    // Each member's `ln p*` waits in its `weight` until the chunk's largest is known, and a
-    // block's values pass through a stack array for the vectorised loops (a buffer the
-    // chunk's length was an allocation a reading).
-    let mut block = [0.0; BLOCK];
-    let mut max = f64::NEG_INFINITY;
-    for (rows, members) in rows.chunks(BLOCK * dims).zip(members.chunks_mut(BLOCK)) {
-        let ln_w = &mut block[..members.len()];
-        lik.ln_weights(rows, dims, ln_w);
-        for (m, &l) in members.iter_mut().zip(&*ln_w) {
-            m.weight = l;
-        }
-        max = ln_w.iter().copied().fold(max, f64::max);
-    }
-    max
+/// The sums of a piece's blocks, in order: a piece lies in one chunk, so it has at most
+/// `CHUNK / BLOCK` blocks (returned by value, as a list was an allocation a piece).
+#[derive(Debug, Clone, Copy)]
+pub struct PieceTotals {
+    len: usize,
+    blocks: [Totals; CHUNK / BLOCK],
 }
 
-/// A chunk's linear weights `prior exp(ln p* - max)` on its own scale (`max` its largest
-/// `ln p*`), their running sums, and its totals. Compiled as `ln_weigh_piece` is.
+impl Default for PieceTotals {
+    fn default() -> Self {
+        PieceTotals {
+            len: 0,
+            blocks: [Totals::EMPTY; CHUNK / BLOCK],
+        }
+    }
+}
+
+impl PieceTotals {
+    fn blocks(&self) -> &[Totals] {
+        &self.blocks[..self.len]
+    }
+}
+
+/// Weigh a piece's members, whose rows are gathered, block by block: each block's `ln p*`,
+/// then its linear weights `prior exp(ln p* - max)` on the scale of the block's largest
+/// `ln p*`, their running sums, and its totals. The block, not the chunk, is the unit of
+/// these sums so that a piece finishes its own blocks on its own thread, while the
+/// block's values are still in cache: a chunk's scale waited for all its pieces, and a
+/// chunk cut in two (a reading at 1e5 particles) was then finished on the runner alone.
+/// Compiled also for AVX2 and AVX-512, chosen at run time (AVX2: the weighing 21 -> 16 ns
+/// a particle at 1e5, measured; AVX-512 the same within noise). No fused multiply-add is
+/// ever formed, so every variant gives the same bits.
 #[multiversion(targets("x86_64+avx+avx2+avx512f", "x86_64+avx+avx2"))]
-fn finish_chunk(members: &mut [Member], max: f64) -> Totals {
-    let mut block = [0.0; BLOCK];
+fn weigh_piece(rows: &[f64], dims: usize, members: &mut [Member], lik: &Likelihood) -> PieceTotals {
+    // A block's values pass through stack arrays for the vectorised loops (a buffer the
+    // chunk's length was an allocation a reading).
+    debug_assert!(members.len() <= CHUNK, "a piece lies in one chunk");
+    let mut out = PieceTotals::default();
+    let mut ln_w = [0.0; BLOCK];
+    let mut factor = [0.0; BLOCK];
+    let blocks = rows.chunks(BLOCK * dims).zip(members.chunks_mut(BLOCK));
+    for ((rows, members), t) in blocks.zip(&mut out.blocks) {
+        let n = members.len();
+        let (ln_w, factor) = (&mut ln_w[..n], &mut factor[..n]);
+        lik.ln_weights(rows, dims, ln_w);
+        let max = ln_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        *t = finish_block(members, ln_w, factor, max);
+        out.len += 1;
+    }
+    out
+}
+
+/// A block's linear weights `prior exp(ln p* - max)` (`max` its largest `ln p*`), their
+/// running sums, and its totals; `factor` is scratch of the block's length.
+#[inline(always)]
+fn finish_block(members: &mut [Member], ln_w: &[f64], factor: &mut [f64], max: f64) -> Totals {
     let mut t = Totals {
         max,
         ..Totals::EMPTY
     };
     if !max.is_finite() {
-        // No usable weight: the chunk adds nothing, and keeps no `ln p*` in its weights.
+        // No usable weight: the block adds nothing, and keeps no `ln p*` in its weights.
         for m in members.iter_mut() {
             m.weight = 0.0;
             m.running = 0.0;
         }
         return t;
     }
-    for members in members.chunks_mut(BLOCK) {
-        let factor = &mut block[..members.len()];
-        for (f, m) in factor.iter_mut().zip(&*members) {
-            *f = m.weight;
-        }
-        for f in factor.iter_mut() {
-            *f = fastmath::exp(*f - max);
-        }
-        for (m, &f) in members.iter_mut().zip(&*factor) {
-            t.mass += m.prior;
-            m.weight = m.prior * f;
-            t.sum += m.weight;
-            t.sum2 += m.weight * m.weight;
-            m.running = t.sum;
-        }
+    for (f, &l) in factor.iter_mut().zip(ln_w) {
+        *f = fastmath::exp(l - max);
+    }
+    for (m, &f) in members.iter_mut().zip(&*factor) {
+        t.mass += m.prior;
+        m.weight = m.prior * f;
+        t.sum += m.weight;
+        t.sum2 += m.weight * m.weight;
+        m.running = t.sum;
     }
     t
 }
@@ -603,14 +607,23 @@ pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
     v.clamp(lo, hi)
 }
 
-/// How a subset's members are cut into pieces: each chunk whole, or, when the pool's other
-/// workers are kept awake (`awake`) and the subset has fewer chunks than there are threads,
-/// each chunk in equal runs of whole blocks, one a thread. Work done piece by piece gives the
-/// bits it gives done chunk by chunk: a piece's work is per member, and what is summed over
-/// a chunk is summed in order after.
+/// How a subset's members are cut into pieces. With the pool's other workers kept awake
+/// (`awake`), the subset is shared out in equal runs of whole blocks, one a thread (a
+/// group), and each run is cut where a chunk ends, so that a piece lies in one chunk.
+/// Otherwise each chunk is a piece, claimed by whichever thread is free. Work done piece by
+/// piece gives the bits it gives done chunk by chunk: a piece's work is per member, and
+/// what is summed is summed per block, in order, after.
+///
+/// Why equal runs: with each chunk a piece, a subset of two chunks (2,049-4,096 members,
+/// a tenth of the 40 m survey's readings at 1e5 particles) went to two threads as 2,048
+/// members and the rest, and the first piece of a reading's fork held 1.5 times the
+/// members of the second on average (measured).
 #[derive(Debug, Clone, Default)]
 pub struct Plan {
     pub pieces: Vec<Piece>,
+    /// Where each thread's run of pieces ends (an index into `pieces`), when the pieces are
+    /// shared out in runs; empty when they are claimed one by one.
+    pub groups: Vec<usize>,
     /// Whether the pieces run on the pool's threads rather than one after another here.
     pub forks: bool,
 }
@@ -623,11 +636,11 @@ pub struct Piece {
     pub len: usize,
 }
 
-/// The least a piece holds when a chunk is cut: a hand-over to a worker kept awake takes
-/// about a microsecond (`super::awake`), and 128 members take 3-5 us of each phase. Half the
-/// 40 m survey's readings at 1e5 particles have fewer than 1,024 members in range, which at
-/// 512 a piece stayed on one core: survey40 at 1e5, 24 interleaved replays each, medians
-/// 0.1987 s at 128, 0.2028 at 256, 0.2066 at 512 (0.2209 against 0.2231 s at 64 and 128).
+/// The least a thread's run holds: a hand-over to a worker kept awake takes about a
+/// microsecond (`super::awake`), and 128 members take 3-5 us of each phase. Half the 40 m
+/// survey's readings at 1e5 particles have fewer than 1,024 members in range, which at 512
+/// a run stayed on one core: survey40 at 1e5, 24 interleaved replays each, medians 0.1987 s
+/// at 128, 0.2028 at 256, 0.2066 at 512 (0.2209 against 0.2231 s at 64 and 128).
 const PIECE_MIN: usize = 2 * BLOCK;
 
 impl Plan {
@@ -638,45 +651,54 @@ impl Plan {
         plan
     }
 
-    /// Cut anew for a subset of `len` members on this thread, keeping the list (a plan is
+    /// Cut anew for a subset of `len` members on this thread, keeping the lists (a plan is
     /// made every reading).
     pub fn cut_for(&mut self, len: usize) {
         self.recut(len, awake::helpers_awake());
     }
 
     fn recut(&mut self, len: usize, helpers: usize) {
-        let chunks = len.div_ceil(CHUNK);
-        let threads = helpers + 1;
-        let per_chunk = if helpers > 0 && chunks < threads {
-            threads.div_ceil(chunks.max(1)).min(len / PIECE_MIN).max(1)
-        } else {
-            1
-        };
-        let pieces = &mut self.pieces;
-        pieces.clear();
-        for chunk in 0..chunks {
-            let start = chunk * CHUNK;
-            let size = CHUNK.min(len - start);
-            let blocks = size.div_ceil(BLOCK);
-            for part in 0..per_chunk {
-                let (from, to) = (blocks * part / per_chunk, blocks * (part + 1) / per_chunk);
-                let (from, to) = (from * BLOCK, (to * BLOCK).min(size));
-                if to > from {
-                    pieces.push(Piece {
-                        chunk,
-                        start: start + from,
-                        len: to - from,
-                    });
-                }
+        self.pieces.clear();
+        self.groups.clear();
+        if helpers == 0 {
+            for chunk in 0..len.div_ceil(CHUNK) {
+                let start = chunk * CHUNK;
+                self.push_run(start, CHUNK.min(len - start));
             }
+            self.forks = self.pieces.len() > 1 && forks_for(len);
+            return;
         }
-        self.forks = pieces.len() > 1 && (helpers > 0 || forks_for(len));
+        let runs = (helpers + 1).min(len / PIECE_MIN).max(1);
+        let blocks = len.div_ceil(BLOCK);
+        for run in 0..runs {
+            let (from, to) = (blocks * run / runs, blocks * (run + 1) / runs);
+            let (from, to) = (from * BLOCK, (to * BLOCK).min(len));
+            self.push_run(from, to - from);
+            self.groups.push(self.pieces.len());
+        }
+        self.forks = runs > 1;
+    }
+
+    /// Members `start..start + len` as pieces, cut where a chunk ends.
+    fn push_run(&mut self, start: usize, len: usize) {
+        let end = start + len;
+        let mut at = start;
+        while at < end {
+            let chunk = at / CHUNK;
+            let to = end.min((chunk + 1) * CHUNK);
+            self.pieces.push(Piece {
+                chunk,
+                start: at,
+                len: to - at,
+            });
+            at = to;
+        }
     }
 }
 
 /// `f(piece, a_rows, b_rows)` over `a` (`per_a` items a row) and `b` (one a row), cut into
 /// the plan's pieces; results into `out`, in piece order.
-fn per_piece<A: Send, B: Send, R: Send>(
+fn per_piece<A: Send, B: Send, R: Send + Default>(
     a: &mut [A],
     per_a: usize,
     b: &mut [B],
@@ -684,59 +706,115 @@ fn per_piece<A: Send, B: Send, R: Send>(
     out: &mut Vec<R>,
     f: impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync,
 ) {
-    let mut parts = cut(a, per_a.max(1), b, &plan.pieces);
+    let per_a = per_a.max(1);
     out.clear();
-    if plan.forks && plan.pieces.len() == 2 {
-        // A lone chunk in halves, the common case at 1e5 particles: `join` hands the
-        // second over without the claims' locks and allocations (1.18x against them on
-        // `filter_update_40m` at 1e5, measured).
-        if let (Some((p0, x0, y0)), Some((p1, x1, y1))) = (parts.next(), parts.next()) {
-            let (r0, r1) = rayon::join(|| f(p0, x0, y0), || f(p1, x1, y1));
-            out.push(r0);
-            out.push(r1);
-        }
-    } else if plan.forks {
-        // The pieces are claimed one at a time by whichever thread is free, so a worker that
-        // wakes late takes fewer of them. (Split as rayon's iterators split, a thief takes
-        // half of what is left at once; on this VM a second vCPU that woke late then held
-        // the reading until it had done that half.)
-        type Part<'p, A, B> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B])>>;
-        let parts: Vec<Part<A, B>> = parts.map(|p| Mutex::new(Some(p))).collect();
-        let results: Vec<Mutex<Option<R>>> = parts.iter().map(|_| Mutex::new(None)).collect();
-        let next = AtomicUsize::new(0);
-        let claim_until_done = || {
-            loop {
-                let c = next.fetch_add(1, Ordering::Relaxed);
-                let Some(part) = parts.get(c) else {
-                    break;
-                };
-                let taken = part.lock().ok().and_then(|mut p| p.take());
-                if let (Some((piece, x, y)), Ok(mut result)) = (taken, results[c].lock()) {
-                    *result = Some(f(piece, x, y));
-                }
-            }
-        };
-        // A claimer on each helper kept awake, or else on every other thread of the pool;
-        // one that finds nothing left ends.
-        let others = match awake::helpers_awake() {
-            0 => rayon::current_num_threads().saturating_sub(1),
-            awake => awake,
-        };
-        let helpers = others.min(parts.len().saturating_sub(1));
-        rayon::scope(|s| {
-            for _ in 0..helpers {
-                s.spawn(|_| claim_until_done());
-            }
-            claim_until_done();
-        });
-        out.extend(
-            results
-                .into_iter()
-                .filter_map(|r| r.into_inner().ok().flatten()),
-        );
+    out.resize_with(plan.pieces.len(), R::default);
+    if !plan.forks {
+        run_pieces(a, per_a, b, &plan.pieces, out, &f);
+    } else if !plan.groups.is_empty() {
+        per_group(a, per_a, b, plan, out, &f);
     } else {
-        out.extend(parts.map(|(piece, x, y)| f(piece, x, y)));
+        claim_pieces(a, per_a, b, plan, out, &f);
     }
+}
+
+/// `f` over `pieces` one after another, here; `a` and `b` start where the first piece does.
+fn run_pieces<A, B, R>(
+    a: &mut [A],
+    per_a: usize,
+    b: &mut [B],
+    pieces: &[Piece],
+    out: &mut [R],
+    f: &impl Fn(Piece, &mut [A], &mut [B]) -> R,
+) {
+    for ((piece, x, y), r) in cut(a, per_a, b, pieces).zip(out) {
+        *r = f(piece, x, y);
+    }
+}
+
+/// Each of the plan's runs of pieces on a thread of its own, the first here. Two runs, the
+/// case on a 2-core machine, go through `join`, which hands the second over without a
+/// spawn's allocation; more through a scope.
+fn per_group<A: Send, B: Send, R: Send>(
+    a: &mut [A],
+    per_a: usize,
+    b: &mut [B],
+    plan: &Plan,
+    out: &mut [R],
+    f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync),
+) {
+    // Run g: its pieces, results and members, split off the front of what is left.
+    let mut rest = (a, b, &plan.pieces[..], out);
+    let mut from = 0;
+    let mut take_run = |end: usize| {
+        let (pieces, more_pieces) = rest.2.split_at(end - from);
+        let members: usize = pieces.iter().map(|p| p.len).sum();
+        let (x, more_a) = std::mem::take(&mut rest.0).split_at_mut(members * per_a);
+        let (y, more_b) = std::mem::take(&mut rest.1).split_at_mut(members);
+        let (r, more_out) = std::mem::take(&mut rest.3).split_at_mut(end - from);
+        rest = (more_a, more_b, more_pieces, more_out);
+        from = end;
+        (x, y, pieces, r)
+    };
+    if let [first, second] = plan.groups[..] {
+        let (x0, y0, p0, r0) = take_run(first);
+        let (x1, y1, p1, r1) = take_run(second);
+        rayon::join(
+            || run_pieces(x0, per_a, y0, p0, r0, f),
+            || run_pieces(x1, per_a, y1, p1, r1, f),
+        );
+        return;
+    }
+    let mut runs = plan.groups.iter().map(|&end| take_run(end));
+    let Some((x0, y0, p0, r0)) = runs.next() else {
+        return;
+    };
+    rayon::scope(|s| {
+        for (x, y, p, r) in runs {
+            s.spawn(move |_| run_pieces(x, per_a, y, p, r, f));
+        }
+        run_pieces(x0, per_a, y0, p0, r0, f);
+    });
+}
+
+/// The plan's pieces, claimed one at a time by whichever of the pool's threads is free, so
+/// that a worker that wakes late takes fewer of them. (Split as rayon's iterators split, a
+/// thief takes half of what is left at once; on this VM a second vCPU that woke late then
+/// held the reading until it had done that half.)
+fn claim_pieces<A: Send, B: Send, R: Send>(
+    a: &mut [A],
+    per_a: usize,
+    b: &mut [B],
+    plan: &Plan,
+    out: &mut [R],
+    f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync),
+) {
+    type Part<'p, A, B, R> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B], &'p mut R)>>;
+    let parts: Vec<Part<A, B, R>> = cut(a, per_a, b, &plan.pieces)
+        .zip(out)
+        .map(|((piece, x, y), r)| Mutex::new(Some((piece, x, y, r))))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let claim_until_done = || {
+        loop {
+            let c = next.fetch_add(1, Ordering::Relaxed);
+            let Some(part) = parts.get(c) else {
+                break;
+            };
+            if let Some((piece, x, y, r)) = part.lock().ok().and_then(|mut p| p.take()) {
+                *r = f(piece, x, y);
+            }
+        }
+    };
+    // A claimer on every other thread of the pool; one that finds nothing left ends.
+    let others = rayon::current_num_threads().saturating_sub(1);
+    let helpers = others.min(parts.len().saturating_sub(1));
+    rayon::scope(|s| {
+        for _ in 0..helpers {
+            s.spawn(|_| claim_until_done());
+        }
+        claim_until_done();
+    });
 }
 
 /// `a` (`per_a` items a row) and `b` (one a row) cut into `pieces`, which cover them in
@@ -806,7 +884,7 @@ mod tests {
         }
     }
 
-    /// 5,000 particles: three chunks, so the per-chunk scales are exercised.
+    /// 5,000 particles: three chunks of 32 blocks, so the per-block scales are exercised.
     fn weighed(table: &LnFactorial) -> (ParticleStore, Vec<u32>, Scratch, Totals, Likelihood<'_>) {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let mut store = uniform(5_000, Geometry::Ground, &bounds(), &mut rng);
@@ -1022,41 +1100,49 @@ mod tests {
     }
 
     #[test]
-    fn a_plan_cuts_a_lone_chunk_into_pieces_of_whole_blocks_only_for_helpers_awake() {
+    fn a_plan_shares_a_subset_out_in_equal_runs_of_blocks_only_for_helpers_awake() {
+        let piece = |chunk, start, len| Piece { chunk, start, len };
         let whole = Plan::new(1_800, 0);
-        assert_eq!(
-            whole.pieces,
-            [Piece {
-                chunk: 0,
-                start: 0,
-                len: 1_800
-            }]
-        );
-        assert!(!whole.forks);
-        // One helper: two pieces, cut on a block (29 blocks: 14 and 15).
+        assert_eq!(whole.pieces, [piece(0, 0, 1_800)]);
+        assert!(whole.groups.is_empty() && !whole.forks);
+        // One helper: two runs, cut on a block (29 blocks: 14 and 15).
         let halves = Plan::new(1_800, 1);
         let want = [
-            Piece {
-                chunk: 0,
-                start: 0,
-                len: 14 * BLOCK,
-            },
-            Piece {
-                chunk: 0,
-                start: 14 * BLOCK,
-                len: 1_800 - 14 * BLOCK,
-            },
+            piece(0, 0, 14 * BLOCK),
+            piece(0, 14 * BLOCK, 1_800 - 14 * BLOCK),
         ];
         assert_eq!(halves.pieces, want);
+        assert_eq!(halves.groups, [1, 2]);
         assert!(halves.forks);
-        // Too small to be worth a cut, or chunks enough for every thread: chunks whole.
-        assert_eq!(Plan::new(2 * PIECE_MIN - 1, 1).pieces.len(), 1);
-        let chunks = Plan::new(2 * CHUNK + 5, 1);
+        // Two chunks, 2,048 and 452 members: runs of 20 blocks each, the second cut where
+        // the first chunk ends (each chunk a run gave one thread 2,048 and the other 452).
+        let uneven = Plan::new(2_500, 1);
+        let want = [
+            piece(0, 0, 1_280),
+            piece(0, 1_280, CHUNK - 1_280),
+            piece(1, CHUNK, 2_500 - CHUNK),
+        ];
+        assert_eq!(uneven.pieces, want);
+        assert_eq!(uneven.groups, [1, 3]);
+        // Too small to be worth a cut: one run, here.
+        let small = Plan::new(2 * PIECE_MIN - 1, 1);
+        assert_eq!(small.pieces.len(), 1);
+        assert!(!small.forks);
+        // No helper awake: each chunk a piece, to be claimed.
+        let chunks = Plan::new(2 * CHUNK + 5, 0);
         let starts: Vec<usize> = chunks.pieces.iter().map(|p| p.start).collect();
         assert_eq!(starts, [0, CHUNK, 2 * CHUNK]);
-        assert!(chunks.forks);
-        // Every plan covers its subset once, in order, each piece inside one chunk.
-        for (len, helpers) in [(1_800, 2), (3_000, 3), (2_049, 1), (700, 1), (64, 3)] {
+        assert!(chunks.groups.is_empty());
+        // Every plan covers its subset once, in order, each piece inside one chunk, and its
+        // runs (one a thread at most) differ by a block at most.
+        for (len, helpers) in [
+            (1_800, 2),
+            (3_000, 3),
+            (2_049, 1),
+            (700, 1),
+            (64, 3),
+            (17_000, 1),
+        ] {
             let plan = Plan::new(len, helpers);
             let mut next = 0;
             for p in &plan.pieces {
@@ -1067,6 +1153,23 @@ mod tests {
                 next += p.len;
             }
             assert_eq!(next, len);
+            assert!(plan.groups.len() <= helpers + 1);
+            let mut from = 0;
+            let runs: Vec<usize> = plan
+                .groups
+                .iter()
+                .map(|&end| {
+                    let members = plan.pieces[from..end].iter().map(|p| p.len).sum();
+                    from = end;
+                    members
+                })
+                .collect();
+            assert_eq!(from, plan.pieces.len(), "{len}, {helpers}");
+            let (least, most) = (runs.iter().min(), runs.iter().max());
+            assert!(
+                most.zip(least).is_some_and(|(m, l)| m - l <= BLOCK),
+                "{runs:?}"
+            );
         }
     }
 
