@@ -432,7 +432,7 @@ fn gather_fixed<const N: usize>(columns: &[Vec<f64>], slots: &[u32], rows: &mut 
 /// The sums of a piece's blocks, in order: a piece lies in one chunk, so it has at most
 /// `CHUNK / BLOCK` blocks (returned by value, as a list was an allocation a piece).
 #[derive(Debug, Clone, Copy)]
-pub struct PieceTotals {
+struct PieceTotals {
     len: usize,
     blocks: [Totals; CHUNK / BLOCK],
 }
@@ -706,115 +706,118 @@ fn per_piece<A: Send, B: Send, R: Send + Default>(
     out: &mut Vec<R>,
     f: impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync,
 ) {
-    let per_a = per_a.max(1);
     out.clear();
     out.resize_with(plan.pieces.len(), R::default);
+    let rows = Rows {
+        a,
+        per_a: per_a.max(1),
+        b,
+        out,
+    };
     if !plan.forks {
-        run_pieces(a, per_a, b, &plan.pieces, out, &f);
+        rows.run(&plan.pieces, &f);
     } else if !plan.groups.is_empty() {
-        per_group(a, per_a, b, plan, out, &f);
+        rows.per_group(plan, &f);
     } else {
-        claim_pieces(a, per_a, b, plan, out, &f);
+        rows.claimed(plan, &f);
     }
 }
 
-/// `f` over `pieces` one after another, here; `a` and `b` start where the first piece does.
-fn run_pieces<A, B, R>(
-    a: &mut [A],
+/// What `per_piece` cuts: rows of `a` (`per_a` items each) and of `b` (one each), and a
+/// result slot a piece, starting where the first of the pieces they are cut for starts.
+struct Rows<'s, A, B, R> {
+    a: &'s mut [A],
     per_a: usize,
-    b: &mut [B],
-    pieces: &[Piece],
-    out: &mut [R],
-    f: &impl Fn(Piece, &mut [A], &mut [B]) -> R,
-) {
-    for ((piece, x, y), r) in cut(a, per_a, b, pieces).zip(out) {
-        *r = f(piece, x, y);
-    }
+    b: &'s mut [B],
+    out: &'s mut [R],
 }
 
-/// Each of the plan's runs of pieces on a thread of its own, the first here. Two runs, the
-/// case on a 2-core machine, go through `join`, which hands the second over without a
-/// spawn's allocation; more through a scope.
-fn per_group<A: Send, B: Send, R: Send>(
-    a: &mut [A],
-    per_a: usize,
-    b: &mut [B],
-    plan: &Plan,
-    out: &mut [R],
-    f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync),
-) {
-    // Run g: its pieces, results and members, split off the front of what is left.
-    let mut rest = (a, b, &plan.pieces[..], out);
-    let mut from = 0;
-    let mut take_run = |end: usize| {
-        let (pieces, more_pieces) = rest.2.split_at(end - from);
+impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
+    /// `f` over `pieces` one after another, here.
+    fn run(self, pieces: &[Piece], f: &impl Fn(Piece, &mut [A], &mut [B]) -> R) {
+        let cut = cut(self.a, self.per_a, self.b, pieces).zip(self.out);
+        for ((piece, x, y), r) in cut {
+            *r = f(piece, x, y);
+        }
+    }
+
+    /// The rows and result slots of the first `pieces`, split off the front.
+    fn split_off(&mut self, pieces: &[Piece]) -> Rows<'s, A, B, R> {
         let members: usize = pieces.iter().map(|p| p.len).sum();
-        let (x, more_a) = std::mem::take(&mut rest.0).split_at_mut(members * per_a);
-        let (y, more_b) = std::mem::take(&mut rest.1).split_at_mut(members);
-        let (r, more_out) = std::mem::take(&mut rest.3).split_at_mut(end - from);
-        rest = (more_a, more_b, more_pieces, more_out);
-        from = end;
-        (x, y, pieces, r)
-    };
-    if let [first, second] = plan.groups[..] {
-        let (x0, y0, p0, r0) = take_run(first);
-        let (x1, y1, p1, r1) = take_run(second);
-        rayon::join(
-            || run_pieces(x0, per_a, y0, p0, r0, f),
-            || run_pieces(x1, per_a, y1, p1, r1, f),
-        );
-        return;
+        let (a, rest_a) = std::mem::take(&mut self.a).split_at_mut(members * self.per_a);
+        let (b, rest_b) = std::mem::take(&mut self.b).split_at_mut(members);
+        let (out, rest_out) = std::mem::take(&mut self.out).split_at_mut(pieces.len());
+        (self.a, self.b, self.out) = (rest_a, rest_b, rest_out);
+        Rows {
+            a,
+            per_a: self.per_a,
+            b,
+            out,
+        }
     }
-    let mut runs = plan.groups.iter().map(|&end| take_run(end));
-    let Some((x0, y0, p0, r0)) = runs.next() else {
-        return;
-    };
-    rayon::scope(|s| {
-        for (x, y, p, r) in runs {
-            s.spawn(move |_| run_pieces(x, per_a, y, p, r, f));
-        }
-        run_pieces(x0, per_a, y0, p0, r0, f);
-    });
-}
 
-/// The plan's pieces, claimed one at a time by whichever of the pool's threads is free, so
-/// that a worker that wakes late takes fewer of them. (Split as rayon's iterators split, a
-/// thief takes half of what is left at once; on this VM a second vCPU that woke late then
-/// held the reading until it had done that half.)
-fn claim_pieces<A: Send, B: Send, R: Send>(
-    a: &mut [A],
-    per_a: usize,
-    b: &mut [B],
-    plan: &Plan,
-    out: &mut [R],
-    f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync),
-) {
-    type Part<'p, A, B, R> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B], &'p mut R)>>;
-    let parts: Vec<Part<A, B, R>> = cut(a, per_a, b, &plan.pieces)
-        .zip(out)
-        .map(|((piece, x, y), r)| Mutex::new(Some((piece, x, y, r))))
-        .collect();
-    let next = AtomicUsize::new(0);
-    let claim_until_done = || {
-        loop {
-            let c = next.fetch_add(1, Ordering::Relaxed);
-            let Some(part) = parts.get(c) else {
-                break;
-            };
-            if let Some((piece, x, y, r)) = part.lock().ok().and_then(|mut p| p.take()) {
-                *r = f(piece, x, y);
+    /// Each of the plan's runs of pieces on a thread of its own, the first here. Two runs,
+    /// the case on a 2-core machine, go through `join`, which hands the second over without
+    /// a spawn's allocation; more through a scope.
+    fn per_group(mut self, plan: &Plan, f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync)) {
+        let mut from = 0;
+        let mut runs = plan.groups.iter().map(|&end| {
+            let pieces = &plan.pieces[from..end];
+            from = end;
+            (self.split_off(pieces), pieces)
+        });
+        let Some((first, first_pieces)) = runs.next() else {
+            return;
+        };
+        if plan.groups.len() == 2 {
+            if let Some((second, second_pieces)) = runs.next() {
+                rayon::join(
+                    || first.run(first_pieces, f),
+                    || second.run(second_pieces, f),
+                );
             }
+            return;
         }
-    };
-    // A claimer on every other thread of the pool; one that finds nothing left ends.
-    let others = rayon::current_num_threads().saturating_sub(1);
-    let helpers = others.min(parts.len().saturating_sub(1));
-    rayon::scope(|s| {
-        for _ in 0..helpers {
-            s.spawn(|_| claim_until_done());
-        }
-        claim_until_done();
-    });
+        rayon::scope(|s| {
+            for (rows, pieces) in runs {
+                s.spawn(move |_| rows.run(pieces, f));
+            }
+            first.run(first_pieces, f);
+        });
+    }
+
+    /// The plan's pieces, claimed one at a time by whichever of the pool's threads is free,
+    /// so that a worker that wakes late takes fewer of them. (Split as rayon's iterators
+    /// split, a thief takes half of what is left at once; on this VM a second vCPU that
+    /// woke late then held the reading until it had done that half.)
+    fn claimed(self, plan: &Plan, f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync)) {
+        type Part<'p, A, B, R> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B], &'p mut R)>>;
+        let parts: Vec<Part<A, B, R>> = cut(self.a, self.per_a, self.b, &plan.pieces)
+            .zip(self.out)
+            .map(|((piece, x, y), r)| Mutex::new(Some((piece, x, y, r))))
+            .collect();
+        let next = AtomicUsize::new(0);
+        let claim_until_done = || {
+            loop {
+                let c = next.fetch_add(1, Ordering::Relaxed);
+                let Some(part) = parts.get(c) else {
+                    break;
+                };
+                if let Some((piece, x, y, r)) = part.lock().ok().and_then(|mut p| p.take()) {
+                    *r = f(piece, x, y);
+                }
+            }
+        };
+        // A claimer on every other thread of the pool; one that finds nothing left ends.
+        let others = rayon::current_num_threads().saturating_sub(1);
+        let helpers = others.min(parts.len().saturating_sub(1));
+        rayon::scope(|s| {
+            for _ in 0..helpers {
+                s.spawn(|_| claim_until_done());
+            }
+            claim_until_done();
+        });
+    }
 }
 
 /// `a` (`per_a` items a row) and `b` (one a row) cut into `pieces`, which cover them in
