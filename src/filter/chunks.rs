@@ -5,10 +5,10 @@
 //! Chunks are the unit of random streams, and their blocks (`BLOCK` members) the unit of
 //! sums. Neither size depends on the thread count, each chunk draws its jitter from its own
 //! random stream, and partial sums are combined in block order, so a run gives the same
-//! bits on 1, 2 or 64 threads. The
-//! unit of parallel work is a piece (`Plan`): a chunk whole, or, with the pool's other
-//! workers kept awake (`super::awake`), a run of its blocks, which draws the normals the
-//! chunk would have drawn there.
+//! bits on 1, 2 or 64 threads. The unit of parallel work is a piece (`Plan`): a chunk
+//! whole, or, with the pool's other workers kept awake (`super::awake`), the part of a
+//! thread's run of blocks that lies in one chunk, which draws the normals the chunk would
+//! have drawn there.
 
 use multiversion::multiversion;
 use std::sync::Mutex;
@@ -608,8 +608,8 @@ pub fn reflect(v: f64, lo: f64, hi: f64) -> f64 {
 }
 
 /// How a subset's members are cut into pieces. With the pool's other workers kept awake
-/// (`awake`), the subset is shared out in equal runs of whole blocks, one a thread (a
-/// group), and each run is cut where a chunk ends, so that a piece lies in one chunk.
+/// (`awake`), the subset is shared out in equal runs of whole blocks, one a thread, and
+/// each run is cut where a chunk ends, so that a piece lies in one chunk.
 /// Otherwise each chunk is a piece, claimed by whichever thread is free. Work done piece by
 /// piece gives the bits it gives done chunk by chunk: a piece's work is per member, and
 /// what is summed is summed per block, in order, after.
@@ -623,7 +623,7 @@ pub struct Plan {
     pub pieces: Vec<Piece>,
     /// Where each thread's run of pieces ends (an index into `pieces`), when the pieces are
     /// shared out in runs; empty when they are claimed one by one.
-    pub groups: Vec<usize>,
+    pub runs: Vec<usize>,
     /// Whether the pieces run on the pool's threads rather than one after another here.
     pub forks: bool,
 }
@@ -659,7 +659,7 @@ impl Plan {
 
     fn recut(&mut self, len: usize, helpers: usize) {
         self.pieces.clear();
-        self.groups.clear();
+        self.runs.clear();
         if helpers == 0 {
             for chunk in 0..len.div_ceil(CHUNK) {
                 let start = chunk * CHUNK;
@@ -674,7 +674,7 @@ impl Plan {
             let (from, to) = (blocks * run / runs, blocks * (run + 1) / runs);
             let (from, to) = (from * BLOCK, (to * BLOCK).min(len));
             self.push_run(from, to - from);
-            self.groups.push(self.pieces.len());
+            self.runs.push(self.pieces.len());
         }
         self.forks = runs > 1;
     }
@@ -716,8 +716,8 @@ fn per_piece<A: Send, B: Send, R: Send + Default>(
     };
     if !plan.forks {
         rows.run(&plan.pieces, &f);
-    } else if !plan.groups.is_empty() {
-        rows.per_group(plan, &f);
+    } else if !plan.runs.is_empty() {
+        rows.per_run(plan, &f);
     } else {
         rows.claimed(plan, &f);
     }
@@ -735,10 +735,23 @@ struct Rows<'s, A, B, R> {
 impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
     /// `f` over `pieces` one after another, here.
     fn run(self, pieces: &[Piece], f: &impl Fn(Piece, &mut [A], &mut [B]) -> R) {
-        let cut = cut(self.a, self.per_a, self.b, pieces).zip(self.out);
-        for ((piece, x, y), r) in cut {
-            *r = f(piece, x, y);
+        for (piece, rows) in self.into_pieces(pieces) {
+            rows.finish(piece, f);
         }
+    }
+
+    /// The rows of one piece: its result into its slot.
+    fn finish(self, piece: Piece, f: &impl Fn(Piece, &mut [A], &mut [B]) -> R) {
+        if let [slot] = self.out {
+            *slot = f(piece, self.a, self.b);
+        }
+    }
+
+    /// Each of `pieces` with its rows and result slot, split off the front in order.
+    fn into_pieces(mut self, pieces: &[Piece]) -> impl Iterator<Item = (Piece, Self)> {
+        pieces
+            .iter()
+            .map(move |&piece| (piece, self.split_off(std::slice::from_ref(&piece))))
     }
 
     /// The rows and result slots of the first `pieces`, split off the front.
@@ -759,9 +772,9 @@ impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
     /// Each of the plan's runs of pieces on a thread of its own, the first here. Two runs,
     /// the case on a 2-core machine, go through `join`, which hands the second over without
     /// a spawn's allocation; more through a scope.
-    fn per_group(mut self, plan: &Plan, f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync)) {
+    fn per_run(mut self, plan: &Plan, f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync)) {
         let mut from = 0;
-        let mut runs = plan.groups.iter().map(|&end| {
+        let mut runs = plan.runs.iter().map(|&end| {
             let pieces = &plan.pieces[from..end];
             from = end;
             (self.split_off(pieces), pieces)
@@ -769,7 +782,7 @@ impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
         let Some((first, first_pieces)) = runs.next() else {
             return;
         };
-        if plan.groups.len() == 2 {
+        if plan.runs.len() == 2 {
             if let Some((second, second_pieces)) = runs.next() {
                 rayon::join(
                     || first.run(first_pieces, f),
@@ -791,10 +804,9 @@ impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
     /// split, a thief takes half of what is left at once; on this VM a second vCPU that
     /// woke late then held the reading until it had done that half.)
     fn claimed(self, plan: &Plan, f: &(impl Fn(Piece, &mut [A], &mut [B]) -> R + Sync)) {
-        type Part<'p, A, B, R> = Mutex<Option<(Piece, &'p mut [A], &'p mut [B], &'p mut R)>>;
-        let parts: Vec<Part<A, B, R>> = cut(self.a, self.per_a, self.b, &plan.pieces)
-            .zip(self.out)
-            .map(|((piece, x, y), r)| Mutex::new(Some((piece, x, y, r))))
+        let parts: Vec<Mutex<Option<(Piece, Self)>>> = self
+            .into_pieces(&plan.pieces)
+            .map(|part| Mutex::new(Some(part)))
             .collect();
         let next = AtomicUsize::new(0);
         let claim_until_done = || {
@@ -803,8 +815,8 @@ impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
                 let Some(part) = parts.get(c) else {
                     break;
                 };
-                if let Some((piece, x, y, r)) = part.lock().ok().and_then(|mut p| p.take()) {
-                    *r = f(piece, x, y);
+                if let Some((piece, rows)) = part.lock().ok().and_then(|mut p| p.take()) {
+                    rows.finish(piece, f);
                 }
             }
         };
@@ -818,23 +830,6 @@ impl<'s, A: Send, B: Send, R: Send> Rows<'s, A, B, R> {
             claim_until_done();
         });
     }
-}
-
-/// `a` (`per_a` items a row) and `b` (one a row) cut into `pieces`, which cover them in
-/// order.
-fn cut<'s, A, B>(
-    a: &'s mut [A],
-    per_a: usize,
-    b: &'s mut [B],
-    pieces: &'s [Piece],
-) -> impl Iterator<Item = (Piece, &'s mut [A], &'s mut [B])> {
-    let mut rest = (a, b);
-    pieces.iter().map(move |&piece| {
-        let (x, rest_a) = std::mem::take(&mut rest.0).split_at_mut(piece.len * per_a);
-        let (y, rest_b) = std::mem::take(&mut rest.1).split_at_mut(piece.len);
-        rest = (rest_a, rest_b);
-        (piece, x, y)
-    })
 }
 
 #[cfg(test)]
@@ -1107,7 +1102,7 @@ mod tests {
         let piece = |chunk, start, len| Piece { chunk, start, len };
         let whole = Plan::new(1_800, 0);
         assert_eq!(whole.pieces, [piece(0, 0, 1_800)]);
-        assert!(whole.groups.is_empty() && !whole.forks);
+        assert!(whole.runs.is_empty() && !whole.forks);
         // One helper: two runs, cut on a block (29 blocks: 14 and 15).
         let halves = Plan::new(1_800, 1);
         let want = [
@@ -1115,7 +1110,7 @@ mod tests {
             piece(0, 14 * BLOCK, 1_800 - 14 * BLOCK),
         ];
         assert_eq!(halves.pieces, want);
-        assert_eq!(halves.groups, [1, 2]);
+        assert_eq!(halves.runs, [1, 2]);
         assert!(halves.forks);
         // Two chunks, 2,048 and 452 members: runs of 20 blocks each, the second cut where
         // the first chunk ends (each chunk a run gave one thread 2,048 and the other 452).
@@ -1126,7 +1121,7 @@ mod tests {
             piece(1, CHUNK, 2_500 - CHUNK),
         ];
         assert_eq!(uneven.pieces, want);
-        assert_eq!(uneven.groups, [1, 3]);
+        assert_eq!(uneven.runs, [1, 3]);
         // Too small to be worth a cut: one run, here.
         let small = Plan::new(2 * PIECE_MIN - 1, 1);
         assert_eq!(small.pieces.len(), 1);
@@ -1135,7 +1130,7 @@ mod tests {
         let chunks = Plan::new(2 * CHUNK + 5, 0);
         let starts: Vec<usize> = chunks.pieces.iter().map(|p| p.start).collect();
         assert_eq!(starts, [0, CHUNK, 2 * CHUNK]);
-        assert!(chunks.groups.is_empty());
+        assert!(chunks.runs.is_empty());
         // Every plan covers its subset once, in order, each piece inside one chunk, and its
         // runs (one a thread at most) differ by a block at most.
         for (len, helpers) in [
@@ -1156,10 +1151,10 @@ mod tests {
                 next += p.len;
             }
             assert_eq!(next, len);
-            assert!(plan.groups.len() <= helpers + 1);
+            assert!(plan.runs.len() <= helpers + 1);
             let mut from = 0;
             let runs: Vec<usize> = plan
-                .groups
+                .runs
                 .iter()
                 .map(|&end| {
                     let members = plan.pieces[from..end].iter().map(|p| p.len).sum();
