@@ -410,6 +410,45 @@ fn live_estimate(c: &mut Criterion) {
     g.finish();
 }
 
+/// A replay's last estimate on issue 14's survey at 1e5 particles (after its 5 passes), as
+/// a replay runs it (on the pool, its other workers kept awake) and on one thread: the
+/// ratio is what the estimate's forks gain.
+fn replay_estimate(c: &mut Criterion) {
+    let mut g = c.benchmark_group("replay_estimate_1e5");
+    g.sample_size(20);
+    let prep = shipped_at_1e5("survey40-8src");
+    let mut engine = Localizer::new(prep.config.clone());
+    for pass in &prep.passes {
+        for r in pass {
+            engine.observe(r);
+        }
+        engine.end_time_step(true);
+    }
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
+    let pools = [("helpers_awake", None), ("one_thread", Some(&one))];
+    for (name, pool) in pools {
+        g.bench_function(name, |b| {
+            b.iter_batched(
+                || engine.snapshot_for_estimate(),
+                |mut snapshot| {
+                    let mut run = || with_helpers_awake(|| snapshot.estimate().len());
+                    let found = match pool {
+                        Some(pool) => pool.install(run),
+                        None => rayon::scope(|_| run()),
+                    };
+                    black_box(found);
+                    snapshot
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+}
+
 /// The paper's timing setup: 196 readings, 2000 particles, 3 time steps, one clustering.
 fn paper_timing(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_timing_196x2000x3");
@@ -552,6 +591,7 @@ criterion_group!(
     peer_scene,
     live_boundary,
     live_estimate,
+    replay_estimate,
     paper_timing,
     streaming,
     console_frame

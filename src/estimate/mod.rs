@@ -11,4 +11,5 @@ pub mod mean_shift;
 pub mod neighbours;
 pub mod outliers;
 pub mod refit;
+pub mod scores;
 pub mod sites;

@@ -11,10 +11,11 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
+use super::scores::{Layout, scores};
 use super::sites::Site;
 use crate::filter::ParamBounds;
 use crate::model::fastmath;
-use crate::model::physics::{self, point_rate_and_gradient};
+use crate::model::physics;
 use crate::model::poisson::MIN_EXPECTED;
 use crate::model::{Detector, Geometry, Source};
 
@@ -378,51 +379,18 @@ fn fit_with(
     }
     let mut last_fisher = None;
     let mut lambda = 1e-3;
-    let mut row = vec![0.0; p];
-    let mut row_over_expected = vec![0.0; p];
+    let layout = Layout {
+        per_source: d,
+        positions: pd,
+        source_values: n_source,
+        fit_background,
+    };
     let mut iterations = 0;
     let mut last_gain = None;
     for _ in 0..params.max_iter {
         iterations += 1;
-        let mut grad = DVector::<f64>::zeros(p);
-        let mut fisher = DMatrix::<f64>::zeros(p, p);
-        for (n, site) in sites.iter().enumerate() {
-            let [px, py, pz] = site.position;
-            let mut expected =
-                base.map_or(site.dwell_s * detector_at(&theta).background_cps, |b| b[n]);
-            if fit_background {
-                row[n_source] = site.dwell_s;
-            }
-            for (j, c) in theta[..n_source].chunks(d).enumerate() {
-                let diff = [px - c[0], py - c[1], pz - if pd == 3 { c[2] } else { 0.0 }];
-                let (rate, g, per_uci) = point_rate_and_gradient(site.efficiency, c[d - 1], diff);
-                let dt = site.dwell_s;
-                expected += dt * rate;
-                let base = j * d;
-                for q in 0..pd {
-                    row[base + q] = dt * g * diff[q];
-                }
-                row[base + d - 1] = dt * per_uci;
-            }
-            let expected = expected.max(MIN_EXPECTED);
-            let residual = 1.0 - site.counts / expected;
-            for (g, &r) in grad.iter_mut().zip(&row) {
-                *g += residual * r;
-            }
-            for (r_over, &r) in row_over_expected.iter_mut().zip(&row) {
-                *r_over = r / expected;
-            }
-            // The upper triangle a column at a time, on the matrix's column-major storage:
-            // contiguous runs without bounds checks (element by element through its index
-            // the triangle was most of a survey's refit). Each entry gets the same terms in
-            // the same order as before, so the same sums.
-            let upper = fisher.as_mut_slice().chunks_exact_mut(p);
-            for (b, (column, &rb)) in upper.zip(&row).enumerate() {
-                for (f, &ra) in column[..=b].iter_mut().zip(&row_over_expected) {
-                    *f += ra * rb;
-                }
-            }
-        }
+        let background_cps = detector_at(&theta).background_cps;
+        let (mut grad, mut fisher) = scores(sites, base, &theta, background_cps, layout);
         for a in 0..p {
             for b in 0..a {
                 fisher[(a, b)] = fisher[(b, a)];
