@@ -204,7 +204,6 @@ enum Command {
         #[command(subcommand)]
         which: BenchCommand,
     },
-    /// Simulate a mission's survey into a readings file (NDJSON).
     /// Fit on one readings file, then write the expected counts at the readings of another
     /// (NDJSON lines), with the Poisson deviance against a nearest-reading baseline.
     Predict {
@@ -222,6 +221,7 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
     },
+    /// Simulate a mission's survey into a readings file (NDJSON), as `replay` would read it.
     Simulate {
         mission: PathBuf,
         #[arg(long)]
@@ -580,6 +580,33 @@ fn main() -> ExitCode {
         Err(err) => {
             errln!("radloc: error: {err:#}");
             ExitCode::from(exit_status(&err) as u8)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent_and_every_command_says_what_it_does() {
+        let cli = Cli::command();
+        cli.clone().debug_assert();
+        for command in cli.get_subcommands().filter(|c| c.get_name() != "help") {
+            let about = command
+                .get_about()
+                .map(|a| a.to_string())
+                .unwrap_or_default();
+            assert!(
+                !about.is_empty(),
+                "`radloc {}` has no description",
+                command.get_name()
+            );
+            // Each line of `radloc --help` names its own command's job: the simulator's
+            // description once headed `predict`'s, and `simulate` had none.
+            let says_simulate = about.starts_with("Simulate");
+            assert_eq!(says_simulate, command.get_name() == "simulate", "{about}");
         }
     }
 }
