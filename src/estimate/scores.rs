@@ -105,15 +105,20 @@ fn block_scores(
         fit_background,
     } = layout;
     let p = theta.len();
-    let mut grad = DVector::<f64>::zeros(p);
+    // Plain slices in the per-site loop: through nalgebra's iterators its element loops
+    // were a third of these sums (callgrind).
+    let mut grad = vec![0.0; p];
     let mut fisher = DMatrix::<f64>::zeros(p, p);
     let width = SITES_PER_PRODUCT.min(sites.len());
+    // Site `i`'s row is row `i` of `rows` (column-major: its values `width` apart) and,
+    // over its expected counts, column `i` of `over`.
     let mut rows = DMatrix::<f64>::zeros(width, p);
     let mut over = DMatrix::<f64>::zeros(p, width);
     let mut row = vec![0.0; p];
     for (c, chunk) in sites.chunks(SITES_PER_PRODUCT).enumerate() {
         let first = c * SITES_PER_PRODUCT;
-        for (i, site) in chunk.iter().enumerate() {
+        let (rows_data, over_data) = (rows.as_mut_slice(), over.as_mut_slice());
+        for (i, (site, over_i)) in chunk.iter().zip(over_data.chunks_exact_mut(p)).enumerate() {
             let [px, py, pz] = site.position;
             let mut expected = base.map_or(site.dwell_s * background_cps, |b| b[first + i]);
             if fit_background {
@@ -135,17 +140,17 @@ fn block_scores(
             for (g, &r) in grad.iter_mut().zip(&row) {
                 *g += residual * r;
             }
-            for (q, &r) in row.iter().enumerate() {
-                rows[(i, q)] = r;
+            for (value, &r) in rows_data[i..].iter_mut().step_by(width).zip(&row) {
+                *value = r;
             }
-            for (o, &r) in over.column_mut(i).iter_mut().zip(&row) {
+            for (o, &r) in over_i.iter_mut().zip(&row) {
                 *o = r / expected;
             }
         }
         let m = chunk.len();
         fisher.gemm(1.0, &over.columns(0, m), &rows.rows(0, m), 1.0);
     }
-    (grad, fisher)
+    (DVector::from_vec(grad), fisher)
 }
 
 #[cfg(test)]
