@@ -11,7 +11,7 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
-use super::scores::{Layout, scores};
+use super::scores::{At, Layout, scores};
 use super::sites::Site;
 use crate::filter::ParamBounds;
 use crate::model::fastmath;
@@ -389,8 +389,13 @@ fn fit_with(
     let mut last_gain = None;
     for _ in 0..params.max_iter {
         iterations += 1;
-        let background_cps = detector_at(&theta).background_cps;
-        let (mut grad, mut fisher) = scores(sites, base, &theta, background_cps, layout);
+        let at = At {
+            theta: &theta,
+            background_cps: detector_at(&theta).background_cps,
+            layout,
+        };
+        let (mut grad, mut fisher) = scores(sites, base, at);
+        // Mirrored, so that the matrix is exactly symmetric (`scores` says why it may not be).
         for a in 0..p {
             for b in 0..a {
                 fisher[(a, b)] = fisher[(b, a)];

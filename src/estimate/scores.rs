@@ -28,9 +28,18 @@ pub struct Layout {
     pub fit_background: bool,
 }
 
+/// The parameters the sums are taken at: `theta` laid out as `layout` says, and the
+/// background rate under them where no base holds it.
+#[derive(Debug, Clone, Copy)]
+pub struct At<'a> {
+    pub theta: &'a [f64],
+    pub background_cps: f64,
+    pub layout: Layout,
+}
+
 /// Sites times squared parameters a block holds at least (a site's share of the Fisher
 /// information is `p^2` products): the 40 m survey's joint fits (400 sites) are cut from
-/// two sources on, a Table-I scene's (100 sites, 4 sources) stay whole. Measured on the
+/// three sources on, a Table-I scene's (100 sites, 4 sources) stay whole. Measured on the
 /// survey's last estimate at 1e5 particles, in one process, alternating estimate by
 /// estimate (minima of 30): 19.3 ms whole, 18.9 at 50,000, 18.4 at 25,000, 18.2 at 10,000,
 /// 17.9 at 5,000 (another round: 20.3, 19.4, 18.8, 18.3, 18.6).
@@ -50,20 +59,15 @@ fn blocks(sites: usize, p: usize) -> Vec<Range<usize>> {
         .collect()
 }
 
-/// The score and the Fisher information's upper triangle (the lower is left zero) of the
-/// NLL over `sites` at `theta`: expected counts on top of `base` (per site) or of the
-/// background `background_cps`.
-pub fn scores(
-    sites: &[Site],
-    base: Option<&[f64]>,
-    theta: &[f64],
-    background_cps: f64,
-    layout: Layout,
-) -> (DVector<f64>, DMatrix<f64>) {
-    let p = theta.len();
+/// The score and the Fisher information of the NLL over `sites` at `at`: expected counts on
+/// top of `base` (per site) or of the background. Entry `(a, b)` and `(b, a)` are the same
+/// products in another rounding, so they may differ in the last bit: the refit mirrors the
+/// upper triangle.
+pub fn scores(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, DMatrix<f64>) {
+    let p = at.theta.len();
     let sum = |range: Range<usize>| {
         let base = base.map(|b| &b[range.clone()]);
-        block_scores(&sites[range], base, theta, background_cps, layout)
+        block_scores(&sites[range], base, at)
     };
     let ranges = blocks(sites.len(), p);
     let parts: Vec<_> = if ranges.len() > 1 && crate::filter::awake::helpers_awake() > 0 {
@@ -91,13 +95,12 @@ const SITES_PER_PRODUCT: usize = 64;
 /// the rows over their expected counts (columns of `over`) and the rows themselves, which
 /// nalgebra hands to `matrixmultiply`'s packed kernel. (Site by site, the triangle's short
 /// runs of products were most of a survey's refit.)
-fn block_scores(
-    sites: &[Site],
-    base: Option<&[f64]>,
-    theta: &[f64],
-    background_cps: f64,
-    layout: Layout,
-) -> (DVector<f64>, DMatrix<f64>) {
+fn block_scores(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, DMatrix<f64>) {
+    let At {
+        theta,
+        background_cps,
+        layout,
+    } = at;
     let Layout {
         per_source: d,
         positions: pd,
@@ -115,8 +118,8 @@ fn block_scores(
     let mut rows = DMatrix::<f64>::zeros(width, p);
     let mut over = DMatrix::<f64>::zeros(p, width);
     let mut row = vec![0.0; p];
-    for (c, chunk) in sites.chunks(SITES_PER_PRODUCT).enumerate() {
-        let first = c * SITES_PER_PRODUCT;
+    for (k, chunk) in sites.chunks(SITES_PER_PRODUCT).enumerate() {
+        let first = k * SITES_PER_PRODUCT;
         let (rows_data, over_data) = (rows.as_mut_slice(), over.as_mut_slice());
         for (i, (site, over_i)) in chunk.iter().zip(over_data.chunks_exact_mut(p)).enumerate() {
             let [px, py, pz] = site.position;
@@ -164,8 +167,10 @@ mod tests {
         // The 40 m survey's of 8 sources: four runs covering every site once.
         assert_eq!(blocks(400, 24), vec![0..100, 100..200, 200..300, 300..400]);
         assert_eq!(blocks(300, 24), vec![0..75, 75..150, 150..225, 225..300]);
-        // Of one source alone: one block.
+        // Of one or two sources (with the background): one block; of three, three.
         assert_eq!(blocks(400, 3), vec![0..400]);
+        assert_eq!(blocks(400, 7), vec![0..400]);
+        assert_eq!(blocks(400, 9), vec![0..133, 133..266, 266..400]);
         // Never more blocks than sites, and no site without a block.
         assert_eq!(blocks(0, 24), vec![0..0]);
         assert_eq!(blocks(3, 1_000), vec![0..1, 1..2, 2..3]);
@@ -192,25 +197,30 @@ mod tests {
             .collect()
     }
 
-    fn layout(fit_background: bool) -> Layout {
-        Layout {
+    /// `theta` of eight ground sources (`eight_sources`), with the background rate 2 cps.
+    fn at(theta: &[f64], fit_background: bool) -> At<'_> {
+        let layout = Layout {
             per_source: 3,
             positions: 2,
             source_values: 24,
             fit_background,
+        };
+        At {
+            theta,
+            background_cps: 2.0,
+            layout,
         }
     }
 
     /// The score and the Fisher information straight from their definitions, a site at a
     /// time: `(1 - m / I) dI/dtheta` and `dI/dtheta dI/dtheta^T / I`, with `I` the site's
     /// dwell times (background plus each source's `A eps / r^2` in counts per uCi).
-    fn by_definition(
-        sites: &[Site],
-        base: Option<&[f64]>,
-        theta: &[f64],
-        background_cps: f64,
-        fit_background: bool,
-    ) -> (DVector<f64>, DMatrix<f64>) {
+    fn by_definition(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, DMatrix<f64>) {
+        let At {
+            theta,
+            background_cps,
+            layout,
+        } = at;
         let p = theta.len();
         let (mut grad, mut fisher) = (DVector::zeros(p), DMatrix::zeros(p, p));
         for (n, s) in sites.iter().enumerate() {
@@ -226,7 +236,7 @@ mod tests {
                 row[3 * j + 1] = s.dwell_s * 2.0 * per_uci * c[2] / r2 * dy;
                 row[3 * j + 2] = s.dwell_s * per_uci;
             }
-            if fit_background {
+            if layout.fit_background {
                 row[24] = s.dwell_s;
             }
             grad += &row * (1.0 - s.counts / expected);
@@ -251,8 +261,8 @@ mod tests {
             blocks(sites.len(), theta.len()).len() > 1,
             "cut into blocks"
         );
-        let (grad, fisher) = scores(&sites, None, &theta, 2.0, layout(true));
-        let (want_grad, want_fisher) = by_definition(&sites, None, &theta, 2.0, true);
+        let (grad, fisher) = scores(&sites, None, at(&theta, true));
+        let (want_grad, want_fisher) = by_definition(&sites, None, at(&theta, true));
         assert_close("score", grad.as_slice(), want_grad.as_slice());
         // The upper triangle holds the information; the refit mirrors it.
         for a in 0..theta.len() {
@@ -268,8 +278,8 @@ mod tests {
         let theta = eight_sources(false);
         // A base that differs site by site: a block reading another block's would differ.
         let base: Vec<f64> = (0..sites.len()).map(|i| 1.0 + (i % 13) as f64).collect();
-        let (grad, fisher) = scores(&sites, Some(&base), &theta, 0.0, layout(false));
-        let (want_grad, want_fisher) = by_definition(&sites, Some(&base), &theta, 0.0, false);
+        let (grad, fisher) = scores(&sites, Some(&base), at(&theta, false));
+        let (want_grad, want_fisher) = by_definition(&sites, Some(&base), at(&theta, false));
         assert_close("score", grad.as_slice(), want_grad.as_slice());
         assert_close("fisher", &[fisher[(0, 0)]], &[want_fisher[(0, 0)]]);
     }
@@ -282,12 +292,10 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
             let pool = pool.expect("a pool");
             pool.install(|| {
-                crate::filter::awake::with_helpers_awake(|| {
-                    scores(&sites, None, &theta, 2.0, layout(true))
-                })
+                crate::filter::awake::with_helpers_awake(|| scores(&sites, None, at(&theta, true)))
             })
         };
-        let here = scores(&sites, None, &theta, 2.0, layout(true));
+        let here = scores(&sites, None, at(&theta, true));
         assert_eq!(on(1), here);
         assert_eq!(on(2), here);
         assert_eq!(on(4), here);
