@@ -216,15 +216,10 @@ mod tests {
     /// time: `(1 - m / I) dI/dtheta` and `dI/dtheta dI/dtheta^T / I`, with `I` the site's
     /// dwell times (background plus each source's `A eps / r^2` in counts per uCi).
     fn by_definition(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, DMatrix<f64>) {
-        let At {
-            theta,
-            background_cps,
-            layout,
-        } = at;
-        let p = theta.len();
+        let (theta, p) = (at.theta, at.theta.len());
         let (mut grad, mut fisher) = (DVector::zeros(p), DMatrix::zeros(p, p));
         for (n, s) in sites.iter().enumerate() {
-            let mut expected = base.map_or(s.dwell_s * background_cps, |b| b[n]);
+            let mut expected = base.map_or(s.dwell_s * at.background_cps, |b| b[n]);
             let mut row = DVector::zeros(p);
             for (j, c) in theta[..24].chunks(3).enumerate() {
                 let (dx, dy, dz) = (s.position[0] - c[0], s.position[1] - c[1], s.position[2]);
@@ -236,7 +231,7 @@ mod tests {
                 row[3 * j + 1] = s.dwell_s * 2.0 * per_uci * c[2] / r2 * dy;
                 row[3 * j + 2] = s.dwell_s * per_uci;
             }
-            if layout.fit_background {
+            if at.layout.fit_background {
                 row[24] = s.dwell_s;
             }
             grad += &row * (1.0 - s.counts / expected);
@@ -288,16 +283,25 @@ mod tests {
     fn the_sums_are_the_same_bits_on_any_number_of_threads() {
         let sites = survey_sites();
         let theta = eight_sources(true);
+        use crate::filter::awake::{helpers_awake, helpers_for, with_helpers_awake};
+        // The sums on a pool of `threads`, and whether its blocks could run side by side.
         let on = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
             let pool = pool.expect("a pool");
             pool.install(|| {
-                crate::filter::awake::with_helpers_awake(|| scores(&sites, None, at(&theta, true)))
+                with_helpers_awake(|| {
+                    let forked = helpers_awake() > 0;
+                    (scores(&sites, None, at(&theta, true)), forked)
+                })
             })
         };
         let here = scores(&sites, None, at(&theta, true));
-        assert_eq!(on(1), here);
-        assert_eq!(on(2), here);
-        assert_eq!(on(4), here);
+        for threads in [1, 2, 4] {
+            let (sums, forked) = on(threads);
+            assert_eq!(sums, here, "{threads} threads");
+            // Where the machine has a second core the blocks do run side by side, so the
+            // forked sums are what is compared.
+            assert_eq!(forked, helpers_for(threads) > 0, "{threads} threads");
+        }
     }
 }

@@ -235,7 +235,7 @@ pub struct Scratch {
     piece_totals: Vec<PieceTotals>,
     /// Member k's cumulative posterior weight on the subset's scale, for resampling's
     /// parent search: one flat list read in order, where working it out per step (its
-    /// chunk's offset and scale looked up, bounds-checked) was half of that search.
+    /// block's offset and scale looked up, bounds-checked) was half of that search.
     cumulative: Vec<f64>,
 }
 
@@ -661,10 +661,8 @@ impl Plan {
         self.pieces.clear();
         self.runs.clear();
         if helpers == 0 {
-            for chunk in 0..len.div_ceil(CHUNK) {
-                let start = chunk * CHUNK;
-                self.push_run(start, CHUNK.min(len - start));
-            }
+            // One run, which `push_run` cuts into its chunks.
+            self.push_run(0, len);
             self.forks = self.pieces.len() > 1 && forks_for(len);
             return;
         }
