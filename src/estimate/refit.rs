@@ -11,7 +11,7 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
-use super::scores::{At, Layout, scores};
+use super::scores::{At, Layout, nll as point_nll, scores};
 use super::sites::Site;
 use crate::filter::ParamBounds;
 use crate::model::fastmath;
@@ -351,17 +351,22 @@ fn fit_with(
         ..detector
     };
     let prior = params.background_prior.filter(|_| fit_background);
+    let layout = Layout {
+        per_source: d,
+        positions: pd,
+        source_values: n_source,
+        fit_background,
+    };
     let value_at = |theta: &[f64]| {
         let penalty = prior.map_or(0.0, |(mean, sd)| {
             0.5 * ((theta[n_source] - mean) / sd).powi(2)
         });
-        penalty
-            + nll_with(
-                sites,
-                detector_at(theta),
-                base,
-                &to_sources(&theta[..n_source], geometry),
-            )
+        let at = At {
+            theta,
+            background_cps: detector_at(theta).background_cps,
+            layout,
+        };
+        penalty + point_nll(sites, base, at)
     };
     let mut current = value_at(&theta);
     let done = |theta: &[f64], nll: f64, fisher: Option<DMatrix<f64>>, iterations| Fit {
@@ -379,12 +384,6 @@ fn fit_with(
     }
     let mut last_fisher = None;
     let mut lambda = 1e-3;
-    let layout = Layout {
-        per_source: d,
-        positions: pd,
-        source_values: n_source,
-        fit_background,
-    };
     let mut iterations = 0;
     let mut last_gain = None;
     for _ in 0..params.max_iter {

@@ -14,7 +14,8 @@ use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 use super::sites::Site;
-use crate::model::physics::point_rate_and_gradient;
+use crate::model::fastmath;
+use crate::model::physics::{distance_sq, point_rate_and_gradient, source_rate};
 use crate::model::poisson::MIN_EXPECTED;
 
 /// Where a fit's parameters sit: first `source_values` values of sources, `per_source` a
@@ -156,6 +157,55 @@ fn block_scores(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, 
     (DVector::from_vec(grad), fisher)
 }
 
+/// Sites whose expected counts are taken, then their logarithms, in one run of `nll`.
+const SITES_PER_LN_RUN: usize = 64;
+
+/// The NLL `sum I - m ln I` over `sites` at `at` (without the `ln m!` constant): what the
+/// refit's damped step compares at every trial. The same sums in the same order as
+/// `refit::nll` over the point sources `at.theta` holds, to the bit, but read straight from
+/// `theta`: building the sources for each trial (a position `Vec` each) and asking each
+/// the general `Source::rate_at` was two thirds of the trials' time, and the trials a fifth
+/// of a live estimate (perf). The expected counts of a run of sites are taken first, then
+/// their logarithms in one loop the compiler vectorises (libm's `ln`, a call a site, was a
+/// sixth of the refit, measured), then the run's terms are added in site order.
+pub fn nll(sites: &[Site], base: Option<&[f64]>, at: At) -> f64 {
+    let At {
+        theta,
+        background_cps,
+        layout,
+    } = at;
+    let (d, pd, n_source) = (layout.per_source, layout.positions, layout.source_values);
+    let sources = &theta[..n_source];
+    let (mut expected, mut ln_expected) = ([0.0; SITES_PER_LN_RUN], [0.0; SITES_PER_LN_RUN]);
+    let mut total = 0.0;
+    for (k, run) in sites.chunks(SITES_PER_LN_RUN).enumerate() {
+        let first = k * SITES_PER_LN_RUN;
+        for (i, (e, site)) in expected.iter_mut().zip(run).enumerate() {
+            let [px, py, pz] = site.position;
+            let mut rate = 0.0;
+            for c in sources.chunks_exact(d) {
+                let cz = if pd == 3 { c[2] } else { 0.0 };
+                let r2 = distance_sq(px, py, pz, c[0], c[1], cz);
+                rate += source_rate(site.efficiency, c[d - 1], r2);
+            }
+            // As `Site::expected` and the baseline's sum have it, in the same order.
+            *e = match base {
+                Some(b) => b[first + i] + site.dwell_s * rate,
+                None => site.dwell_s * (background_cps + rate),
+            }
+            .max(MIN_EXPECTED);
+        }
+        let n = run.len();
+        for (l, e) in ln_expected[..n].iter_mut().zip(&expected[..n]) {
+            *l = fastmath::ln(*e);
+        }
+        for ((e, l), s) in expected.iter().zip(&ln_expected).zip(run) {
+            total += e - s.counts * l;
+        }
+    }
+    total
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -277,6 +327,82 @@ mod tests {
         let (want_grad, want_fisher) = by_definition(&sites, Some(&base), at(&theta, false));
         assert_close("score", grad.as_slice(), want_grad.as_slice());
         assert_close("fisher", &[fisher[(0, 0)]], &[want_fisher[(0, 0)]]);
+    }
+
+    /// `theta` as the sources `refit::nll` takes: `per` values each, the strength last.
+    fn as_sources(theta: &[f64], per: usize) -> Vec<crate::model::Source> {
+        theta
+            .chunks(per)
+            .map(|c| crate::model::Source {
+                position: c[..per - 1].to_vec(),
+                strength_uci: c[per - 1],
+                extent: None,
+                dipole: None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_nll_read_from_theta_is_the_nll_of_its_sources_to_the_bit() {
+        use crate::estimate::refit;
+        use crate::model::Detector;
+        let sites = survey_sites();
+        assert!(sites.len() > SITES_PER_LN_RUN, "more than one run of sites");
+        let detector = |background_cps| Detector {
+            efficiency: 1e-3,
+            background_cps,
+        };
+        // Ground sources, the background as `theta` holds it (fitted) or not.
+        for fit_background in [false, true] {
+            let theta = eight_sources(fit_background);
+            let got = nll(&sites, None, at(&theta, fit_background));
+            let want = refit::nll(&sites, detector(2.0), &as_sources(&theta[..24], 3));
+            assert_eq!(got.to_bits(), want.to_bits(), "{got} against {want}");
+        }
+        // Sources in a volume, at their own heights below the detector's 1 m.
+        let theta: Vec<f64> = eight_sources(false)
+            .chunks(3)
+            .enumerate()
+            .flat_map(|(j, c)| [c[0], c[1], 0.1 * j as f64, c[2]])
+            .collect();
+        let volume = At {
+            theta: &theta,
+            background_cps: 2.0,
+            layout: Layout {
+                per_source: 4,
+                positions: 3,
+                source_values: 32,
+                fit_background: false,
+            },
+        };
+        let got = nll(&sites, None, volume);
+        let want = refit::nll(&sites, detector(2.0), &as_sources(&theta, 4));
+        assert_eq!(got.to_bits(), want.to_bits(), "{got} against {want}");
+    }
+
+    #[test]
+    fn the_nll_on_a_base_reads_each_sites_own_base() {
+        let sites = survey_sites();
+        let theta = eight_sources(false);
+        let base: Vec<f64> = (0..sites.len()).map(|i| 1.0 + (i % 13) as f64).collect();
+        let got = nll(&sites, Some(&base), at(&theta, false));
+        // By definition: each site's base plus its dwell times the sources' rates.
+        let want: f64 = sites
+            .iter()
+            .zip(&base)
+            .map(|(s, b)| {
+                let rate: f64 = as_sources(&theta, 3)
+                    .iter()
+                    .map(|c| c.rate_at(s.efficiency, s.position))
+                    .sum();
+                let i = (b + s.dwell_s * rate).max(MIN_EXPECTED);
+                i - s.counts * i.ln()
+            })
+            .sum();
+        assert!(
+            (got - want).abs() <= 1e-12 * want.abs(),
+            "{got} against {want}"
+        );
     }
 
     #[test]
