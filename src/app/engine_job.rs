@@ -7,6 +7,38 @@ use std::time::{Duration, Instant};
 
 use crate::engine::Localizer;
 
+/// Whether an estimate's result counts or is only shown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Urgency {
+    /// The committed estimate, adopted at the next time-step boundary: the ingest waits
+    /// for it there if it is not done.
+    Counts,
+    /// A provisional estimate, shown until the committed one is adopted (or dropped as
+    /// stale): its threads run at the lowest priority (`LOWEST_PRIORITY`).
+    ShownOnly,
+}
+
+/// The niceness of a shown-only estimate's threads (Linux's lowest). At a stream's full
+/// speed a provisional estimate starts every 100 readings and runs for about 40 ms, so one
+/// nearly always runs beside the ingest: with the log's writer, three busy threads on two
+/// cores, slowing the ingest's work at a time-step boundary (adopting the committed
+/// estimate, snapshotting for the next) and the committed estimate, which must be done by
+/// the next boundary or the ingest waits for it. A provisional estimate still running when
+/// the committed one starts is stale anyway. At the lowest priority it runs on what the
+/// others leave. Measured on issue 14's survey at 1e5 particles streamed at full speed with
+/// the log, 20 runs each: the longest pause over 5 ms in 3 runs (5.5, 5.8, 15.9 ms), and in
+/// none (at most 4.2 ms) with the provisional estimates lowered.
+const LOWEST_PRIORITY: i32 = 19;
+
+/// Lower this thread to `LOWEST_PRIORITY`. On Linux a thread's niceness is its own (and
+/// `setpriority` of the calling "process" is of the calling thread); elsewhere it would
+/// be the whole process's, so nothing is changed there. A refusal changes nothing either:
+/// the estimate runs as before, only not below the ingest.
+fn lower_this_thread() {
+    #[cfg(target_os = "linux")]
+    let _ = rustix::process::setpriority_process(None, LOWEST_PRIORITY);
+}
+
 /// Run `work` with one core fewer than rayon's pool has (at least one): the ingest keeps
 /// one busy. On the whole pool, the estimate's parallel parts (mean shift, the refit's
 /// backward elimination) were time-sliced with the ingest, three threads on two cores, and
@@ -15,14 +47,16 @@ use crate::engine::Localizer;
 /// the next pass, so the ingest waited at the next boundary. Results do not depend on the
 /// thread count. A pool per estimate, not one kept: a second estimate `install`ed into a
 /// shared pool queues behind the first, and the committed one must not wait for a
-/// provisional one.
-fn beside_the_ingest(work: impl FnOnce() + Send) {
+/// provisional one. A shown-only estimate's workers run at the lowest priority.
+fn beside_the_ingest(urgency: Urgency, work: impl FnOnce() + Send) {
     let threads = rayon::current_num_threads().saturating_sub(1).max(1);
-    match rayon::ThreadPoolBuilder::new()
+    let mut builder = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
-        .thread_name(|i| format!("radloc-estimate-{i}"))
-        .build()
-    {
+        .thread_name(|i| format!("radloc-estimate-{i}"));
+    if urgency == Urgency::ShownOnly {
+        builder = builder.start_handler(|_| lower_this_thread());
+    }
+    match builder.build() {
         Ok(pool) => pool.install(work),
         Err(_) => work(),
     }
@@ -31,6 +65,7 @@ fn beside_the_ingest(work: impl FnOnce() + Send) {
 pub struct EngineJob {
     run: Run,
     started: Instant,
+    urgency: Urgency,
 }
 
 enum Run {
@@ -41,18 +76,20 @@ enum Run {
 
 impl EngineJob {
     /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter), on
-    /// the cores the ingest leaves it (`beside_the_ingest`).
-    pub fn estimate(engine: &Localizer) -> EngineJob {
-        Self::start(
+    /// the cores the ingest leaves it (`beside_the_ingest`), as urgent as its result.
+    pub fn estimate(engine: &Localizer, urgency: Urgency) -> EngineJob {
+        let mut job = Self::start(
             "radloc-estimate",
             engine,
             Localizer::snapshot_for_estimate,
-            |e| {
-                beside_the_ingest(|| {
+            move |e| {
+                beside_the_ingest(urgency, || {
                     e.estimate();
                 });
             },
-        )
+        );
+        job.urgency = urgency;
+        job
     }
 
     /// The outer loop's next iteration on a copy of `engine`: fresh particles, then every
@@ -78,10 +115,12 @@ impl EngineJob {
         name: &str,
         engine: &Localizer,
         copy: fn(&Localizer) -> Localizer,
-        work: fn(&mut Localizer),
+        work: impl FnOnce(&mut Localizer) + Clone + Send + 'static,
     ) -> EngineJob {
         let started = Instant::now();
         let mut copied = copy(engine);
+        // Kept for the work in place, should the thread not start.
+        let in_place = work.clone();
         let spawned = std::thread::Builder::new()
             .name(name.into())
             .spawn(move || {
@@ -92,11 +131,20 @@ impl EngineJob {
             Ok(handle) => Run::Going(handle),
             Err(_) => {
                 let mut copied = copy(engine);
-                work(&mut copied);
+                in_place(&mut copied);
                 Run::Done(Box::new(copied))
             }
         };
-        EngineJob { run, started }
+        EngineJob {
+            run,
+            started,
+            urgency: Urgency::Counts,
+        }
+    }
+
+    /// Whether its result counts (every re-filter's does) or is only shown.
+    pub fn urgency(&self) -> Urgency {
+        self.urgency
     }
 
     pub fn is_finished(&self) -> bool {
@@ -131,8 +179,26 @@ mod tests {
     #[test]
     fn an_estimate_beside_the_ingest_leaves_it_a_core() {
         let all = rayon::current_num_threads();
-        let mut seen = 0;
-        beside_the_ingest(|| seen = rayon::current_num_threads());
-        assert_eq!(seen, all.saturating_sub(1).max(1));
+        for urgency in [Urgency::Counts, Urgency::ShownOnly] {
+            let mut seen = 0;
+            beside_the_ingest(urgency, || seen = rayon::current_num_threads());
+            assert_eq!(seen, all.saturating_sub(1).max(1));
+        }
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_shown_only_estimate_runs_at_the_lowest_priority_and_a_counting_one_as_the_ingest() {
+        use rustix::process::getpriority_process;
+        let ingest = getpriority_process(None).expect("this thread's niceness");
+        let on = |urgency| {
+            let mut seen = None;
+            beside_the_ingest(urgency, || seen = getpriority_process(None).ok());
+            seen.expect("the pool thread's niceness")
+        };
+        assert_eq!(on(Urgency::Counts), ingest);
+        assert_eq!(on(Urgency::ShownOnly), LOWEST_PRIORITY);
+        // The ingest itself is left as it was.
+        assert_eq!(getpriority_process(None).ok(), Some(ingest));
     }
 }

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use crate::app::command::Command;
 use crate::app::drive::{apply_engine_command, estimate_summary};
-use crate::app::engine_job::EngineJob;
+use crate::app::engine_job::{EngineJob, Urgency};
 use crate::engine::Localizer;
 use crate::log::recorder::Recorder;
 use crate::readings::Reading;
@@ -251,7 +251,7 @@ impl Live {
             && !committed_running
             && self.provisional.is_none()
         {
-            let (job, took) = self.start_estimate();
+            let (job, took) = self.start_estimate(Urgency::ShownOnly);
             self.paused(took);
             self.provisional = Some((job, self.superseded));
         }
@@ -424,11 +424,11 @@ impl Live {
         }
     }
 
-    /// Start an estimate beside the ingest on a snapshot of the engine; returns it and how
-    /// long the snapshot held the ingest.
-    fn start_estimate(&mut self) -> (EngineJob, Duration) {
+    /// Start an estimate beside the ingest on a snapshot of the engine, as urgent as its
+    /// result; returns it and how long the snapshot held the ingest.
+    fn start_estimate(&mut self, urgency: Urgency) -> (EngineJob, Duration) {
         let started = Instant::now();
-        let job = EngineJob::estimate(&self.engine);
+        let job = EngineJob::estimate(&self.engine, urgency);
         self.since_estimate = 0;
         (job, started.elapsed())
     }
@@ -518,7 +518,7 @@ impl Live {
         // A re-filter starts a new iteration, with no time step behind it: nothing is due
         // (the engine shown meanwhile still counts the old iteration's steps).
         if self.refilter.is_none() && self.engine.estimate_due() {
-            let (job, snapshot) = self.start_estimate();
+            let (job, snapshot) = self.start_estimate(Urgency::Counts);
             pause += snapshot;
             self.committed = Some(Committed::Running(job));
             self.superseded += 1;
@@ -653,6 +653,27 @@ mod tests {
         assert!(most_held > 100, "{most_held} inputs held");
         assert_eq!(polled, in_place);
         assert_eq!(held, in_place);
+    }
+
+    /// The estimates started every `estimate_every` readings are only shown, so they run
+    /// below the ingest; the one a time step's end starts is adopted, and counts.
+    #[test]
+    fn provisional_estimates_are_shown_only_and_the_committed_one_counts() {
+        let (mut live, lines) = twice_surveyed();
+        let (mut provisional, mut committed) = (Vec::new(), Vec::new());
+        for (i, line) in lines.iter().enumerate() {
+            live.line("test", i as u64 + 1, line);
+            if let Some((job, _)) = &live.provisional {
+                provisional.push(job.urgency());
+            }
+            if let Some(Committed::Running(job)) = &live.committed {
+                committed.push(job.urgency());
+            }
+        }
+        live.finish();
+        assert!(!provisional.is_empty() && !committed.is_empty());
+        assert!(provisional.iter().all(|u| *u == Urgency::ShownOnly));
+        assert!(committed.iter().all(|u| *u == Urgency::Counts));
     }
 
     /// The operator's `R` mid-survey re-filters beside the input, and the input that comes
