@@ -26,8 +26,8 @@ pub enum Urgency {
 /// the next boundary or the ingest waits for it. A provisional estimate still running when
 /// the committed one starts is stale anyway. At the lowest priority it runs on what the
 /// others leave. Measured on issue 14's survey at 1e5 particles streamed at full speed with
-/// the log, 20 runs each: the longest pause over 5 ms in 3 runs (5.5, 5.8, 15.9 ms), and in
-/// none (at most 4.2 ms) with the provisional estimates lowered.
+/// the log: the longest pause over 5 ms in 3 of 20 runs (5.5, 5.8, 15.9 ms), and in 1 of
+/// 30 (5.1 ms; the others at most 4.2 ms) with the provisional estimates lowered.
 const LOWEST_PRIORITY: i32 = 19;
 
 /// Lower this thread to `LOWEST_PRIORITY`. On Linux a thread's niceness is its own (and

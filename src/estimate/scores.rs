@@ -163,11 +163,12 @@ const SITES_PER_LN_RUN: usize = 64;
 /// The NLL `sum I - m ln I` over `sites` at `at` (without the `ln m!` constant): what the
 /// refit's damped step compares at every trial. The same sums in the same order as
 /// `refit::nll` over the point sources `at.theta` holds, to the bit, but read straight from
-/// `theta`: building the sources for each trial (a position `Vec` each) and asking each
-/// the general `Source::rate_at` was two thirds of the trials' time, and the trials a fifth
-/// of a live estimate (perf). The expected counts of a run of sites are taken first, then
-/// their logarithms in one loop the compiler vectorises (libm's `ln`, a call a site, was a
-/// sixth of the refit, measured), then the run's terms are added in site order.
+/// `theta`, without building the sources for each trial (a position `Vec` each) and asking
+/// each the general `Source::rate_at`: the damped step took a fifth of a live estimate's
+/// time (perf), and this cut its instructions from 33.3 to 19.0 million on issue 14's
+/// survey at 1e5 particles (callgrind). The expected counts of a run of sites are taken
+/// first, then their logarithms in one loop the compiler vectorises (libm's `ln`, a call a
+/// site, was a sixth of the refit, measured), then the run's terms are added in site order.
 pub fn nll(sites: &[Site], base: Option<&[f64]>, at: At) -> f64 {
     let At {
         theta,
