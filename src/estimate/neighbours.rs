@@ -27,6 +27,8 @@ pub struct Neighbourhood {
     cells: Vec<(i64, i64, u32)>,
     origin: [f64; 2],
     per_cell: f64,
+    /// Where each cell's run of `cells` starts, row by row, when the grid is small enough.
+    starts: Option<CellStarts>,
     /// Built on the first query that needs it: most surveys never do.
     tree: std::cell::OnceCell<ImmutableKdTree<f64, u32, 3, 32>>,
 }
@@ -45,6 +47,7 @@ impl Neighbourhood {
             cells: Vec::new(),
             origin,
             per_cell,
+            starts: None,
             tree: std::cell::OnceCell::new(),
         };
         let mut cells: Vec<(i64, i64, u32)> = (0..n.points.len())
@@ -54,6 +57,7 @@ impl Neighbourhood {
             })
             .collect();
         cells.sort_unstable();
+        n.starts = CellStarts::of(&cells);
         n.cells = cells;
         n
     }
@@ -85,9 +89,10 @@ impl Neighbourhood {
         let (row, column) = self.cell_of(i);
         let runs: [std::ops::Range<usize>; 3] = [-1, 0, 1].map(|dr| {
             let r = row.saturating_add(dr);
-            let from = (r, column.saturating_sub(1), 0);
-            let to = (r, column.saturating_add(1), u32::MAX);
-            self.cells.partition_point(|c| *c < from)..self.cells.partition_point(|c| *c <= to)
+            match &self.starts {
+                Some(starts) => starts.run(r, column),
+                None => self.searched_run(r, column),
+            }
         });
         if runs.iter().map(|r| r.len()).sum::<usize>() > SCAN_AT_MOST {
             return false;
@@ -104,6 +109,14 @@ impl Neighbourhood {
         }
         keep_nearest(out, self.keep);
         true
+    }
+
+    /// The run of `cells` in row `row`, columns `column - 1` to `column + 1`, by binary
+    /// search.
+    fn searched_run(&self, row: i64, column: i64) -> std::ops::Range<usize> {
+        let from = (row, column.saturating_sub(1), 0);
+        let to = (row, column.saturating_add(1), u32::MAX);
+        self.cells.partition_point(|c| *c < from)..self.cells.partition_point(|c| *c <= to)
     }
 
     fn ask_tree(&self, i: usize, out: &mut Vec<(f64, usize)>) {
@@ -128,6 +141,65 @@ impl Neighbourhood {
                 .filter(|&(_, j)| j != i),
         );
         keep_nearest(out, self.keep);
+    }
+}
+
+/// Cells a `CellStarts` may have per reading (and a few more for small surveys): a track
+/// tens of kilometres long has millions of cells one radius wide, nearly all empty, and
+/// keeps the binary searches.
+const CELLS_PER_READING: usize = 4;
+
+/// The start of each cell's run in the sorted `cells`, for a grid of `columns` by `rows`
+/// cells: a query's three runs are then three lookups, where the binary searches over
+/// every reading were a fifth of the outlier screen (perf), which a live stream waits for at
+/// every time-step boundary. The runs are the same either way.
+struct CellStarts {
+    columns: i64,
+    rows: i64,
+    /// `starts[row * columns + column]`, and the end of the last cell after them.
+    starts: Vec<usize>,
+}
+
+impl CellStarts {
+    /// The starts of `cells` (sorted, rows and columns from 0), or `None` when the grid
+    /// would have too many cells.
+    fn of(cells: &[(i64, i64, u32)]) -> Option<CellStarts> {
+        // Saturating: a reading far out is in a cell near `i64::MAX` (`cell_of`).
+        let rows = cells.last().map_or(0, |c| c.0).saturating_add(1);
+        let columns = cells
+            .iter()
+            .map(|c| c.1)
+            .max()
+            .unwrap_or(0)
+            .saturating_add(1);
+        let most = (CELLS_PER_READING * cells.len() + 64) as i64;
+        if cells.first().is_some_and(|c| c.0 < 0) || cells.iter().any(|c| c.1 < 0) {
+            return None;
+        }
+        let count = rows.checked_mul(columns).filter(|&n| n <= most)? as usize;
+        let mut starts = vec![0; count + 1];
+        for &(row, column, _) in cells {
+            starts[(row * columns + column) as usize + 1] += 1;
+        }
+        for k in 0..count {
+            starts[k + 1] += starts[k];
+        }
+        Some(CellStarts {
+            columns,
+            rows,
+            starts,
+        })
+    }
+
+    /// The run of `cells` in row `row`, columns `column - 1` to `column + 1` (empty off the
+    /// grid).
+    fn run(&self, row: i64, column: i64) -> std::ops::Range<usize> {
+        let (first, last) = ((column - 1).max(0), (column + 1).min(self.columns - 1));
+        if row < 0 || row >= self.rows || first > last {
+            return 0..0;
+        }
+        let at = |c: i64| (row * self.columns + c) as usize;
+        self.starts[at(first)]..self.starts[at(last) + 1]
     }
 }
 
@@ -164,6 +236,42 @@ mod tests {
                 (sorted(a), sorted(b))
             })
             .collect()
+    }
+
+    #[test]
+    fn the_cell_starts_give_the_runs_the_binary_search_gives_and_only_for_a_small_grid() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        // A survey's square with empty cells among the readings, and its edges.
+        let square: Vec<[f64; 3]> = (0..300)
+            .map(|_| {
+                [
+                    rng.random_range(0.0..40.0),
+                    rng.random_range(0.0..25.0),
+                    1.0,
+                ]
+            })
+            .collect();
+        let n = Neighbourhood::new(square, 3.0, 48);
+        let starts = n.starts.as_ref().expect("a small grid has its cell starts");
+        for i in 0..n.points.len() {
+            let (row, column) = n.cell_of(i);
+            for r in [row - 1, row, row + 1] {
+                let (got, want) = (starts.run(r, column), n.searched_run(r, column));
+                assert_eq!(n.cells[got], n.cells[want], "{r} {column}");
+            }
+        }
+        // Off the grid on every side: nothing.
+        for (row, column) in [(-1, 0), (starts.rows, 0), (0, starts.columns + 1)] {
+            assert!(starts.run(row, column).is_empty());
+        }
+        // A reading as far out as a cell index goes: binary searches, no overflow.
+        let far = vec![[0.0, 0.0, 1.0], [1e300, 1e300, 1.0]];
+        assert!(Neighbourhood::new(far, 3.0, 48).starts.is_none());
+        // A long track, a cell in millions holding a reading: binary searches.
+        let track: Vec<[f64; 3]> = (0..200)
+            .map(|k| [k as f64 * 150.0, k as f64 * 90.0, 1.0])
+            .collect();
+        assert!(Neighbourhood::new(track, 3.0, 48).starts.is_none());
     }
 
     #[test]
