@@ -78,24 +78,23 @@ impl EngineJob {
     /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter), on
     /// the cores the ingest leaves it (`beside_the_ingest`), as urgent as its result.
     pub fn estimate(engine: &Localizer, urgency: Urgency) -> EngineJob {
-        let mut job = Self::start(
+        Self::start(
             "radloc-estimate",
             engine,
             Localizer::snapshot_for_estimate,
+            urgency,
             move |e| {
                 beside_the_ingest(urgency, || {
                     e.estimate();
                 });
             },
-        );
-        job.urgency = urgency;
-        job
+        )
     }
 
     /// The outer loop's next iteration on a copy of `engine`: fresh particles, then every
     /// reading so far re-filtered with the resolved sources in the likelihood.
     pub fn next_iteration(engine: &Localizer) -> EngineJob {
-        Self::start("radloc-refilter", engine, Localizer::clone, |e| {
+        Self::refiltering(engine, |e| {
             e.next_iteration();
             e.refilter_history();
         })
@@ -104,17 +103,29 @@ impl EngineJob {
     /// The operator's re-filter on a copy of `engine`: fresh particles, every reading so far
     /// with the current parameters, then an estimate.
     pub fn refilter(engine: &Localizer) -> EngineJob {
-        Self::start("radloc-refilter", engine, Localizer::clone, |e| {
+        Self::refiltering(engine, |e| {
             e.refilter_history();
             e.estimate();
         })
     }
 
-    /// `work` on `copy(engine)` on a thread named `name`.
+    /// A re-filter's `work` on a whole copy of `engine`: its result counts.
+    fn refiltering(engine: &Localizer, work: fn(&mut Localizer)) -> EngineJob {
+        Self::start(
+            "radloc-refilter",
+            engine,
+            Localizer::clone,
+            Urgency::Counts,
+            work,
+        )
+    }
+
+    /// `work` on `copy(engine)` on a thread named `name`, its result as urgent as `urgency`.
     fn start(
         name: &str,
         engine: &Localizer,
         copy: fn(&Localizer) -> Localizer,
+        urgency: Urgency,
         work: impl FnOnce(&mut Localizer) + Clone + Send + 'static,
     ) -> EngineJob {
         let started = Instant::now();
@@ -138,7 +149,7 @@ impl EngineJob {
         EngineJob {
             run,
             started,
-            urgency: Urgency::Counts,
+            urgency,
         }
     }
 

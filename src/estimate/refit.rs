@@ -11,10 +11,9 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
-use super::scores::{At, Layout, nll as point_nll, scores};
+use super::scores::{At, Layout, nll as point_nll, poisson_nll, scores};
 use super::sites::Site;
 use crate::filter::ParamBounds;
-use crate::model::fastmath;
 use crate::model::physics;
 use crate::model::poisson::MIN_EXPECTED;
 use crate::model::{Detector, Geometry, Source};
@@ -100,26 +99,10 @@ fn expected_at(
     }
 }
 
-/// The `sum I - m ln I` of `nll`, in blocks: the expected counts first, then their
-/// logarithms in one loop the compiler vectorises (libm's `ln`, a call a site, was a sixth
-/// of the refit, measured), then the sum in site order.
+/// The `sum I - m ln I` of `nll` over sources of any shape (`scores::poisson_nll` says how
+/// it is summed).
 fn nll_with(sites: &[Site], detector: Detector, base: Option<&[f64]>, sources: &[Source]) -> f64 {
-    const BLOCK: usize = 64;
-    let (mut expected, mut ln_expected) = ([0.0; BLOCK], [0.0; BLOCK]);
-    let mut total = 0.0;
-    for (b, block) in sites.chunks(BLOCK).enumerate() {
-        let n = block.len();
-        for (j, (e, s)) in expected.iter_mut().zip(block).enumerate() {
-            *e = expected_at(s, b * BLOCK + j, detector, base, sources).max(MIN_EXPECTED);
-        }
-        for (l, e) in ln_expected[..n].iter_mut().zip(&expected[..n]) {
-            *l = fastmath::ln(*e);
-        }
-        for ((e, l), s) in expected.iter().zip(&ln_expected).zip(block) {
-            total += e - s.counts * l;
-        }
-    }
-    total
+    poisson_nll(sites, |k, s| expected_at(s, k, detector, base, sources))
 }
 
 /// Pearson dispersion `sum (m - I)^2 / I / (n - p)`, at least 1.
@@ -155,7 +138,7 @@ fn to_params(sources: &[Source], geometry: Geometry) -> Vec<f64> {
     theta
 }
 
-fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
+pub(crate) fn to_sources(theta: &[f64], geometry: Geometry) -> Vec<Source> {
     let d = geometry.param_dims();
     theta
         .chunks(d)

@@ -157,44 +157,21 @@ fn block_scores(sites: &[Site], base: Option<&[f64]>, at: At) -> (DVector<f64>, 
     (DVector::from_vec(grad), fisher)
 }
 
-/// Sites whose expected counts are taken, then their logarithms, in one run of `nll`.
+/// Sites whose expected counts are taken, then their logarithms, in one run of
+/// `poisson_nll`.
 const SITES_PER_LN_RUN: usize = 64;
 
-/// The NLL `sum I - m ln I` over `sites` at `at` (without the `ln m!` constant): what the
-/// refit's damped step compares at every trial. The same sums in the same order as
-/// `refit::nll` over the point sources `at.theta` holds, to the bit, but read straight from
-/// `theta`, without building the sources for each trial (a position `Vec` each) and asking
-/// each the general `Source::rate_at`: the damped step took a fifth of a live estimate's
-/// time (perf), and this cut its instructions from 33.3 to 19.0 million on issue 14's
-/// survey at 1e5 particles (callgrind). The expected counts of a run of sites are taken
+/// The NLL `sum I - m ln I` over `sites` (without the `ln m!` constant), `expected(k, site)`
+/// giving site `k`'s expected counts `I`. The expected counts of a run of sites are taken
 /// first, then their logarithms in one loop the compiler vectorises (libm's `ln`, a call a
 /// site, was a sixth of the refit, measured), then the run's terms are added in site order.
-pub fn nll(sites: &[Site], base: Option<&[f64]>, at: At) -> f64 {
-    let At {
-        theta,
-        background_cps,
-        layout,
-    } = at;
-    let (d, pd, n_source) = (layout.per_source, layout.positions, layout.source_values);
-    let sources = &theta[..n_source];
+pub fn poisson_nll(sites: &[Site], expected_at: impl Fn(usize, &Site) -> f64) -> f64 {
     let (mut expected, mut ln_expected) = ([0.0; SITES_PER_LN_RUN], [0.0; SITES_PER_LN_RUN]);
     let mut total = 0.0;
     for (k, run) in sites.chunks(SITES_PER_LN_RUN).enumerate() {
         let first = k * SITES_PER_LN_RUN;
         for (i, (e, site)) in expected.iter_mut().zip(run).enumerate() {
-            let [px, py, pz] = site.position;
-            let mut rate = 0.0;
-            for c in sources.chunks_exact(d) {
-                let cz = if pd == 3 { c[2] } else { 0.0 };
-                let r2 = distance_sq(px, py, pz, c[0], c[1], cz);
-                rate += source_rate(site.efficiency, c[d - 1], r2);
-            }
-            // As `Site::expected` and the baseline's sum have it, in the same order.
-            *e = match base {
-                Some(b) => b[first + i] + site.dwell_s * rate,
-                None => site.dwell_s * (background_cps + rate),
-            }
-            .max(MIN_EXPECTED);
+            *e = expected_at(first + i, site).max(MIN_EXPECTED);
         }
         let n = run.len();
         for (l, e) in ln_expected[..n].iter_mut().zip(&expected[..n]) {
@@ -207,9 +184,40 @@ pub fn nll(sites: &[Site], base: Option<&[f64]>, at: At) -> f64 {
     total
 }
 
+/// `poisson_nll` at `at`: what the refit's damped step compares at every trial. The same
+/// sums in the same order as `refit::nll` over the point sources `at.theta` holds, to the
+/// bit, but read straight from `theta`, without building the sources for each trial (a
+/// position `Vec` each) and asking each the general `Source::rate_at`: the damped step took
+/// a fifth of a live estimate's time (perf), and this cut its instructions from 33.3 to 19.0
+/// million on issue 14's survey at 1e5 particles (callgrind).
+pub fn nll(sites: &[Site], base: Option<&[f64]>, at: At) -> f64 {
+    let At {
+        theta,
+        background_cps,
+        layout,
+    } = at;
+    let (d, pd, n_source) = (layout.per_source, layout.positions, layout.source_values);
+    let sources = &theta[..n_source];
+    poisson_nll(sites, |k, site| {
+        let [px, py, pz] = site.position;
+        let mut rate = 0.0;
+        for c in sources.chunks_exact(d) {
+            let cz = if pd == 3 { c[2] } else { 0.0 };
+            let r2 = distance_sq(px, py, pz, c[0], c[1], cz);
+            rate += source_rate(site.efficiency, c[d - 1], r2);
+        }
+        // As `Site::expected` and the baseline's sum have it, in the same order.
+        match base {
+            Some(b) => b[k] + site.dwell_s * rate,
+            None => site.dwell_s * (background_cps + rate),
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimate::refit::to_sources;
 
     #[test]
     fn sites_are_cut_into_equal_runs_in_order_only_when_a_block_has_work_enough() {
@@ -330,23 +338,11 @@ mod tests {
         assert_close("fisher", &[fisher[(0, 0)]], &[want_fisher[(0, 0)]]);
     }
 
-    /// `theta` as the sources `refit::nll` takes: `per` values each, the strength last.
-    fn as_sources(theta: &[f64], per: usize) -> Vec<crate::model::Source> {
-        theta
-            .chunks(per)
-            .map(|c| crate::model::Source {
-                position: c[..per - 1].to_vec(),
-                strength_uci: c[per - 1],
-                extent: None,
-                dipole: None,
-            })
-            .collect()
-    }
-
     #[test]
     fn the_nll_read_from_theta_is_the_nll_of_its_sources_to_the_bit() {
         use crate::estimate::refit;
         use crate::model::Detector;
+        use crate::model::Geometry;
         let sites = survey_sites();
         assert!(sites.len() > SITES_PER_LN_RUN, "more than one run of sites");
         let detector = |background_cps| Detector {
@@ -357,7 +353,11 @@ mod tests {
         for fit_background in [false, true] {
             let theta = eight_sources(fit_background);
             let got = nll(&sites, None, at(&theta, fit_background));
-            let want = refit::nll(&sites, detector(2.0), &as_sources(&theta[..24], 3));
+            let want = refit::nll(
+                &sites,
+                detector(2.0),
+                &to_sources(&theta[..24], Geometry::Ground),
+            );
             assert_eq!(got.to_bits(), want.to_bits(), "{got} against {want}");
         }
         // Sources in a volume, at their own heights below the detector's 1 m.
@@ -377,12 +377,13 @@ mod tests {
             },
         };
         let got = nll(&sites, None, volume);
-        let want = refit::nll(&sites, detector(2.0), &as_sources(&theta, 4));
+        let want = refit::nll(&sites, detector(2.0), &to_sources(&theta, Geometry::Volume));
         assert_eq!(got.to_bits(), want.to_bits(), "{got} against {want}");
     }
 
     #[test]
     fn the_nll_on_a_base_reads_each_sites_own_base() {
+        use crate::model::Geometry;
         let sites = survey_sites();
         let theta = eight_sources(false);
         let base: Vec<f64> = (0..sites.len()).map(|i| 1.0 + (i % 13) as f64).collect();
@@ -392,7 +393,7 @@ mod tests {
             .iter()
             .zip(&base)
             .map(|(s, b)| {
-                let rate: f64 = as_sources(&theta, 3)
+                let rate: f64 = to_sources(&theta, Geometry::Ground)
                     .iter()
                     .map(|c| c.rate_at(s.efficiency, s.position))
                     .sum();
@@ -408,9 +409,9 @@ mod tests {
 
     #[test]
     fn the_sums_are_the_same_bits_on_any_number_of_threads() {
+        use crate::filter::awake::{helpers_awake, helpers_for, with_helpers_awake};
         let sites = survey_sites();
         let theta = eight_sources(true);
-        use crate::filter::awake::{helpers_awake, helpers_for, with_helpers_awake};
         // The sums on a pool of `threads`, and whether its blocks could run side by side.
         let on = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
