@@ -201,9 +201,12 @@ fn a_stuck_channel_is_screened_out_and_counted() {
     let r = run("stuck-channel");
     assert!(r.input.outliers >= 10, "{}", r.input.outliers);
     assert!(warned(&r, "treated as outliers"));
-    // The zeros between the sources contradict no neighbour, but their number tells.
+    // The screen takes the zeros beside the sources out, and says they read 0.
     assert!(
-        warned(&r, "readings read 0 counts where the background"),
+        warned(
+            &r,
+            "of them read 0 counts where their neighbours read a source"
+        ),
         "{:?}",
         r.warnings
     );
@@ -213,6 +216,19 @@ fn a_stuck_channel_is_screened_out_and_counted() {
         let r = run(other);
         assert!(!warned(&r, "read 0 counts"), "{other}: {:?}", r.warnings);
     }
+}
+
+/// `stuck-channel-6151` is `make_scenes.py --seed 6151`'s stuck channel, held out: before
+/// the screen judged a 0 by Poisson's odds, the zeros it left beside the source at (17, 6)
+/// read that source 27 % weak and made a 6.6 uCi ghost 2 m from it (F1 0.80).
+#[test]
+fn a_stuck_channel_beside_a_source_leaves_its_strength_and_no_ghost() {
+    let r = run("stuck-channel-6151");
+    let score = r.score.as_ref().expect("scenes know their truth");
+    assert_eq!((score.f1, r.sources.len()), (1.0, 2), "{}", r.summary());
+    let strength_error = score.strength_rel_error.expect("two matched sources");
+    assert!(strength_error < 0.05, "{}", r.summary());
+    assert!(warned(&r, "treated as outliers"), "{:?}", r.warnings);
 }
 
 #[test]

@@ -166,8 +166,13 @@ impl Params {
             jitter_m: 0.15 * spacing,
             jitter_strength_rel: 0.1,
             // Resampling after every reading, as the paper does; weights are shared equally.
-            // (Carrying weights until the ESS halves, or letting the likelihood shrink a
-            // subset's mass, both measured worse: the mass flows to background ghosts.)
+            // (Letting the likelihood shrink a subset's mass measured worse: the mass flows
+            // to background ghosts. Carrying weights until the ESS halves measured worse
+            // too, early on; re-measured 2026-12-24, Table I at 100 scenes a row on seeds
+            // 7001 and 8001, it leaves the refit's F1 the same (0.995-1.000) and makes paper
+            // mode better (matched error 0.08-0.23 m against 0.13-0.27, F1 higher on 12 of 18
+            // rows, lower on 3), and 18 % of the survey's readings skip the resampling: kept
+            // at 1 so that paper mode is the paper's filter.)
             resample_below_ess: 1.0,
             // The Poisson likelihood at 1,000+ counts is so sharp that one reading collapses
             // its subset onto one or two particles. Widening it as for a 25 % model error

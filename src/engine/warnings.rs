@@ -66,8 +66,18 @@ impl Localizer {
             } else {
                 ("readings", "outliers", "each")
             };
+            // Zeros the screen took out are a channel dropping out: say so here, as the
+            // count of zeros left in (`dropout_note`) no longer tells once they are out.
+            let zeros = self.outlier_readings().filter(|r| r.counts == 0).count();
+            let dropping_out = if zeros >= 2 {
+                format!(
+                    "; {zeros} of them read 0 counts where their neighbours read a source: a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0"
+                )
+            } else {
+                String::new()
+            };
             out.push(format!(
-                "{} {readings} treated as {outliers} and left out ({}{}): {each} contradicts its neighbours beyond what any source can produce; check the detector for spikes or a stuck channel",
+                "{} {readings} treated as {outliers} and left out ({}{}): {each} contradicts its neighbours beyond what any source can produce; check the detector for spikes or a stuck channel{dropping_out}",
                 stats.outliers,
                 lines.join(", "),
                 if more > 0 { format!(" and {more} more") } else { String::new() }

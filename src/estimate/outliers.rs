@@ -101,7 +101,9 @@ fn can_fall_short(c: &Counts, i: usize, j: usize, d: f64, r_min: f64) -> bool {
 
 /// The whole test: `j`'s excess must be at least `a` times `i`'s, with `a` the attenuation
 /// bound over the tolerance. It predicts `j`'s counts at that bound from `i`'s and asks
-/// whether `j` fell more than `Z_BOUND` standard deviations (of both counts) short of it.
+/// whether `j` fell more than `Z_BOUND` standard deviations (of both counts) short of it,
+/// or, for a 0 at least `MIN_SHORTFALL` short of it, whether Poisson makes that 0 as
+/// unlikely (`zero_breaks_bound`).
 fn breaks_bound(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64) -> bool {
     let excess_i = c.excess_cps[i];
     if excess_i <= 0.0 {
@@ -112,7 +114,31 @@ fn breaks_bound(c: &Counts, i: usize, j: usize, d: f64, r_min: f64, radius: f64)
     let predicted = c.dwell[j] * (c.background_cps + a * excess_i);
     let spread = a * c.dwell[j] / c.dwell[i];
     let variance = predicted + spread * spread * c.counts[i] + 1.0;
-    predicted - c.counts[j] > Z_BOUND * variance.sqrt()
+    let shortfall = predicted - c.counts[j];
+    shortfall > Z_BOUND * variance.sqrt()
+        || (shortfall > MIN_SHORTFALL && zero_breaks_bound(c, i, j, a))
+}
+
+/// `-ln` of the one-sided `Z_BOUND` tail, `Phi(-5)` = 2.9e-7: odds below which a 0 breaks
+/// the bound as a `Z_BOUND`-sigma shortfall does.
+const ZERO_ODDS_BOUND: f64 = 15.065;
+
+/// Whether `j`'s 0 is too unlikely at the bound from `i` (`a` as in `breaks_bound`). The
+/// normal test is lenient on a 0: it asks for a shortfall of five spreads, about 40 counts
+/// at a mean of 30, where Poisson gives a 0 odds of 1e-13. A stuck channel reads 0 beside a
+/// source at means of 15-40, and the zeros left in the fit read the source weaker and made
+/// a ghost beside it (`make_scenes.py --seed 6151`, measured). The odds are Poisson's of a
+/// 0 at the bound's mean `d_j (b (1 - a) + a m_i / d_i)`, averaged over the mean `m_i` that
+/// `i`'s counts leave possible (its posterior from a flat prior, Gamma(counts + 1)):
+/// `exp(-d_j b (1 - a)) (1 + a d_j / d_i)^-(counts_i + 1)`. Two readings of one spot: a 0
+/// beside 21 counts or more.
+fn zero_breaks_bound(c: &Counts, i: usize, j: usize, a: f64) -> bool {
+    if c.counts[j] != 0.0 {
+        return false;
+    }
+    let k = a * c.dwell[j] / c.dwell[i];
+    let background = c.dwell[j] * c.background_cps * (1.0 - a).max(0.0);
+    background + (c.counts[i] + 1.0) * k.ln_1p() > ZERO_ODDS_BOUND
 }
 
 /// The screen as the engine's parameters set it.
@@ -266,13 +292,42 @@ mod tests {
 
     #[test]
     fn zeros_where_hundreds_are_expected_are_flagged_and_background_zeros_are_not() {
-        let truth = [Source::ground(9.0, 9.0, 80.0)];
+        let truth = [Source::ground(9.0, 9.0, 8.0)];
         let mut rs = survey(&truth, 4, 3);
-        // Reading 144 is (9, 9): right over the source, ~3,000 counts on every other pass.
+        // Reading 144 is (9, 9): right over the source, ~300 counts on every other pass.
         rs[144].counts = 0;
-        // Reading 100 is at (1, 1), ~12 m away: 0 is a plausible background count there.
+        // Reading 100 is at (1, 1), ~11 m away, where the mean is 4.3 counts: 0 is a
+        // plausible count there. (Beside an 80 uCi source the mean there is 25, and a 0 has
+        // odds of 1e-11: `a_zero_where_poisson_cannot_give_one_is_flagged...`.)
         rs[100].counts = 0;
         assert_eq!(flagged(&rs), vec![144]);
+    }
+
+    #[test]
+    fn a_zero_where_poisson_cannot_give_one_is_flagged_and_one_it_can_is_not() {
+        // A stuck channel beside a source: a 0 where the other passes read about 30 (odds
+        // of 1e-13 for Poisson), which a five-sigma test on the normal approximation lets
+        // through; and a 0 where they read about 6 (odds of 2e-3), which is kept.
+        let truth = [Source::ground(9.0, 9.0, 30.0)];
+        let spot_near = |mean: f64| {
+            let rs = survey_at(&truth, 1, 0, 1.0);
+            (0..rs.len())
+                .min_by(|&a, &b| {
+                    let off = |k: usize| {
+                        let e = crate::model::physics::expected_rate(DET, &truth, rs[k].position());
+                        (e - mean).abs()
+                    };
+                    off(a).total_cmp(&off(b))
+                })
+                .unwrap_or(0)
+        };
+        let (thirty, six) = (spot_near(30.0), spot_near(6.0));
+        for seed in 0..4 {
+            let mut rs = survey(&truth, 4, seed);
+            rs[thirty].counts = 0;
+            rs[100 + six].counts = 0;
+            assert_eq!(flagged(&rs), vec![thirty], "seed {seed}");
+        }
     }
 
     #[test]
