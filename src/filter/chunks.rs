@@ -265,16 +265,19 @@ impl Scratch {
             &mut pieces,
             |piece, rows, members| {
                 let slots = &subset[piece.start..];
+                let store = (columns, priors, ids);
                 // The two geometries' row lengths as constants: the gather (inlined)
                 // unrolls for them.
                 match dims {
-                    3 => gather_fixed::<3>(columns, slots, rows),
-                    4 => gather_fixed::<4>(columns, slots, rows),
-                    _ => gather_rows(columns, slots, rows),
-                }
-                for (member, &slot) in members.iter_mut().zip(slots) {
-                    member.prior = priors[slot as usize];
-                    member.id = ids[slot as usize];
+                    3 => gather_fixed::<3>(store, slots, rows, members),
+                    4 => gather_fixed::<4>(store, slots, rows, members),
+                    _ => {
+                        gather_rows(columns, slots, rows);
+                        for (member, &slot) in members.iter_mut().zip(slots) {
+                            member.prior = priors[slot as usize];
+                            member.id = ids[slot as usize];
+                        }
+                    }
                 }
                 weigh_piece(rows, dims, members, lik)
             },
@@ -416,16 +419,30 @@ fn gather_rows(columns: &[Vec<f64>], slots: &[u32], rows: &mut [f64]) {
     }
 }
 
-/// `gather_rows` for rows of `N` values, from the columns taken as slices first: through
-/// the `Vec`s, each load read its column's pointer and length back (a seventh of the
-/// gather, measured at 1e5).
+/// `gather_rows` for rows of `N` values, with each member's prior weight and id, from the
+/// columns taken as slices first: through the `Vec`s, each load read its column's pointer
+/// and length back (a seventh of the gather, measured at 1e5). All are cut to the weights'
+/// length and read in one pass, so that one test of a slot against that length checks all
+/// five loads, where in two passes each load tested it again: the weighing 357 -> 316
+/// million instructions on the 40 m survey at 1e5 (callgrind, one thread), the same bits.
 #[inline(always)]
-fn gather_fixed<const N: usize>(columns: &[Vec<f64>], slots: &[u32], rows: &mut [f64]) {
-    let columns: [&[f64]; N] = std::array::from_fn(|d| columns[d].as_slice());
-    for (row, &slot) in rows.chunks_exact_mut(N).zip(slots) {
+fn gather_fixed<const N: usize>(
+    (columns, priors, ids): (&[Vec<f64>], &[f64], &[u32]),
+    slots: &[u32],
+    rows: &mut [f64],
+    members: &mut [Member],
+) {
+    let n = priors.len();
+    let columns: [&[f64]; N] = std::array::from_fn(|d| &columns[d][..n]);
+    let ids = &ids[..n];
+    let each = rows.chunks_exact_mut(N).zip(members.iter_mut()).zip(slots);
+    for ((row, member), &slot) in each {
+        let slot = slot as usize;
         for (v, column) in row.iter_mut().zip(&columns) {
-            *v = column[slot as usize];
+            *v = column[slot];
         }
+        member.prior = priors[slot];
+        member.id = ids[slot];
     }
 }
 

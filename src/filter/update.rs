@@ -300,10 +300,22 @@ impl ParticleFilter {
         let (first, last) = columns.split_at_mut(dims - 1);
         super::awake::join(
             || {
-                scatter_columns(first, 0, dims, subset, scratch.drawn());
-                for (&slot, &id) in subset.iter().zip(scratch.drawn_ids()) {
-                    ids[slot as usize] = id;
-                    weights[slot as usize] = new_weight;
+                let drawn = (scratch.drawn(), scratch.drawn_ids(), new_weight);
+                // The two geometries' shapes as constants (rows of 3 and 4 values).
+                if dims == 3
+                    && let Ok(first) = <&mut [Vec<f64>; 2]>::try_from(&mut *first)
+                {
+                    scatter_fixed::<3, 2>(first, ids, weights, subset, drawn);
+                } else if dims == 4
+                    && let Ok(first) = <&mut [Vec<f64>; 3]>::try_from(&mut *first)
+                {
+                    scatter_fixed::<4, 3>(first, ids, weights, subset, drawn);
+                } else {
+                    scatter_columns(first, 0, dims, subset, scratch.drawn());
+                    for (&slot, &id) in subset.iter().zip(scratch.drawn_ids()) {
+                        ids[slot as usize] = id;
+                        weights[slot as usize] = new_weight;
+                    }
                 }
             },
             || {
@@ -358,8 +370,9 @@ struct SortScratch {
 
 /// Write value `first + k` of each resampled particle's row (`dims` values) into its slot of
 /// `columns[k]`, a column at a time: one pass per column over the subset (with the
-/// dimensions as the inner loop, the slot loop's bounds checks and index arithmetic were 9 %
-/// of a replay at 1e5 particles, measured).
+/// dimensions as the inner loop over the `Vec`s, the slot loop's bounds checks and index
+/// arithmetic were 9 % of a replay at 1e5 particles, measured; `scatter_fixed` runs them
+/// inner on slices cut to one length, for the two geometries' rows).
 fn scatter_columns(
     columns: &mut [Vec<f64>],
     first: usize,
@@ -381,6 +394,33 @@ fn scatter_columns(
                 }
             }
         }
+    }
+}
+
+/// The first `FIRST` values of each drawn row of `DIMS` values, its parent's id and the
+/// subset's new weight, into the row's slot of `columns`, `ids` and `weights`, in one pass:
+/// every slice cut to the weights' length, so that one test of a slot against it checks
+/// every store. In a pass a column and one for the ids and weights, each store tested it
+/// again: the write-back 254 -> 199 million instructions on the 40 m survey at 1e5
+/// (callgrind, one thread), the same bits.
+#[inline(always)]
+fn scatter_fixed<const DIMS: usize, const FIRST: usize>(
+    columns: &mut [Vec<f64>; FIRST],
+    ids: &mut [u32],
+    weights: &mut [f64],
+    subset: &[u32],
+    (drawn, drawn_ids, new_weight): (&[f64], &[u32], f64),
+) {
+    let n = weights.len();
+    let mut columns = columns.each_mut().map(|c| &mut c[..n]);
+    let ids = &mut ids[..n];
+    for ((&slot, row), &id) in subset.iter().zip(drawn.chunks_exact(DIMS)).zip(drawn_ids) {
+        let slot = slot as usize;
+        for (column, &v) in columns.iter_mut().zip(row) {
+            column[slot] = v;
+        }
+        ids[slot] = id;
+        weights[slot] = new_weight;
     }
 }
 
@@ -469,6 +509,42 @@ mod tests {
         }
         assert!(changed > 0 && changed <= touched);
         assert!((f.store().total_weight() - before.total_weight()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_resampled_subset_shares_its_mass_equally_and_its_particles_carry_parents_ids() {
+        let (mut f, mut rng) = setup(2000);
+        // Unequal weights, so that equal shares after the reading are the resampling's.
+        for (i, w) in f.store.weights_mut().iter_mut().enumerate() {
+            *w = (1 + i % 7) as f64;
+        }
+        f.normalize();
+        let before = f.store().clone();
+        let mut in_range = Vec::new();
+        f.in_range([5.0, 5.0, 1.0], SETTINGS.fusion_range_m, &mut in_range);
+        let mass: f64 = in_range.iter().map(|&i| before.weights()[i as usize]).sum();
+        let touched = f.assimilate(&obs(5.0, 5.0, 900.0), &SETTINGS, &mut rng);
+        assert!(touched > 50 && touched == in_range.len());
+        let share = mass / touched as f64;
+        let parents: std::collections::BTreeSet<u32> =
+            in_range.iter().map(|&i| before.ids()[i as usize]).collect();
+        for &i in &in_range {
+            let (w, id) = (f.store().weights()[i as usize], f.store().ids()[i as usize]);
+            assert!(
+                (w - share).abs() <= 1e-12 * share,
+                "slot {i}: {w} against {share}"
+            );
+            assert!(
+                parents.contains(&id),
+                "slot {i}: id {id} from outside the subset"
+            );
+        }
+        // The strongest hypotheses took over: fewer lineages than slots.
+        let lineages: std::collections::BTreeSet<u32> = in_range
+            .iter()
+            .map(|&i| f.store().ids()[i as usize])
+            .collect();
+        assert!(lineages.len() < in_range.len());
     }
 
     #[test]
