@@ -9,6 +9,10 @@ use crate::estimate::labeling::{Candidate, Method, Status};
 /// Outlier lines named in a warning at most; the rest are counted.
 const NAMED_OUTLIERS: usize = 8;
 
+/// What zeros that should not be there mean and what to do, in both warnings that see
+/// them (the zeros the outlier screen took out, and the count of those left in).
+const DROPOUT_ADVICE: &str = "a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0";
+
 /// Readings of 0 counts beyond the model's expectation that are reported as a channel
 /// dropping out: at least this many more, this many standard deviations over it, and this
 /// share over it (a model slightly off, or a background that varies over a site, leaves a
@@ -71,7 +75,7 @@ impl Localizer {
             let zeros = self.outlier_readings().filter(|r| r.counts == 0).count();
             let dropping_out = if zeros >= 2 {
                 format!(
-                    "; {zeros} of them read 0 counts where their neighbours read a source: a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0"
+                    "; {zeros} of them read 0 counts where their neighbours read a source: {DROPOUT_ADVICE}"
                 )
             } else {
                 String::new()
@@ -321,7 +325,7 @@ impl Localizer {
             format!("{:.1} (+- {sd:.1})", z.expected)
         };
         Some(format!(
-            "{} readings read 0 counts where the background, the sources found and their neighbouring readings expect {expected}{named}: a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0",
+            "{} readings read 0 counts where the background, the sources found and their neighbouring readings expect {expected}{named}: {DROPOUT_ADVICE}",
             z.seen
         ))
     }

@@ -331,6 +331,13 @@ mod tests {
     }
 
     #[test]
+    fn the_zero_odds_bound_is_the_tail_of_z_bound() {
+        // `ZERO_ODDS_BOUND` is written out (no `erfc` in a const): it must follow `Z_BOUND`.
+        let tail = 0.5 * statrs::function::erf::erfc(Z_BOUND / std::f64::consts::SQRT_2);
+        assert!((ZERO_ODDS_BOUND + tail.ln()).abs() < 1e-3, "{}", -tail.ln());
+    }
+
+    #[test]
     fn the_quick_test_never_turns_away_a_pair_the_whole_test_takes() {
         use rand::{RngExt, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);

@@ -302,13 +302,10 @@ impl ParticleFilter {
             || {
                 let drawn = (scratch.drawn(), scratch.drawn_ids(), new_weight);
                 // The two geometries' shapes as constants (rows of 3 and 4 values).
-                if dims == 3
-                    && let Ok(first) = <&mut [Vec<f64>; 2]>::try_from(&mut *first)
-                {
+                // (`first` holds `dims - 1` columns: the conversion says which shape.)
+                if let Ok(first) = <&mut [Vec<f64>; 2]>::try_from(&mut *first) {
                     scatter_fixed::<3, 2>(first, ids, weights, subset, drawn);
-                } else if dims == 4
-                    && let Ok(first) = <&mut [Vec<f64>; 3]>::try_from(&mut *first)
-                {
+                } else if let Ok(first) = <&mut [Vec<f64>; 3]>::try_from(&mut *first) {
                     scatter_fixed::<4, 3>(first, ids, weights, subset, drawn);
                 } else {
                     scatter_columns(first, 0, dims, subset, scratch.drawn());
