@@ -231,6 +231,23 @@ fn a_stuck_channel_beside_a_source_leaves_its_strength_and_no_ghost() {
     assert!(warned(&r, "treated as outliers"), "{:?}", r.warnings);
 }
 
+/// The zeros a stuck channel leaves between sources, where Poisson allows a 0, read the
+/// site's 2 cps background low: before they were weighed as dropouts (`engine::dropouts`),
+/// 1.34 cps on the suite's scene and 0.00 on seed 6151's, with a warning to set the
+/// mission's background to 0.
+#[test]
+fn a_stuck_channels_zeros_leave_the_background_where_it_is() {
+    for name in ["stuck-channel", "stuck-channel-6151"] {
+        let r = run(name);
+        assert!(
+            (r.background_cps - 2.0).abs() < 0.5,
+            "{name}: {}",
+            r.summary()
+        );
+        assert!(!warned(&r, "fitted background"), "{name}: {:?}", r.warnings);
+    }
+}
+
 #[test]
 fn a_wrong_background_is_fitted_and_reported() {
     let r = run("wrong-background");

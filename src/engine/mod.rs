@@ -7,6 +7,7 @@
 //! (`snapshot_for_estimate`, then `adopt_estimate` or `show_provisional`: `deferred`).
 
 mod deferred;
+mod dropouts;
 mod evidence;
 mod fits;
 pub mod params;
@@ -37,6 +38,13 @@ use crate::model::physics::sources_rate;
 use crate::model::{Detector, Geometry, Source};
 use crate::readings::Reading;
 use evidence::Evidence;
+
+/// Counts reading `r` is expected to have from `det`'s background and `sources` (what the
+/// checksum and the zero tally measure readings against).
+fn expected_under(det: Detector, sources: &[Source], r: &Reading) -> f64 {
+    let e = r.efficiency.unwrap_or(det.efficiency);
+    r.dwell_s * (det.background_cps + sources_rate(e, sources, r.position()))
+}
 
 /// Particles clustered at most (see `Localizer::clusters`).
 pub const MAX_CLUSTERED: usize = 20_000;
@@ -106,6 +114,9 @@ pub struct Stats {
     pub outliers: usize,
     /// Supported clusters the last refit left out (beyond its candidate limit).
     pub candidates_left_out: usize,
+    /// The share of readings the last estimate's fit took as a channel dropping out, when
+    /// it weighed their zeros (`dropouts`).
+    pub dropout_share: Option<f64>,
     /// Readings of 0 counts in the evidence at the last checksum, against what the model
     /// and their neighbours expect (`zero_counts`; `warnings`: a channel that drops out).
     pub zeros: ZeroCounts,
@@ -117,7 +128,7 @@ const ZERO_WINDOW: usize = 6;
 
 /// The recent readings (outliers left out) that read 0 counts, and the Poisson expectation
 /// of that number and its variance: a reading of `I` expected counts reads 0 with
-/// probability `exp(-I)` (`Localizer::zero_counts` says which `I`).
+/// probability `exp(-I)` (`Localizer::zero_odds` says which `I`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct ZeroCounts {
     pub seen: usize,
@@ -402,9 +413,14 @@ impl Localizer {
     /// The evidence pooled by position, outliers left out.
     fn sites(&self) -> Vec<Site> {
         let refs: Vec<&Reading> = self.evidence.kept_recent().collect();
+        self.sites_of(&refs)
+    }
+
+    /// The folded evidence and `recent` (the recent readings to take), pooled by position.
+    fn sites_of(&self, recent: &[&Reading]) -> Vec<Site> {
         pool_onto(
             self.evidence.folded_sites().cloned().collect(),
-            &refs,
+            recent,
             self.config.detector,
         )
     }
@@ -451,7 +467,7 @@ impl Localizer {
         let det = self.detector();
         let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
         for r in self.evidence_readings() {
-            let i = self.expected_counts(det, &r);
+            let i = expected_under(det, &self.resolved, &r);
             excess += (r.counts as f64 - i).abs() - (2.0 * i / std::f64::consts::PI).sqrt();
             signed += r.counts as f64 - i;
             expected += i;
@@ -471,50 +487,6 @@ impl Localizer {
         };
         self.stats.checksum = checksum;
         self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
-    }
-
-    /// Counts reading `r` is expected to have from `det`'s background and the resolved
-    /// sources (what the checksum and the zero tally measure readings against).
-    fn expected_counts(&self, det: Detector, r: &Reading) -> f64 {
-        let e = r.efficiency.unwrap_or(det.efficiency);
-        r.dwell_s * (det.background_cps + sources_rate(e, &self.resolved, r.position()))
-    }
-
-    /// The recent readings' zeros against their expectation (`ZeroCounts`). Each reading's
-    /// expected counts are the lower of the model's (background and resolved sources) and
-    /// its neighbours' in time (`ZERO_WINDOW` each side): where the background itself varies
-    /// (a flight's altitude, a drive past granite) the model's single rate is too high, and
-    /// zeros there are no fault (the Safecast flight read 90 where the model expected none,
-    /// on the ground at 25 CPM). A channel that drops out now and then lowers its
-    /// neighbours' rates only by its share of zeros, so its zeros stay unexplained.
-    fn zero_counts(&self) -> ZeroCounts {
-        let det = self.detector();
-        let kept: Vec<&Reading> = self.evidence.kept_recent().collect();
-        let (mut counts, mut dwell) = (vec![0.0], vec![0.0]);
-        for r in &kept {
-            counts.push(counts[counts.len() - 1] + r.counts as f64);
-            dwell.push(dwell[dwell.len() - 1] + r.dwell_s);
-        }
-        let mut zeros = ZeroCounts::default();
-        for (k, r) in kept.iter().enumerate() {
-            let model = self.expected_counts(det, r);
-            let (from, to) = (
-                k.saturating_sub(ZERO_WINDOW),
-                (k + ZERO_WINDOW + 1).min(kept.len()),
-            );
-            let around_counts = counts[to] - counts[from] - r.counts as f64;
-            let around_dwell = dwell[to] - dwell[from] - r.dwell_s;
-            let local = if around_dwell > 0.0 {
-                r.dwell_s * around_counts / around_dwell
-            } else {
-                model
-            };
-            let p0 = (-model.min(local)).exp();
-            zeros.seen += usize::from(r.counts == 0);
-            zeros.expected += p0;
-            zeros.variance += p0 * (1.0 - p0);
-        }
-        zeros
     }
 
     /// What clustering takes, and how many particles each point stands for. Above a
@@ -640,14 +612,31 @@ impl Localizer {
     pub fn estimate(&mut self) -> &[Candidate] {
         self.screen_outliers();
         let clusters = self.clusters();
-        let sites = self.sites();
-        let labeling = label(
-            &clusters,
-            &self.resolved,
-            &sites,
-            self.detector(),
-            &self.label_params(),
-        );
+        let mut sites = self.sites();
+        let label_sites = |sites: &[Site]| {
+            label(
+                &clusters,
+                &self.resolved,
+                sites,
+                self.detector(),
+                &self.label_params(),
+            )
+        };
+        let mut labeling = label_sites(&sites);
+        // A channel that drops out: its zeros weighed by the model just fitted, and the fit
+        // again (`dropouts`). One EM step: a second moved the fitted background and the
+        // sources by 1e-9 (measured on 8 stuck channels), and later estimates step again.
+        let fitted = Detector {
+            background_cps: labeling.background_cps,
+            ..self.config.detector
+        };
+        let dropouts = self.weighing_dropouts(fitted, &labeling.model);
+        if let Some((weighed, _)) = &dropouts {
+            let refs: Vec<&Reading> = weighed.iter().map(|r| r.as_ref()).collect();
+            sites = self.sites_of(&refs);
+            labeling = label_sites(&sites);
+        }
+        self.stats.dropout_share = dropouts.map(|(_, share)| share);
         let (mut candidates, resolved) = (labeling.candidates, labeling.model);
         // Numbers carry over between estimates (`Params::same_source_radius_m`).
         // A source resolved earlier and kept as known (paper mode) keeps its number to itself.

@@ -13,14 +13,6 @@ const NAMED_OUTLIERS: usize = 8;
 /// them (the zeros the outlier screen took out, and the count of those left in).
 const DROPOUT_ADVICE: &str = "a detector channel that drops out (stuck at 0, a loose connector, a lock-up) reads sources weaker than they are or misses them; check the detector, and survey again where it read 0";
 
-/// Readings of 0 counts beyond the model's expectation that are reported as a channel
-/// dropping out: at least this many more, this many standard deviations over it, and this
-/// share over it (a model slightly off, or a background that varies over a site, leaves a
-/// few more zeros than Poisson with one rate; a stuck channel many more).
-const MIN_EXCESS_ZEROS: f64 = 10.0;
-const EXCESS_ZEROS_SD: f64 = 5.0;
-const EXCESS_ZEROS_RATIO: f64 = 1.5;
-
 /// A fitted background further than this from the mission's (relative) is reported.
 const BACKGROUND_TOLERANCE: f64 = 0.3;
 
@@ -75,7 +67,8 @@ impl Localizer {
             let zeros = self.outlier_readings().filter(|r| r.counts == 0).count();
             let dropping_out = if zeros >= 2 {
                 format!(
-                    "; {zeros} of them read 0 counts where their neighbours read a source: {DROPOUT_ADVICE}"
+                    "; {zeros} of them read 0 counts where their neighbours read a source: {}",
+                    self.dropout_advice()
                 )
             } else {
                 String::new()
@@ -299,17 +292,14 @@ impl Localizer {
     /// zero is as likely as background allows, and only their number tells.
     fn dropout_note(&self) -> Option<String> {
         let z = self.stats().zeros;
-        let excess = z.seen as f64 - z.expected;
-        let sd = z.variance.sqrt();
-        let telling = excess >= MIN_EXCESS_ZEROS
-            && excess > EXCESS_ZEROS_SD * sd
-            && z.seen as f64 > EXCESS_ZEROS_RATIO * z.expected;
-        if !telling {
+        if !z.beyond_poisson() {
             return None;
         }
+        let sd = z.variance.sqrt();
+        // The zeros counted: those the screen took out have a warning of their own.
         let lines: Vec<String> = self
-            .recent_readings()
-            .iter()
+            .evidence
+            .kept_recent()
             .filter(|r| r.counts == 0 && r.line > 0)
             .take(NAMED_OUTLIERS)
             .map(|r| format!("line {}", r.line))
@@ -325,9 +315,21 @@ impl Localizer {
             format!("{:.1} (+- {sd:.1})", z.expected)
         };
         Some(format!(
-            "{} readings read 0 counts where the background, the sources found and their neighbouring readings expect {expected}{named}: {DROPOUT_ADVICE}",
-            z.seen
+            "{} readings read 0 counts where the background, the sources found and their neighbouring readings expect {expected}{named}: {}",
+            z.seen,
+            self.dropout_advice()
         ))
+    }
+
+    /// `DROPOUT_ADVICE`, and what the fit made of the zeros when it weighed them.
+    fn dropout_advice(&self) -> String {
+        match self.stats().dropout_share {
+            Some(share) => format!(
+                "{DROPOUT_ADVICE} (the fit took {:.0} % of the readings as dropped out, and counted each 0 left in by its odds of being a real count)",
+                100.0 * share
+            ),
+            None => DROPOUT_ADVICE.to_string(),
+        }
     }
 
     /// Candidates left open (neither resolved nor rejected) inside the area for which `keep`
@@ -369,7 +371,7 @@ fn between(a: &[f64], m: &[f64], b: &[f64], off: f64) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::between;
     use crate::engine::{EngineConfig, Localizer, Params, SurveyShape};
     use crate::model::{Detector, Geometry};
@@ -489,9 +491,9 @@ mod tests {
         assert_eq!(note(&e), None);
     }
 
-    /// An engine that took readings of `counts[k]` every 0.1 m along a line, 5 s each
+    /// An engine that took readings of `counts[k]` every 0.09 m along a line, 5 s each
     /// (line k + 1), and its checksum and zero tally after them.
-    fn read(counts: &[u64]) -> Localizer {
+    pub(in crate::engine) fn read(counts: &[u64]) -> Localizer {
         let mut e = engine(20.0, 200);
         for (k, &c) in counts.iter().enumerate() {
             let mut r = crate::readings::Reading::new(
