@@ -65,6 +65,7 @@ impl Localizer {
         self.stats.background_sd_cps = done.stats.background_sd_cps;
         self.stats.candidates_left_out = done.stats.candidates_left_out;
         self.stats.dropout_share = done.stats.dropout_share;
+        self.stats.position_error_m = done.stats.position_error_m;
         self.stats.progressed = done.stats.progressed;
         self.stats.estimates += 1;
         self.provisional = None;

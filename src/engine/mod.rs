@@ -29,6 +29,7 @@ use crate::estimate::confidence::ConfidenceParams;
 use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
 use crate::estimate::outliers;
+use crate::estimate::position_error;
 use crate::estimate::refit::RefitParams;
 use crate::estimate::sites::{Site, pool_onto};
 use crate::filter::init::{PositionPrior, guided, uniform};
@@ -117,6 +118,10 @@ pub struct Stats {
     /// The share of readings the last estimate's fit took as a channel dropping out, when
     /// it weighed their zeros (`dropouts`).
     pub dropout_share: Option<f64>,
+    /// The position error (standard deviation per axis, metres) that the scatter of the
+    /// readings about the last estimate's fit shows, when it stands clear of counting noise
+    /// (`estimate::position_error`).
+    pub position_error_m: Option<f64>,
     /// Readings of 0 counts in the evidence at the last checksum, against what the model
     /// and their neighbours expect (`zero_counts`; `warnings`: a channel that drops out).
     pub zeros: ZeroCounts,
@@ -637,6 +642,18 @@ impl Localizer {
             labeling = label_sites(&sites);
         }
         self.stats.dropout_share = dropouts.map(|(_, share)| share);
+        // Positions read with error: said, not yet weighed in the fit (`position_error`).
+        let fitted_last = Detector {
+            background_cps: labeling.background_cps,
+            ..self.config.detector
+        };
+        self.stats.position_error_m = position_error::fitted_variance(
+            &sites,
+            fitted_last,
+            self.config.geometry,
+            &labeling.model,
+        )
+        .map(f64::sqrt);
         let (mut candidates, resolved) = (labeling.candidates, labeling.model);
         // Numbers carry over between estimates (`Params::same_source_radius_m`).
         // A source resolved earlier and kept as known (paper mode) keeps its number to itself.

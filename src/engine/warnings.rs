@@ -81,6 +81,7 @@ impl Localizer {
             ));
         }
         out.extend(self.dropout_note());
+        out.extend(self.position_error_note());
         if stats.candidates_left_out > 0 {
             out.push(format!(
                 "{} more particle clusters than the refit considers ({}): only the best-supported were fitted; noisy input or too few passes, check the readings",
@@ -321,6 +322,16 @@ impl Localizer {
         ))
     }
 
+    /// Readings that scatter about the fit near the sources, where a position error moves
+    /// the counts most, as positions off by some distance would (`estimate::position_error`):
+    /// the fit takes the scatter for sources, and splits or drops real ones.
+    fn position_error_note(&self) -> Option<String> {
+        let sd = self.stats().position_error_m?;
+        Some(format!(
+            "the readings scatter about the fitted sources as if their positions were off by about {sd:.2} m (counting noise alone cannot: the scatter grows where the counts change fastest with position, beside the sources): a position error (GPS, odometry, a clock offset between the detector and the positions) makes ghosts beside real sources or leaves them unresolved, and the strengths rough; give the readings better positions (RTK GPS, a surveyed track, the clocks synchronised), or survey higher, where a position error moves the counts less"
+        ))
+    }
+
     /// `DROPOUT_ADVICE`, and what the fit made of the zeros when it weighed them.
     fn dropout_advice(&self) -> String {
         match self.stats().dropout_share {
@@ -417,6 +428,47 @@ pub(super) mod tests {
     /// The first warning that mentions `needle`.
     fn warning(e: &Localizer, needle: &str) -> Option<String> {
         e.warnings().into_iter().find(|w| w.contains(needle))
+    }
+
+    #[test]
+    fn readings_whose_positions_are_off_are_said_with_the_error_they_show() {
+        use crate::engine::tests::engine;
+        use crate::estimate::labeling::Method;
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        // A Table I scene of three sources, its positions said off by a normal of `sd`.
+        let solved = |sd: f64| {
+            let (mut e, passes, _) = engine(3, 4, Method::Refit, 21);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let off = Normal::new(0.0, sd.max(1e-12)).expect("a valid sd");
+            let passes: Vec<Vec<_>> = passes
+                .into_iter()
+                .map(|pass| {
+                    pass.into_iter()
+                        .map(|mut r| {
+                            if sd > 0.0 {
+                                r.x += off.sample(&mut rng);
+                                r.y += off.sample(&mut rng);
+                            }
+                            r
+                        })
+                        .collect()
+                })
+                .collect();
+            e.solve(&passes);
+            e
+        };
+        let exact = solved(0.0);
+        assert_eq!(exact.stats().position_error_m, None);
+        assert_eq!(warning(&exact, "positions were off"), None);
+        let off = solved(0.2);
+        let sd = off.stats().position_error_m.expect("0.2 m stands out");
+        assert!((0.1..0.4).contains(&sd), "{sd}");
+        let w = warning(&off, "positions were off").expect("said");
+        assert!(
+            w.contains(&format!("off by about {sd:.2} m")) && w.contains("RTK GPS"),
+            "{w}"
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@ pub mod labeling;
 pub mod mean_shift;
 pub mod neighbours;
 pub mod outliers;
+pub mod position_error;
 pub mod refit;
 pub mod scores;
 pub mod sites;
