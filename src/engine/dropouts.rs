@@ -62,49 +62,46 @@ fn dropout_share(kept: ZeroCounts, kept_readings: usize, zeros_taken_out: usize)
     }
 }
 
-impl Localizer {
-    /// Each recent reading's (outliers left out) odds of reading 0 counts, under the model
-    /// of `detector`'s background and `sources`: `exp(-I)`, `I` the lower of the model's
-    /// expected counts and its neighbours' in time (`ZERO_WINDOW` each side). Where the
-    /// background itself varies (a flight's altitude, a drive past granite) the model's
-    /// single rate is too high, and zeros there are no fault (the Safecast flight read 90
-    /// where the model expected none, on the ground at 25 CPM). A channel that drops out
-    /// now and then lowers its neighbours' rates only by its share of zeros, so its zeros
-    /// stay unexplained.
-    fn zero_odds(&self, kept: &[&Reading], detector: Detector, sources: &[Source]) -> Vec<f64> {
-        let (mut counts, mut dwell) = (vec![0.0], vec![0.0]);
-        for r in kept {
-            counts.push(counts[counts.len() - 1] + r.counts as f64);
-            dwell.push(dwell[dwell.len() - 1] + r.dwell_s);
-        }
-        kept.iter()
-            .enumerate()
-            .map(|(k, r)| {
-                let model = expected_under(detector, sources, r);
-                let (from, to) = (
-                    k.saturating_sub(ZERO_WINDOW),
-                    (k + ZERO_WINDOW + 1).min(kept.len()),
-                );
-                let around_counts = counts[to] - counts[from] - r.counts as f64;
-                let around_dwell = dwell[to] - dwell[from] - r.dwell_s;
-                let local = if around_dwell > 0.0 {
-                    r.dwell_s * around_counts / around_dwell
-                } else {
-                    model
-                };
-                (-model.min(local)).exp()
-            })
-            .collect()
+/// The odds of each of `kept` (the recent readings, outliers left out) reading 0 counts,
+/// under the model of `detector`'s background and `sources`: `exp(-I)`, `I` the lower of the model's
+/// expected counts and its neighbours' in time (`ZERO_WINDOW` each side). Where the
+/// background itself varies (a flight's altitude, a drive past granite) the model's
+/// single rate is too high, and zeros there are no fault (the Safecast flight read 90
+/// where the model expected none, on the ground at 25 CPM). A channel that drops out
+/// now and then lowers its neighbours' rates only by its share of zeros, so its zeros
+/// stay unexplained.
+fn zero_odds(kept: &[&Reading], detector: Detector, sources: &[Source]) -> Vec<f64> {
+    let (mut counts, mut dwell) = (vec![0.0], vec![0.0]);
+    for r in kept {
+        counts.push(counts[counts.len() - 1] + r.counts as f64);
+        dwell.push(dwell[dwell.len() - 1] + r.dwell_s);
     }
+    kept.iter()
+        .enumerate()
+        .map(|(k, r)| {
+            let model = expected_under(detector, sources, r);
+            let (from, to) = (
+                k.saturating_sub(ZERO_WINDOW),
+                (k + ZERO_WINDOW + 1).min(kept.len()),
+            );
+            let around_counts = counts[to] - counts[from] - r.counts as f64;
+            let around_dwell = dwell[to] - dwell[from] - r.dwell_s;
+            let local = if around_dwell > 0.0 {
+                r.dwell_s * around_counts / around_dwell
+            } else {
+                model
+            };
+            (-model.min(local)).exp()
+        })
+        .collect()
+}
 
+impl Localizer {
     /// The recent readings' zeros against their expectation under the model in force
     /// (`ZeroCounts`, `zero_odds`).
     pub(super) fn zero_counts(&self) -> ZeroCounts {
         let kept: Vec<&Reading> = self.evidence.kept_recent().collect();
-        tally(
-            &kept,
-            &self.zero_odds(&kept, self.detector(), &self.resolved),
-        )
+        tally(&kept, &zero_odds(&kept, self.detector(), &self.resolved))
     }
 
     /// When a channel drops out under the model of `detector`'s background and `sources`
@@ -117,7 +114,7 @@ impl Localizer {
         sources: &[Source],
     ) -> Option<(Vec<Cow<'_, Reading>>, f64)> {
         let kept: Vec<&Reading> = self.evidence.kept_recent().collect();
-        let odds = self.zero_odds(&kept, detector, sources);
+        let odds = zero_odds(&kept, detector, sources);
         let zeros = tally(&kept, &odds);
         // The zeros the screen took out count too: they are the channel's plainest.
         let taken_out = self.outlier_readings().filter(|r| r.counts == 0).count();

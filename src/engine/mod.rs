@@ -133,7 +133,7 @@ const ZERO_WINDOW: usize = 6;
 
 /// The recent readings (outliers left out) that read 0 counts, and the Poisson expectation
 /// of that number and its variance: a reading of `I` expected counts reads 0 with
-/// probability `exp(-I)` (`Localizer::zero_odds` says which `I`).
+/// probability `exp(-I)` (`dropouts::zero_odds` says which `I`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct ZeroCounts {
     pub seen: usize,
@@ -324,8 +324,13 @@ impl Localizer {
 
     /// The detector with the background in force.
     pub fn detector(&self) -> Detector {
+        self.detector_with(self.stats.background_cps)
+    }
+
+    /// The mission's detector with a background of `background_cps` (a fit's).
+    fn detector_with(&self, background_cps: f64) -> Detector {
         Detector {
-            background_cps: self.stats.background_cps,
+            background_cps,
             ..self.config.detector
         }
     }
@@ -631,10 +636,7 @@ impl Localizer {
         // A channel that drops out: its zeros weighed by the model just fitted, and the fit
         // again (`dropouts`). One EM step: a second moved the fitted background and the
         // sources by 1e-9 (measured on 8 stuck channels), and later estimates step again.
-        let fitted = Detector {
-            background_cps: labeling.background_cps,
-            ..self.config.detector
-        };
+        let fitted = self.detector_with(labeling.background_cps);
         let dropouts = self.weighing_dropouts(fitted, &labeling.model);
         if let Some((weighed, _)) = &dropouts {
             let refs: Vec<&Reading> = weighed.iter().map(|r| r.as_ref()).collect();
@@ -643,13 +645,9 @@ impl Localizer {
         }
         self.stats.dropout_share = dropouts.map(|(_, share)| share);
         // Positions read with error: said, not yet weighed in the fit (`position_error`).
-        let fitted_last = Detector {
-            background_cps: labeling.background_cps,
-            ..self.config.detector
-        };
         self.stats.position_error_m = position_error::fitted_variance(
             &sites,
-            fitted_last,
+            self.detector_with(labeling.background_cps),
             self.config.geometry,
             &labeling.model,
         )
