@@ -126,16 +126,20 @@ impl Localizer {
             return None;
         }
         let dropout = dropout_share(zeros, kept.len(), taken_out);
+        // A 0 with no share left is left out: a site of no dwell has no rate (`c_k`).
         let weighed = kept
             .into_iter()
             .zip(odds)
-            .map(|(r, p0)| {
+            .filter_map(|(r, p0)| {
                 if r.counts > 0 {
-                    return Cow::Borrowed(r);
+                    return Some(Cow::Borrowed(r));
                 }
-                let mut genuine = r.clone();
-                genuine.dwell_s *= genuine_share(p0, dropout);
-                Cow::Owned(genuine)
+                let share = genuine_share(p0, dropout);
+                (share > 0.0).then(|| {
+                    let mut genuine = r.clone();
+                    genuine.dwell_s *= share;
+                    Cow::Owned(genuine)
+                })
             })
             .collect();
         Some((weighed, dropout))
@@ -226,5 +230,22 @@ mod tests {
         assert!(w.contains("the fit took 20 % of the readings"), "{w}");
         // Zeros as counting noise allows: nothing is weighed.
         assert!(read(&[10; 200]).weighing_dropouts(det, &[]).is_none());
+    }
+
+    #[test]
+    fn a_zero_where_poisson_leaves_it_no_odds_is_left_out_not_given_no_dwell() {
+        // Beside a 500 uCi source, unscreened: a 0 among thousands of counts has odds
+        // exp(-I) = 0, and a reading of no dwell would give its site no rate.
+        let stuck: Vec<u64> = (0..200)
+            .map(|k| if k % 5 == 2 { 0 } else { 5000 })
+            .collect();
+        let e = read(&stuck);
+        let source = crate::model::Source::ground(9.5, 10.0, 500.0);
+        let (weighed, share) = e
+            .weighing_dropouts(e.detector(), &[source])
+            .expect("40 zeros where Poisson gives none");
+        assert!((share - 0.2).abs() < 0.01, "{share}");
+        assert_eq!(weighed.len(), 160);
+        assert!(weighed.iter().all(|r| r.counts > 0 && r.dwell_s == 5.0));
     }
 }

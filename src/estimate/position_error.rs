@@ -3,9 +3,9 @@
 //! A reading taken at `x + e` but said to be at `x` reads the rate of `x + e`: near a source
 //! at 1 m height a 0.1 m error moves the counts by 10 %, over the counting noise of a few
 //! hundred counts. Poisson then takes the scatter near each source as signal, and the refit
-//! explains it with ghosts around the source (measured on `make_scenes.py`-style scenes of
-//! three sources with positions off by a normal of 0.1-0.3 m: F1 0.22-0.86 against 1.00
-//! with exact positions).
+//! explains it with ghosts around the source (measured on `scripts/position_error_scene.py`'s
+//! scenes of three sources with positions off by a normal of 0.1-0.3 m: F1 0.22-0.86
+//! against 1.00 with exact positions).
 //!
 //! What this does: it tells. A site's counts vary by `I + s^2 g` (`g`: the squared gradient
 //! of its expected counts over position, summed over its readings, whose errors are
