@@ -130,6 +130,33 @@ mod tests {
             assert_eq!(here.stats(), direct.stats());
             assert_eq!(here.next_id, direct.next_id);
         }
+        // A channel dropping out and positions off: what the fit made of them carries over.
+        let (engine, passes) = engine_and_passes(3);
+        let mut k = 0;
+        let passes: Vec<Vec<Reading>> = crate::engine::tests::positions_off(passes, 0.2, 7)
+            .into_iter()
+            .map(|pass| {
+                pass.into_iter()
+                    .map(|mut r| {
+                        k += 1;
+                        if k % 6 == 0 {
+                            r.counts = 0;
+                        }
+                        r
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut here = Localizer::new(engine.config().clone());
+        observe_all(&mut here, &passes);
+        let mut snapshot = here.snapshot_for_estimate();
+        snapshot.estimate();
+        let mut direct = here.clone();
+        direct.estimate();
+        here.adopt_estimate(snapshot);
+        let stats = direct.stats();
+        assert!(stats.dropout_share.is_some() && stats.position_error_m.is_some());
+        assert_eq!(here.stats(), stats);
     }
 
     #[test]

@@ -798,6 +798,27 @@ mod tests {
         (Localizer::new(config), group_into_passes(readings), truth)
     }
 
+    /// `passes` with each reading's x and y said off by a normal of `sd` metres (its counts
+    /// still from where it was): positions read with error.
+    pub(super) fn positions_off(
+        passes: Vec<Vec<Reading>>,
+        sd: f64,
+        seed: u64,
+    ) -> Vec<Vec<Reading>> {
+        use rand_distr::{Distribution, Normal};
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let off = Normal::new(0.0, sd).expect("a valid sd");
+        let mut move_off = |mut r: Reading| {
+            r.x += off.sample(&mut rng);
+            r.y += off.sample(&mut rng);
+            r
+        };
+        passes
+            .into_iter()
+            .map(|pass| pass.into_iter().map(&mut move_off).collect())
+            .collect()
+    }
+
     #[test]
     fn source_numbers_start_at_one_stay_unique_and_carry_over_between_estimates() {
         for method in [Method::Refit, Method::Paper] {

@@ -432,29 +432,16 @@ pub(super) mod tests {
 
     #[test]
     fn readings_whose_positions_are_off_are_said_with_the_error_they_show() {
-        use crate::engine::tests::engine;
+        use crate::engine::tests::{engine, positions_off};
         use crate::estimate::labeling::Method;
-        use rand::SeedableRng;
-        use rand_distr::{Distribution, Normal};
         // A Table I scene of three sources, its positions said off by a normal of `sd`.
         let solved = |sd: f64| {
             let (mut e, passes, _) = engine(3, 4, Method::Refit, 21);
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-            let off = Normal::new(0.0, sd.max(1e-12)).expect("a valid sd");
-            let passes: Vec<Vec<_>> = passes
-                .into_iter()
-                .map(|pass| {
-                    pass.into_iter()
-                        .map(|mut r| {
-                            if sd > 0.0 {
-                                r.x += off.sample(&mut rng);
-                                r.y += off.sample(&mut rng);
-                            }
-                            r
-                        })
-                        .collect()
-                })
-                .collect();
+            let passes = if sd > 0.0 {
+                positions_off(passes, sd, 5)
+            } else {
+                passes
+            };
             e.solve(&passes);
             e
         };

@@ -103,7 +103,9 @@ mod tests {
     }
 
     /// Four passes of a 2 m grid over a 20 m square around `sources`, each reading's counts
-    /// from where it was, its position off by a normal of `sd` per axis.
+    /// from where it was, its position off by a normal of `sd` per axis. (Not
+    /// `sites::grid_readings`: its 10 x 10 grid has too few readings where the counts
+    /// change fastest to read 0.1 m back within 30 %: 0.055-0.063 m on two seeds.)
     fn survey(sources: &[Source], sd: f64, seed: u64) -> Vec<Site> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let off = Normal::new(0.0, sd.max(1e-12)).expect("a valid sd");
