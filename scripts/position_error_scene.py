@@ -6,9 +6,10 @@ odometry), kept inside the square.
     python3 scripts/position_error_scene.py --out /tmp/pos --seed 601 --sd 0.1
     cargo run --release -q -- replay /tmp/pos/mission.toml --no-tui --no-log
 
-radloc says the error it reads (`estimate::position_error`) but does not yet correct for
-it: README, "Positions with error", gives what these scenes measured (seeds 601-604 and
-611-616 at 0, 0.03, 0.05, 0.1, 0.2 and 0.3 m).
+radloc reads the error from the scatter and weighs the fit for it, or for the error a
+mission states (`[estimate] position_error_m`): README, "Positions with error", gives what
+these scenes measured (seeds 2401-2412 at 0.05, 0.1, 0.2 and 0.3 m; the suite's
+`tests/scenes/position-error` is `--seed 2108 --sd 0.2`).
 """
 
 import argparse

@@ -218,6 +218,7 @@ struct EstimateSection {
     fit_background: Option<bool>,
     outlier_screen: Option<bool>,
     second_opinion: Option<bool>,
+    position_error_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -921,6 +922,7 @@ impl Mission {
         set!(e.fit_background => p.fit_background);
         set!(e.outlier_screen => p.outlier_screen);
         set!(e.second_opinion => p.second_opinion);
+        set!(e.position_error_m => p.position_error_m);
         if e.bg_thresh.is_some() {
             p.bg_thresh = e.bg_thresh;
         }

@@ -162,6 +162,10 @@ pub struct Report {
     /// Standard error of the fitted background (absent when it was not fitted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub background_sd_cps: Option<f64>,
+    /// The position error (standard deviation per axis, metres) the readings' scatter
+    /// showed, which the fit weighed for (absent when none stood out).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_error_m: Option<f64>,
     /// Every condition under which the result should not be trusted as it stands, each with
     /// what to do. Empty when there is none.
     pub warnings: Vec<String>,
@@ -289,6 +293,7 @@ impl Report {
             bg_thresh: round(o.stats.bg_thresh, 3),
             background_cps: round(o.stats.background_cps, 4),
             background_sd_cps: o.stats.background_sd_cps.map(|v| round(v, 4)),
+            position_error_m: o.stats.position_error_m.map(|v| round(v, 4)),
             warnings,
             geo: None,
             map: None,

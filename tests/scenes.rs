@@ -1,6 +1,7 @@
 //! Field-like scenes under `tests/scenes/` (written by `scripts/make_scenes.py --seed 1`, an
 //! independent simulator): a weak source beside a strong one, a 50:1 dynamic range, a low
-//! detector, a glitch, a stuck channel, a wrong background, a source outside the area. The
+//! detector, a glitch, a stuck channel, a wrong background, a source outside the area; and
+//! positions off by 0.2 m (`scripts/position_error_scene.py --seed 2108 --sd 0.2`). The
 //! default method must find every source, and say what was odd about the data.
 
 use std::path::{Path, PathBuf};
@@ -104,6 +105,42 @@ fn a_paper_or_naive_run_that_misses_a_source_or_resolves_a_ghost_says_so_and_a_r
         f1(&off) < 1.0 && !second_opinion(&off),
         "{:?}",
         off.warnings
+    );
+}
+
+#[test]
+fn positions_off_by_0_2_m_are_read_from_the_scatter_and_weighed_for() {
+    // Unweighed, this scene resolved five sources for three (F1 0.25): two split in pieces,
+    // and the third rejected at c_k 0.15 for its scatter.
+    let r = run("position-error");
+    assert_eq!(f1(&r), 1.0, "{}", r.summary());
+    let sd = r.position_error_m.expect("the error is read");
+    assert!((0.08..0.3).contains(&sd), "{sd}");
+    let said = format!("off by about {sd:.2} m");
+    assert!(warned(&r, &said), "{:?}", r.warnings);
+    assert!(
+        warned(&r, "set estimate.position_error_m"),
+        "{:?}",
+        r.warnings
+    );
+    // The scatter weighed for is not counted as counts left unexplained.
+    assert!(r.checksum <= r.bg_thresh, "{}", r.summary());
+    assert!(!warned(&r, "counts left unexplained"), "{:?}", r.warnings);
+    // A naive run reads no error of its own (its model misfits); the refit's second
+    // opinion reads it, and says how to weigh for it.
+    let naive = replay(&ReplayOptions {
+        mission: scene("position-error"),
+        sets: vec![("estimate.method".into(), "\"naive\"".into())],
+        ..ReplayOptions::default()
+    })
+    .expect("runs");
+    assert_eq!(naive.position_error_m, None);
+    assert!(
+        warned(&naive, "second opinion read it")
+            && warned(&naive, "off by about")
+            && warned(&naive, "estimate.position_error_m"),
+        "{:?}",
+        naive.warnings
     );
 }
 

@@ -53,8 +53,11 @@ impl Localizer {
     /// Take the result of `estimate` run on a snapshot of this engine as if it had run here:
     /// candidates, resolved sources, source numbers, the fitted background. The outlier
     /// screen and the checksum are redone on the evidence as it is now, which holds the
-    /// readings taken since the snapshot.
+    /// readings taken since the snapshot; the screen with the background the estimate
+    /// began with, as `estimate` screens before it fits (with the fitted one, the test's
+    /// scene with positions off flagged 63 readings where the estimate in place flagged 61).
     pub fn adopt_estimate(&mut self, done: Localizer) {
+        self.screen_outliers();
         self.candidates = done.candidates;
         self.resolved = done.resolved;
         self.resolved_records = done.resolved_records;
@@ -69,7 +72,6 @@ impl Localizer {
         self.stats.progressed = done.stats.progressed;
         self.stats.estimates += 1;
         self.provisional = None;
-        self.screen_outliers();
         self.update_checksum();
     }
 

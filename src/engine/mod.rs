@@ -26,7 +26,7 @@ use crate::estimate::clustering::{
     Clustering, HIERARCHICAL_CUT, MAX_HIERARCHICAL, hierarchical, particle_id,
 };
 use crate::estimate::confidence::ConfidenceParams;
-use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Method, Status, label};
+use crate::estimate::labeling::{Candidate, Cluster, LabelParams, Labeling, Method, Status, label};
 use crate::estimate::mean_shift::{MeanShiftParams, Seeding, mean_shift};
 use crate::estimate::outliers;
 use crate::estimate::position_error;
@@ -120,7 +120,7 @@ pub struct Stats {
     pub dropout_share: Option<f64>,
     /// The position error (standard deviation per axis, metres) that the scatter of the
     /// readings about the last estimate's fit shows, when it stands clear of counting noise
-    /// (`estimate::position_error`).
+    /// (`estimate::position_error`); the fit weighs the sites for it.
     pub position_error_m: Option<f64>,
     /// Readings of 0 counts in the evidence at the last checksum, against what the model
     /// and their neighbours expect (`zero_counts`; `warnings`: a channel that drops out).
@@ -335,6 +335,25 @@ impl Localizer {
         }
     }
 
+    /// The position error's variance per axis the fit weighs sites for (m^2): the larger of
+    /// what the readings showed (`Stats::position_error_m`) and the mission's
+    /// `estimate.position_error_m`; 0 when neither.
+    fn position_variance(&self) -> f64 {
+        let shown = self.stats.position_error_m.unwrap_or(0.0);
+        shown.max(self.params.position_error_m).powi(2)
+    }
+
+    /// The position error's variance (m^2 per axis) the sites' scatter about a refit's
+    /// `labeling` shows, when it stands out (`position_error::fitted_variance`).
+    fn position_variance_read(&self, sites: &[Site], labeling: &Labeling) -> Option<f64> {
+        position_error::fitted_variance(
+            sites,
+            self.detector_with(labeling.background_cps),
+            self.config.geometry,
+            &labeling.model,
+        )
+    }
+
     /// Readings screened out as outliers at the last estimate.
     pub fn outlier_readings(&self) -> impl Iterator<Item = &Reading> {
         self.evidence.outliers()
@@ -475,12 +494,23 @@ impl Localizer {
     /// Outliers are left out of both.
     fn update_checksum(&mut self) {
         let det = self.detector();
-        let (mut excess, mut signed, mut expected, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
+        let (position_variance, geometry) = (self.position_variance(), self.config.geometry);
+        // `variance`: each reading's counting noise, and what its position error adds
+        // (`position_error`): a scatter the fit weighs for is no unexplained count.
+        let (mut excess, mut signed, mut variance, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
         for r in self.evidence_readings() {
             let i = expected_under(det, &self.resolved, &r);
-            excess += (r.counts as f64 - i).abs() - (2.0 * i / std::f64::consts::PI).sqrt();
+            let v = if position_variance > 0.0 {
+                let e = r.efficiency.unwrap_or(det.efficiency);
+                let slope2 =
+                    position_error::squared_slope(e, geometry, &self.resolved, r.position());
+                i + position_variance * slope2 * r.dwell_s * r.dwell_s
+            } else {
+                i
+            };
+            excess += (r.counts as f64 - i).abs() - (2.0 * v / std::f64::consts::PI).sqrt();
             signed += r.counts as f64 - i;
-            expected += i;
+            variance += v;
             from_sources += i - r.dwell_s * det.background_cps;
         }
         self.stats.zeros = self.zero_counts();
@@ -489,10 +519,10 @@ impl Localizer {
             let model = self.params.model_error * from_sources;
             (
                 signed / passes,
-                2.0 * (expected + model * model).sqrt() / passes,
+                2.0 * (variance + model * model).sqrt() / passes,
             )
         } else {
-            let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * expected.sqrt() / passes;
+            let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * variance.sqrt() / passes;
             (excess / passes, 4.0 * noise_sd)
         };
         self.stats.checksum = checksum;
@@ -623,15 +653,9 @@ impl Localizer {
         self.screen_outliers();
         let clusters = self.clusters();
         let mut sites = self.sites();
-        let label_sites = |sites: &[Site]| {
-            label(
-                &clusters,
-                &self.resolved,
-                sites,
-                self.detector(),
-                &self.label_params(),
-            )
-        };
+        let (detector, label_params) = (self.detector(), self.label_params());
+        let label_sites =
+            |sites: &[Site]| label(&clusters, &self.resolved, sites, detector, &label_params);
         let mut labeling = label_sites(&sites);
         // A channel that drops out: its zeros weighed by the model just fitted, and the fit
         // again (`dropouts`). One EM step: a second moved the fitted background and the
@@ -644,14 +668,28 @@ impl Localizer {
             labeling = label_sites(&sites);
         }
         self.stats.dropout_share = dropouts.map(|(_, share)| share);
-        // Positions read with error: said, not yet weighed in the fit (`position_error`).
-        self.stats.position_error_m = position_error::fitted_variance(
-            &sites,
-            self.detector_with(labeling.background_cps),
-            self.config.geometry,
-            &labeling.model,
-        )
-        .map(f64::sqrt);
+        // Positions read with error (`position_error`): each site weighed by its share of
+        // counting noise, and the fit again. The error is read only about the refit's joint
+        // model: a paper or naive model that lacks a source or holds one off misfits, and
+        // that reads as an error too (Table I, 3 sources, exact positions: the paper rows'
+        // outer loop stopped at 1.37 iterations where it needed 1.94).
+        let fitted = self.detector_with(labeling.background_cps);
+        let geometry = self.config.geometry;
+        self.stats.position_error_m = (self.params.method == Method::Refit)
+            .then(|| self.position_variance_read(&sites, &labeling))
+            .flatten()
+            .map(f64::sqrt);
+        let variance = self.position_variance();
+        if variance > 0.0 {
+            labeling = position_error::relabel_weighed(
+                &sites,
+                fitted,
+                geometry,
+                variance,
+                labeling,
+                label_sites,
+            );
+        }
         let (mut candidates, resolved) = (labeling.candidates, labeling.model);
         // Numbers carry over between estimates (`Params::same_source_radius_m`).
         // A source resolved earlier and kept as known (paper mode) keeps its number to itself.
@@ -862,6 +900,46 @@ mod tests {
             let resolved = engine.resolved_records();
             assert!(resolved.iter().all(|r| r.id >= 1));
         }
+    }
+
+    #[test]
+    fn positions_off_by_0_3_m_are_weighed_for_and_each_source_is_resolved_once() {
+        // Table I scenes, positions said off by a normal of 0.3 m. Both seeds fall short of
+        // F1 1 with the sites unweighed (0.29 and 0.40 when written) or the checksum not
+        // widened for the error (0.75 and 0.86: the outer loop keeps going, and its fresh
+        // particles bring ghosts).
+        for seed in [22, 29] {
+            let (mut e, passes, truth) = engine(3, 4, Method::Refit, seed);
+            let o = e.solve(&positions_off(passes, 0.3, seed + 100));
+            let found: Vec<Source> = o.resolved.iter().map(|c| c.source.clone()).collect();
+            let s = crate::score::score(&found, &truth, 1.0);
+            assert_eq!(s.f1, 1.0, "seed {seed}: {:?}", o.resolved);
+            assert!(e.stats().position_error_m.is_some(), "seed {seed}");
+            assert!(
+                e.stats().checksum <= e.stats().bg_thresh,
+                "seed {seed}: the scatter weighed for is explained: {:?}",
+                e.stats()
+            );
+        }
+    }
+
+    #[test]
+    fn a_position_error_the_mission_states_is_weighed_for_where_the_scatter_reads_none() {
+        // Seed 24 at 0.2 m: the scatter, taken up by a ghost, reads no error (F1 0.67);
+        // stated, the fit weighs for it and the ghost goes.
+        let (e, passes, truth) = engine(3, 4, Method::Refit, 24);
+        let passes = positions_off(passes, 0.2, 124);
+        let f1 = |mut e: Localizer| {
+            let o = e.solve(&passes);
+            let found: Vec<Source> = o.resolved.iter().map(|c| c.source.clone()).collect();
+            crate::score::score(&found, &truth, 1.0).f1
+        };
+        let mut stated = e.clone();
+        let mut params = stated.params().clone();
+        params.position_error_m = 0.2;
+        stated.set_params(params).expect("a valid error");
+        assert!(f1(e) < 1.0, "read alone");
+        assert_eq!(f1(stated), 1.0, "stated");
     }
 
     #[test]

@@ -76,6 +76,12 @@ pub struct Params {
     /// time the paper's algorithm alone (`benches/peer`).
     #[serde(default = "yes")]
     pub second_opinion: bool,
+    /// Standard deviation per axis (metres) by which the readings' positions are known to be
+    /// off (GPS, odometry): the fit weighs each site for it (`estimate::position_error`).
+    /// 0: as exact as the readings show (a refit run weighs a larger error they show all the
+    /// same; a paper or naive run weighs only this).
+    #[serde(default)]
+    pub position_error_m: f64,
 }
 
 fn yes() -> bool {
@@ -216,6 +222,7 @@ impl Params {
             fit_background: true,
             outlier_screen: true,
             second_opinion: true,
+            position_error_m: 0.0,
         }
     }
 
@@ -308,6 +315,7 @@ impl Params {
             ("estimate.source_thresh_uci", self.source_thresh_uci),
             ("estimate.model_error", self.model_error),
             ("estimate.min_gain", self.min_gain),
+            ("estimate.position_error_m", self.position_error_m),
             ("filter.model_error", self.filter_model_error),
         ];
         for (key, v) in non_negative {

@@ -12,6 +12,7 @@
 use super::Localizer;
 use crate::estimate::detectability::detection;
 use crate::estimate::labeling::{Cluster, LabelParams, Method, Status, label};
+use crate::estimate::position_error;
 use crate::estimate::sites::Site;
 use crate::model::Source;
 
@@ -36,6 +37,9 @@ pub(super) struct SecondOpinion {
     /// Sources the run resolved (its number and the source) with nothing in the refit's
     /// model within a bandwidth: the refit explains the readings without them.
     pub unsupported: Vec<(usize, Source)>,
+    /// The position error (metres per axis) the readings' scatter about the refit's model
+    /// shows (`estimate::position_error`), which a paper or naive run does not read.
+    pub position_error_m: Option<f64>,
 }
 
 impl SecondOpinion {
@@ -63,7 +67,23 @@ impl Localizer {
             ..self.label_params()
         };
         let pool = self.opinion_pool(clusters, sites);
-        let refit = label(&pool, &self.resolved, sites, self.detector(), &params);
+        let relabel =
+            |sites: &[Site]| label(&pool, &self.resolved, sites, self.detector(), &params);
+        let mut refit = relabel(sites);
+        // Weighed for the position error the refit's model shows, as a refit run is: a
+        // naive run that resolved the position-error scene's three sources was warned of
+        // three ghosts the unweighed refit split them into.
+        let read = self.position_variance_read(sites, &refit);
+        let variance = read
+            .unwrap_or(0.0)
+            .max(self.params.position_error_m.powi(2));
+        if variance > 0.0 {
+            let detector = self.detector_with(refit.background_cps);
+            let geometry = self.config.geometry;
+            refit = position_error::relabel_weighed(
+                sites, detector, geometry, variance, refit, relabel,
+            );
+        }
         let radius = self.params.same_source_radius_m();
         let near = |s: &Source, set: &[Source]| set.iter().any(|o| o.distance(s) < radius);
         let missed = refit
@@ -81,6 +101,7 @@ impl Localizer {
         Some(SecondOpinion {
             missed,
             unsupported,
+            position_error_m: read.map(f64::sqrt),
         })
     }
 
@@ -290,6 +311,7 @@ mod tests {
                 (38, Source::ground(15.77, 0.64, 3.8)),
                 (15, Source::ground(8.17, 0.74, 3.6)),
             ],
+            position_error_m: None,
         });
         let w = e.second_opinion_warnings();
         assert_eq!(w.len(), 2, "{w:?}");

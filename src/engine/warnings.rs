@@ -326,9 +326,33 @@ impl Localizer {
     /// the counts most, as positions off by some distance would (`estimate::position_error`):
     /// the fit takes the scatter for sources, and splits or drops real ones.
     fn position_error_note(&self) -> Option<String> {
-        let sd = self.stats().position_error_m?;
+        let stated = self.params().position_error_m;
+        // Read by the run's own fit (a refit run), or by the refit's second opinion on a
+        // paper or naive run, whose labelling weighs only a stated error.
+        let (sd, weighing) = match (self.stats().position_error_m, &self.second_opinion) {
+            (Some(sd), _) => {
+                // A stated error is the fit's own when larger (`Localizer::position_variance`).
+                let state_it = if stated < sd {
+                    "; if the positions' accuracy is known, set estimate.position_error_m to it (a scatter read among ghosts reads low)"
+                } else {
+                    ""
+                };
+                let weighed = sd.max(stated);
+                (
+                    sd,
+                    format!(
+                        "The fit weighs the readings for {weighed:.2} m, trusting their counts less where they change fastest with position{state_it}"
+                    ),
+                )
+            }
+            (None, Some(opinion)) => (
+                opinion.position_error_m?,
+                "The refit's second opinion read it; this run's labelling weighs only a stated error: set estimate.method = \"refit\" (the default), or estimate.position_error_m to the positions' accuracy".to_string(),
+            ),
+            (None, None) => return None,
+        };
         Some(format!(
-            "the readings scatter about the fitted sources as if their positions were off by about {sd:.2} m (counting noise alone cannot: the scatter grows where the counts change fastest with position, beside the sources): a position error (GPS, odometry, a clock offset between the detector and the positions) makes ghosts beside real sources or leaves them unresolved, and the strengths rough; give the readings better positions (RTK GPS, a surveyed track, the clocks synchronised), or survey higher, where a position error moves the counts less"
+            "the readings scatter about the fitted sources as if their positions were off by about {sd:.2} m (counting noise alone cannot: the scatter grows where the counts change fastest with position, beside the sources): a position error (GPS, odometry, a clock offset between the detector and the positions) makes ghosts beside real sources or leaves them unresolved, and the strengths rough. {weighing}; better, give the readings better positions (RTK GPS, a surveyed track, the clocks synchronised), or survey higher, where a position error moves the counts less"
         ))
     }
 
