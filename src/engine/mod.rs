@@ -339,8 +339,15 @@ impl Localizer {
     /// what the readings showed (`Stats::position_error_m`) and the mission's
     /// `estimate.position_error_m`; 0 when neither.
     fn position_variance(&self) -> f64 {
-        let shown = self.stats.position_error_m.unwrap_or(0.0);
-        shown.max(self.params.position_error_m).powi(2)
+        let read = self.stats.position_error_m.map(|sd| sd.powi(2));
+        self.position_variance_with(read)
+    }
+
+    /// The position error's variance (m^2 per axis) to weigh for with `read` read: the
+    /// larger of it and the mission's `estimate.position_error_m`; 0 when neither.
+    fn position_variance_with(&self, read: Option<f64>) -> f64 {
+        read.unwrap_or(0.0)
+            .max(self.params.position_error_m.powi(2))
     }
 
     /// The position error's variance (m^2 per axis) the sites' scatter about a refit's

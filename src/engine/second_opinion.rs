@@ -74,9 +74,7 @@ impl Localizer {
         // naive run that resolved the position-error scene's three sources was warned of
         // three ghosts the unweighed refit split them into.
         let read = self.position_variance_read(sites, &refit);
-        let variance = read
-            .unwrap_or(0.0)
-            .max(self.params.position_error_m.powi(2));
+        let variance = self.position_variance_with(read);
         if variance > 0.0 {
             let detector = self.detector_with(refit.background_cps);
             let geometry = self.config.geometry;
