@@ -843,6 +843,12 @@ mod tests {
         (Localizer::new(config), group_into_passes(readings), truth)
     }
 
+    /// F1 of an outcome's resolved sources against `truth` (matched within 1 m).
+    fn f1_of(o: &Outcome, truth: &[Source]) -> f64 {
+        let found: Vec<Source> = o.resolved.iter().map(|c| c.source.clone()).collect();
+        crate::score::score(&found, truth, 1.0).f1
+    }
+
     /// `passes` with each reading's x and y said off by a normal of `sd` metres (its counts
     /// still from where it was): positions read with error.
     pub(super) fn positions_off(
@@ -918,9 +924,7 @@ mod tests {
         for seed in [22, 29] {
             let (mut e, passes, truth) = engine(3, 4, Method::Refit, seed);
             let o = e.solve(&positions_off(passes, 0.3, seed + 100));
-            let found: Vec<Source> = o.resolved.iter().map(|c| c.source.clone()).collect();
-            let s = crate::score::score(&found, &truth, 1.0);
-            assert_eq!(s.f1, 1.0, "seed {seed}: {:?}", o.resolved);
+            assert_eq!(f1_of(&o, &truth), 1.0, "seed {seed}: {:?}", o.resolved);
             assert!(e.stats().position_error_m.is_some(), "seed {seed}");
             assert!(
                 e.stats().checksum <= e.stats().bg_thresh,
@@ -936,11 +940,7 @@ mod tests {
         // stated, the fit weighs for it and the ghost goes.
         let (e, passes, truth) = engine(3, 4, Method::Refit, 24);
         let passes = positions_off(passes, 0.2, 124);
-        let f1 = |mut e: Localizer| {
-            let o = e.solve(&passes);
-            let found: Vec<Source> = o.resolved.iter().map(|c| c.source.clone()).collect();
-            crate::score::score(&found, &truth, 1.0).f1
-        };
+        let f1 = |mut e: Localizer| f1_of(&e.solve(&passes), &truth);
         let mut stated = e.clone();
         let mut params = stated.params().clone();
         params.position_error_m = 0.2;
@@ -959,11 +959,8 @@ mod tests {
         let b = folded.solve(&passes);
         assert!(folded.evidence.folded_sites().count() > 0);
         assert_eq!(b.stats.readings, a.stats.readings);
-        let found =
-            |o: &Outcome| -> Vec<Source> { o.resolved.iter().map(|c| c.source.clone()).collect() };
         for o in [&a, &b] {
-            let s = crate::score::score(&found(o), &truth, 1.0);
-            assert_eq!(s.f1, 1.0, "{:?}", o.resolved);
+            assert_eq!(f1_of(o, &truth), 1.0, "{:?}", o.resolved);
         }
         assert!(folded.warnings().iter().any(|w| w.contains("folded into")));
         assert!(!whole.warnings().iter().any(|w| w.contains("folded into")));
