@@ -123,7 +123,8 @@ pub struct InputCounts {
     pub outliers: u64,
     /// Live input: the longest the ingest waited on estimates at once (milliseconds):
     /// estimates run beside it, so this is a provisional estimate's snapshot, or a
-    /// time-step boundary's wait for its estimate, the adoption and the next snapshot.
+    /// time-step boundary's adoption of its estimate and the next snapshot (input that
+    /// comes while that estimate still runs is held, not waited for).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_estimate_pause_ms: Option<f64>,
     /// Live input: the longest the ingest waited to start an outer-loop iteration's
@@ -131,10 +132,11 @@ pub struct InputCounts {
     /// iteration re-filtered during the input.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_refilter_pause_ms: Option<f64>,
-    /// Live input: the longest such re-filter ran beside the ingest (milliseconds), and the
-    /// most inputs that waited for one at once; the sources shown lagged the input by them.
+    /// Live input: the longest such re-filter ran beside the ingest (milliseconds).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_refilter_ms: Option<f64>,
+    /// Live input: the most inputs held at once, for a re-filter or for a time step's
+    /// estimate still running; the sources shown lagged the input by them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub most_held: Option<u64>,
 }

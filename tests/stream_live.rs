@@ -426,6 +426,9 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
             let input = obj["input"].as_object_mut().unwrap();
             assert!(input.remove("longest_estimate_pause_ms").is_some());
             input.remove("longest_refilter_pause_ms");
+            // How many inputs waited (for an estimate still running when its time step
+            // ended) depends on how fast they came.
+            input.remove("most_held");
             r
         })
         .collect();

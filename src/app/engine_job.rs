@@ -10,8 +10,8 @@ use crate::engine::Localizer;
 /// Whether an estimate's result counts or is only shown.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Urgency {
-    /// The committed estimate, adopted at the next time-step boundary: the ingest waits
-    /// for it there if it is not done.
+    /// The committed estimate, adopted at the next time-step boundary: the input after
+    /// that boundary is held until it is done.
     Counts,
     /// A provisional estimate, shown until the committed one is adopted (or dropped as
     /// stale): its threads run at the lowest priority (`LOWEST_PRIORITY`).
@@ -179,6 +179,24 @@ impl EngineJob {
                 Err(panic) => std::panic::resume_unwind(panic),
             },
             Run::Done(done) => *done,
+        }
+    }
+}
+
+#[cfg(test)]
+impl EngineJob {
+    /// This job, done only once `gate` says so (or after `at_most`): a test's estimate
+    /// that is still running when the boundary that adopts it comes.
+    pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> EngineJob {
+        let (started, urgency) = (self.started, self.urgency);
+        let handle = std::thread::spawn(move || {
+            let _ = gate.recv_timeout(at_most);
+            self.wait()
+        });
+        EngineJob {
+            run: Run::Going(handle),
+            started,
+            urgency,
         }
     }
 }

@@ -250,8 +250,12 @@ impl ReadingFeed for LiveFeed {
 
     fn status(&self, _speed: f64) -> (Feed, u64) {
         let waiting = !self.ended && self.last_input.elapsed() >= WAITING_AFTER;
-        let held = self.live.held_count();
-        (Feed::Live { waiting, held }, self.live.tally.rejected)
+        let feed = Feed::Live {
+            waiting,
+            held: self.live.held_count(),
+            held_for: self.live.held_for(),
+        };
+        (feed, self.live.tally.rejected)
     }
 
     fn apply(&mut self, cmd: &Command) -> Vec<String> {

@@ -11,8 +11,10 @@
 //! console and the sockets keep up). Where results take effect depends only on the input,
 //! so a recorded input gives the same sources on any machine (`engine::deferred`). The cost
 //! on the ingest thread is a snapshot (the sample of particles clustering takes, and the
-//! evidence; a whole copy for a re-filter) and, at a boundary, waiting for an estimate still
-//! running.
+//! evidence; a whole copy for a re-filter) and, at a boundary, the adoption. A boundary whose
+//! estimate is still running does not wait for it: the input after it is recorded, counted
+//! and held as for a re-filter, and the engine takes it, in order, once the estimate is
+//! adopted.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -20,6 +22,7 @@ use std::time::{Duration, Instant};
 use crate::app::command::Command;
 use crate::app::drive::{apply_engine_command, estimate_summary};
 use crate::app::engine_job::{EngineJob, Urgency};
+use crate::app::view::HeldFor;
 use crate::engine::Localizer;
 use crate::log::recorder::Recorder;
 use crate::readings::Reading;
@@ -103,10 +106,14 @@ pub struct Live {
     superseded: u64,
     /// A re-filter of all history running beside the ingest, and what for.
     refilter: Option<(EngineJob, Refilter)>,
-    /// What arrived while a re-filter ran (or while that is being caught up), in order.
+    /// A time step ended while its committed estimate still ran: the boundary is crossed
+    /// (the estimate adopted, the next one started) once that estimate is done.
+    boundary_waits: bool,
+    /// What arrived while a re-filter ran or a boundary waited (or while that is being
+    /// caught up), in order.
     held: VecDeque<Held>,
-    /// The longest the ingest waited on estimates at once (snapshot, wait, adoption), until
-    /// the input ended (after that nothing waits).
+    /// The longest the ingest waited on estimates at once (snapshot, adoption), until the
+    /// input ended (after that nothing waits).
     longest_estimate_pause: Duration,
     /// The longest the ingest waited to start a re-filter (the engine's copy).
     longest_refilter_pause: Duration,
@@ -141,6 +148,7 @@ impl Live {
             provisional: None,
             superseded: 0,
             refilter: None,
+            boundary_waits: false,
             held: VecDeque::new(),
             longest_estimate_pause: Duration::ZERO,
             longest_refilter_pause: Duration::ZERO,
@@ -194,10 +202,10 @@ impl Live {
         arrived
     }
 
-    /// Whether the engine is busy with a re-filter, or still taking in what arrived during
-    /// one: new input waits behind it.
+    /// Whether the engine is busy with a re-filter or a boundary waiting for its estimate,
+    /// or still taking in what arrived meanwhile: new input waits behind it.
     fn busy(&self) -> bool {
-        self.refilter.is_some() || !self.held.is_empty()
+        self.refilter.is_some() || self.boundary_waits || !self.held.is_empty()
     }
 
     /// Whether as much input is held as may be: take no more until some is caught up.
@@ -208,6 +216,17 @@ impl Live {
     /// Inputs waiting for the engine, for the console.
     pub fn held_count(&self) -> usize {
         self.held.len()
+    }
+
+    /// What they wait for, for the console.
+    pub fn held_for(&self) -> HeldFor {
+        if self.refilter.is_some() {
+            HeldFor::Refilter
+        } else if self.boundary_waits {
+            HeldFor::Estimate
+        } else {
+            HeldFor::CatchUp
+        }
     }
 
     fn hold(&mut self, held: Held) {
@@ -232,8 +251,9 @@ impl Live {
         if r.pass.is_some() {
             self.current_pass = r.pass;
         }
-        if self.refilter.is_some() {
-            // That time step's end started a re-filter: the reading waits for it.
+        if self.refilter.is_some() || self.boundary_waits {
+            // That time step's end started a re-filter, or waits for its estimate: the
+            // reading waits for it.
             self.held.push_front(Held::Record(Record::Reading(r)));
             return;
         }
@@ -263,8 +283,13 @@ impl Live {
         let at = self.readings;
         if self.busy() {
             self.hold(Held::Command(cmd.clone(), at));
+            let what = if self.boundary_waits {
+                "the last time step's estimate"
+            } else {
+                "the re-filter of the history"
+            };
             return vec![format!(
-                "{}: waits for the re-filter of the history ({} inputs before it)",
+                "{}: waits for {what} ({} inputs before it)",
                 cmd.name(),
                 self.held.len() - 1
             )];
@@ -331,11 +356,19 @@ impl Live {
         events
     }
 
-    /// Adopt a finished re-filter, then assimilate the input held for it in order until
-    /// `slice` is spent (`None`: all of it, waiting for re-filters to finish).
+    /// Cross a waiting boundary whose estimate is done, adopt a finished re-filter, then
+    /// assimilate the input held for them in order until `slice` is spent (`None`: all of
+    /// it, waiting for estimates and re-filters to finish).
     fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
         let started = Instant::now();
         loop {
+            if self.boundary_waits {
+                if slice.is_some() && !self.committed_done() {
+                    return;
+                }
+                self.boundary_waits = false;
+                self.cross_boundary();
+            }
             if let Some((job, why)) = self
                 .refilter
                 .take_if(|(j, _)| slice.is_none() || j.is_finished())
@@ -450,21 +483,26 @@ impl Live {
         }
     }
 
+    /// Whether the estimate started at the previous boundary is done (or there is none).
+    fn committed_done(&self) -> bool {
+        !matches!(&self.committed, Some(Committed::Running(job)) if !job.is_finished())
+    }
+
     /// Adopt the estimate started at the previous boundary (waiting for it if it still
-    /// runs) and, while the checksum is over `bg_thresh`, start the next iteration by
+    /// runs: only once the input has ended, as a boundary waits with the input held
+    /// otherwise) and, while the checksum is over `bg_thresh`, start the next iteration by
     /// re-filtering everything read so far with the resolved sources in the likelihood:
     /// beside the ingest while input may still come, in place once it has ended. Returns
-    /// how long the ingest waited for the estimate and its adoption (the re-filter's start
-    /// is timed on its own).
+    /// how long the adoption held the ingest (the re-filter's start is timed on its own).
     fn adopt_committed(&mut self) -> Duration {
         let Some(committed) = self.committed.take() else {
             return Duration::ZERO;
         };
-        let started = Instant::now();
         let done = match committed {
             Committed::Running(job) => job.wait(),
             Committed::Shown(done) => *done,
         };
+        let started = Instant::now();
         self.engine.adopt_estimate(done);
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_adopted_estimate(&self.engine);
@@ -496,7 +534,8 @@ impl Live {
     }
 
     /// End the current time step: adopt the estimate of the previous boundary, and start
-    /// one beside the ingest when due.
+    /// one beside the ingest when due; or, while that estimate still runs and input may
+    /// come, hold the input until it is done (`catch_up` crosses the boundary then).
     pub fn end_time_step(&mut self) {
         if self.in_pass == 0 {
             return;
@@ -513,6 +552,19 @@ impl Live {
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_stats(&self.engine);
         }
+        // Waiting here held the ingest for as long as the estimate overran the time step
+        // (issue 14's survey at 1e5 particles cut into time steps of 100 readings: 25-53 ms
+        // in every run, against 2.8-4.9 ms holding): holding the input costs it nothing,
+        // and the engine takes the same steps in the same order.
+        if !self.input_ended && !self.committed_done() {
+            self.boundary_waits = true;
+            return;
+        }
+        self.cross_boundary();
+    }
+
+    /// Adopt the previous boundary's estimate and start the next one when due.
+    fn cross_boundary(&mut self) {
         // The adoption and the next snapshot hold the ingest one after the other: one pause.
         let mut pause = self.adopt_committed();
         // A re-filter starts a new iteration, with no time step behind it: nothing is due
@@ -655,6 +707,65 @@ mod tests {
         assert_eq!(held, in_place);
     }
 
+    /// A time step that ends while the estimate it adopts still runs holds the input after
+    /// it (the ingest used to wait there, for as long as the estimate overran), commands
+    /// included, and the engine takes it in order once the estimate is done: the same
+    /// sources as when every estimate is done in time.
+    #[test]
+    fn a_boundary_whose_estimate_still_runs_holds_the_input_and_takes_it_in_order() {
+        // Held back for at most this long: were the boundary to wait for it, the test
+        // would find nothing held, rather than hang.
+        const AT_MOST: Duration = Duration::from_secs(20);
+        let run = |hold_back: bool| {
+            let (mut live, lines) = twice_surveyed();
+            let (open, gate) = std::sync::mpsc::channel();
+            let mut gate = Some(gate);
+            let (mut started_on, mut held, mut said) = (None, None, Vec::new());
+            for (i, line) in lines.iter().enumerate() {
+                live.line("test", i as u64 + 1, line);
+                // The first committed estimate (three passes in, on line 301) is held back
+                // past the next pass's end (line 401).
+                if started_on.is_none() && matches!(live.committed, Some(Committed::Running(_))) {
+                    started_on = Some(i);
+                    if let Some(gate) = gate.take().filter(|_| hold_back)
+                        && let Some(Committed::Running(job)) = live.committed.take()
+                    {
+                        live.committed = Some(Committed::Running(job.held_back(gate, AT_MOST)));
+                    }
+                }
+                let after = started_on.map(|s| i - s);
+                if after == Some(120) {
+                    said = live.command(&Command::Relabel);
+                }
+                if after == Some(150) && hold_back {
+                    let waiting = (live.held_count(), live.held_for());
+                    let _ = open.send(());
+                    // Once the estimate is done, the next look crosses the boundary.
+                    let deadline = Instant::now() + AT_MOST;
+                    while live.held_for() == HeldFor::Estimate && Instant::now() < deadline {
+                        std::thread::yield_now();
+                        live.poll();
+                    }
+                    held = Some((waiting, live.held_for() != HeldFor::Estimate));
+                }
+                live.poll();
+            }
+            live.finish();
+            (found(&live), (started_on, held), said)
+        };
+        let (in_time, _, _) = run(false);
+        let (held_back, held, said) = run(true);
+        // Lines 401-451 and the relabel after line 421.
+        // (Held for the estimate, not for a re-filter its adoption started.)
+        assert_eq!(held, (Some(300), Some(((52, HeldFor::Estimate), true))));
+        assert_eq!(
+            said,
+            ["relabel: waits for the last time step's estimate (21 inputs before it)"]
+        );
+        assert_eq!(held_back, in_time);
+        assert!(held_back.2 >= 2, "no second iteration: {held_back:?}");
+    }
+
     /// The estimates started every `estimate_every` readings are only shown, so they run
     /// below the ingest; the one a time step's end starts is adopted, and counts.
     #[test]
@@ -756,6 +867,23 @@ mod tests {
         );
     }
 
+    /// One line, and, when it ends a time step whose estimate still runs, polled until that
+    /// boundary is crossed: a re-filter the adoption starts then runs from this line on,
+    /// however long the estimate took.
+    fn line_then_cross(live: &mut Live, i: usize, line: &[u8]) {
+        live.line("test", i as u64 + 1, line);
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while live.boundary_waits {
+            assert!(
+                Instant::now() < deadline,
+                "line {}: the boundary never crossed",
+                i + 1
+            );
+            std::thread::yield_now();
+            live.poll();
+        }
+    }
+
     /// A command given while a re-filter runs waits behind the readings that came before
     /// it, and is applied once they are in, before the ones after it: the sources are
     /// those of the same command applied on the spot with every re-filter in place.
@@ -767,7 +895,7 @@ mod tests {
             .iter()
             .enumerate()
             .position(|(i, line)| {
-                probe.line("test", i as u64 + 1, line);
+                line_then_cross(&mut probe, i, line);
                 probe.refilter.is_some()
             })
             .expect("a re-filter mid-input");
@@ -776,7 +904,7 @@ mod tests {
             live.input_ended = in_place;
             let mut said = Vec::new();
             for (i, line) in lines.iter().enumerate() {
-                live.line("test", i as u64 + 1, line);
+                line_then_cross(&mut live, i, line);
                 if i == at {
                     said = live.command(&Command::Relabel);
                 }

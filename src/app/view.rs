@@ -154,12 +154,24 @@ pub enum Feed {
     Replay {
         speed: f64,
     },
-    /// `waiting`: nothing has arrived for a while; `held`: inputs waiting for the outer
-    /// loop's re-filter of the history.
+    /// `waiting`: nothing has arrived for a while; `held`: inputs waiting for the engine,
+    /// and what for.
     Live {
         waiting: bool,
         held: usize,
+        held_for: HeldFor,
     },
+}
+
+/// What a live feed's held inputs wait for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeldFor {
+    /// The outer loop's (or the operator's) re-filter of the history.
+    Refilter,
+    /// The estimate a time step's end adopts, still running.
+    Estimate,
+    /// Nothing now: the engine is taking them in.
+    CatchUp,
 }
 
 /// One line of the event log.

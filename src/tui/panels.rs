@@ -10,7 +10,7 @@ use super::keymap::KEYMAP;
 use super::state::{PARAMS, UiState};
 use super::theme::Theme;
 use crate::app::command::speed_label;
-use crate::app::view::{EngineView, Feed};
+use crate::app::view::{EngineView, Feed, HeldFor};
 use crate::estimate::labeling::Status;
 
 fn titled<'a>(title: &'a str, theme: &Theme) -> Block<'a> {
@@ -185,10 +185,17 @@ pub fn status_text(view: &EngineView, fps: f64, width: u16) -> String {
     let wide = width >= 130;
     let mode = match view.feed {
         Feed::Replay { speed } => format!("REPLAY {}", speed_label(speed)),
-        // The outer loop re-filters the history: sources shown lag the input until then.
+        // The outer loop re-filters the history, or a time step's end waits for its
+        // estimate: sources shown lag the input until then.
         Feed::Live {
-            held: held @ 1.., ..
-        } => format!("LIVE re-filtering, {held} inputs wait"),
+            held: held @ 1..,
+            held_for,
+            ..
+        } => match held_for {
+            HeldFor::Refilter => format!("LIVE re-filtering, {held} inputs wait"),
+            HeldFor::Estimate => format!("LIVE estimating, {held} inputs wait"),
+            HeldFor::CatchUp => format!("LIVE catching up, {held} inputs wait"),
+        },
         Feed::Live { waiting: false, .. } => "LIVE".to_string(),
         Feed::Live { waiting: true, .. } => "LIVE waiting for data".to_string(),
     };
@@ -469,6 +476,7 @@ mod tests {
         view.feed = Feed::Live {
             waiting: false,
             held: 0,
+            held_for: HeldFor::CatchUp,
         };
         view.arrival = Some(crate::app::view::Arrival {
             rate_per_s: 2.0,
@@ -481,12 +489,27 @@ mod tests {
         view.feed = Feed::Live {
             waiting: true,
             held: 412,
+            held_for: HeldFor::Refilter,
         };
         let line = status_text(&view, 25.0, 80);
         assert!(
             line.contains("LIVE re-filtering, 412 inputs wait"),
             "{line}"
         );
+        // And while a time step's end waits for the estimate it adopts, or the engine
+        // takes in what waited.
+        for (held_for, said) in [
+            (HeldFor::Estimate, "LIVE estimating, 12 inputs wait"),
+            (HeldFor::CatchUp, "LIVE catching up, 12 inputs wait"),
+        ] {
+            view.feed = Feed::Live {
+                waiting: false,
+                held: 12,
+                held_for,
+            };
+            let line = status_text(&view, 25.0, 80);
+            assert!(line.contains(said), "{line}");
+        }
     }
 
     #[test]

@@ -676,6 +676,7 @@ mod tests {
             feed: Feed::Live {
                 waiting: false,
                 held: 0,
+                held_for: crate::app::view::HeldFor::CatchUp,
             },
             finished: false,
             ..sample_view()
