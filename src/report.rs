@@ -135,6 +135,10 @@ pub struct InputCounts {
     /// Live input: the longest such re-filter ran beside the ingest (milliseconds).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub longest_refilter_ms: Option<f64>,
+    /// Live input: the longest a time step's end waited for the estimate it adopts, the
+    /// input held meanwhile (milliseconds); absent when every estimate was done in time.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub longest_estimate_overrun_ms: Option<f64>,
     /// Live input: the most inputs held at once, for a re-filter or for a time step's
     /// estimate still running; the sources shown lagged the input by them.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -427,8 +427,9 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
             assert!(input.remove("longest_estimate_pause_ms").is_some());
             input.remove("longest_refilter_pause_ms");
             // How many inputs waited (for an estimate still running when its time step
-            // ended) depends on how fast they came.
+            // ended), and how long, depends on how fast they came.
             input.remove("most_held");
+            input.remove("longest_estimate_overrun_ms");
             r
         })
         .collect();
@@ -477,8 +478,10 @@ fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_inpu
                 assert!(ms.is_some_and(|ms| ms > 0.0), "{timed}: {ms:?}");
             }
             input.remove("longest_estimate_pause_ms");
-            // How many inputs waited depends on how fast they came.
+            // How many inputs waited, and how long for an estimate, depends on how fast
+            // they came.
             input.remove("most_held");
+            input.remove("longest_estimate_overrun_ms");
             r
         })
         .collect();

@@ -53,6 +53,18 @@ fn slow_refilter_warning(longest: Duration, most_held: usize) -> String {
     )
 }
 
+/// An estimate longer than this past its time step's end (input held for it meanwhile) is
+/// said in the report, as a re-filter is.
+const SLOW_OVERRUN: Duration = Duration::from_secs(1);
+
+/// What a long overrun of a time step's estimate did to the results, for the report.
+fn slow_overrun_warning(longest: Duration, most_held: usize) -> String {
+    format!(
+        "a time step's estimate ran {:.1} s past the next time step's end; up to {most_held} inputs waited for it, so the sources shown lagged the input meanwhile: fewer particles (filter.particles), longer time steps (end_pass less often) or a higher estimate.steps_per_estimate keep a live survey current",
+        longest.as_secs_f64()
+    )
+}
+
 /// Why time steps were merged, for the report.
 fn merged_steps_warning(merged: u64) -> String {
     format!(
@@ -106,9 +118,10 @@ pub struct Live {
     superseded: u64,
     /// A re-filter of all history running beside the ingest, and what for.
     refilter: Option<(EngineJob, Refilter)>,
-    /// A time step ended while its committed estimate still ran: the boundary is crossed
-    /// (the estimate adopted, the next one started) once that estimate is done.
-    boundary_waits: bool,
+    /// A time step ended (at this moment) while its committed estimate still ran: the
+    /// boundary is crossed (the estimate adopted, the next one started) once that estimate
+    /// is done.
+    boundary_waits: Option<Instant>,
     /// What arrived while a re-filter ran or a boundary waited (or while that is being
     /// caught up), in order.
     held: VecDeque<Held>,
@@ -119,12 +132,17 @@ pub struct Live {
     longest_refilter_pause: Duration,
     /// The longest re-filter beside the ingest, and the most inputs held at once.
     longest_refilter: Duration,
+    /// The longest a boundary waited for its estimate, and the most inputs held for one.
+    longest_overrun: Duration,
+    most_held_overrun: usize,
     most_held: usize,
     input_ended: bool,
     /// Time steps shorter than `MIN_READINGS_PER_STEP` that were merged into the next.
     merged_steps: u64,
     /// A re-filter longer than this is warned of (`SLOW_REFILTER`; tests lower it).
     slow_refilter: Duration,
+    /// And an estimate's overrun (`SLOW_OVERRUN`).
+    slow_overrun: Duration,
 }
 
 impl Live {
@@ -148,15 +166,18 @@ impl Live {
             provisional: None,
             superseded: 0,
             refilter: None,
-            boundary_waits: false,
+            boundary_waits: None,
             held: VecDeque::new(),
             longest_estimate_pause: Duration::ZERO,
             longest_refilter_pause: Duration::ZERO,
             longest_refilter: Duration::ZERO,
+            longest_overrun: Duration::ZERO,
+            most_held_overrun: 0,
             most_held: 0,
             input_ended: false,
             merged_steps: 0,
             slow_refilter: SLOW_REFILTER,
+            slow_overrun: SLOW_OVERRUN,
         }
     }
 
@@ -205,7 +226,7 @@ impl Live {
     /// Whether the engine is busy with a re-filter or a boundary waiting for its estimate,
     /// or still taking in what arrived meanwhile: new input waits behind it.
     fn busy(&self) -> bool {
-        self.refilter.is_some() || self.boundary_waits || !self.held.is_empty()
+        self.refilter.is_some() || self.boundary_waits.is_some() || !self.held.is_empty()
     }
 
     /// Whether as much input is held as may be: take no more until some is caught up.
@@ -222,7 +243,7 @@ impl Live {
     pub fn held_for(&self) -> HeldFor {
         if self.refilter.is_some() {
             HeldFor::Refilter
-        } else if self.boundary_waits {
+        } else if self.boundary_waits.is_some() {
             HeldFor::Estimate
         } else {
             HeldFor::CatchUp
@@ -251,7 +272,7 @@ impl Live {
         if r.pass.is_some() {
             self.current_pass = r.pass;
         }
-        if self.refilter.is_some() || self.boundary_waits {
+        if self.refilter.is_some() || self.boundary_waits.is_some() {
             // That time step's end started a re-filter, or waits for its estimate: the
             // reading waits for it.
             self.held.push_front(Held::Record(Record::Reading(r)));
@@ -283,7 +304,7 @@ impl Live {
         let at = self.readings;
         if self.busy() {
             self.hold(Held::Command(cmd.clone(), at));
-            let what = if self.boundary_waits {
+            let what = if self.boundary_waits.is_some() {
                 "the last time step's estimate"
             } else {
                 "the re-filter of the history"
@@ -362,11 +383,13 @@ impl Live {
     fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
         let started = Instant::now();
         loop {
-            if self.boundary_waits {
+            if let Some(since) = self.boundary_waits {
                 if slice.is_some() && !self.committed_done() {
                     return;
                 }
-                self.boundary_waits = false;
+                self.boundary_waits = None;
+                self.longest_overrun = self.longest_overrun.max(since.elapsed());
+                self.most_held_overrun = self.most_held_overrun.max(self.held.len());
                 self.cross_boundary();
             }
             if let Some((job, why)) = self
@@ -557,7 +580,7 @@ impl Live {
         // in every run, against 2.8-4.9 ms holding): holding the input costs it nothing,
         // and the engine takes the same steps in the same order.
         if !self.input_ended && !self.committed_done() {
-            self.boundary_waits = true;
+            self.boundary_waits = Some(Instant::now());
             return;
         }
         self.cross_boundary();
@@ -607,6 +630,12 @@ impl Live {
         if self.longest_refilter > self.slow_refilter {
             notes.push(slow_refilter_warning(self.longest_refilter, self.most_held));
         }
+        if self.longest_overrun > self.slow_overrun {
+            notes.push(slow_overrun_warning(
+                self.longest_overrun,
+                self.most_held_overrun,
+            ));
+        }
         notes
     }
 
@@ -623,6 +652,8 @@ impl Live {
                 .then_some(self.longest_refilter_pause.as_secs_f64() * 1e3),
             longest_refilter_ms: (!self.longest_refilter.is_zero())
                 .then_some(self.longest_refilter.as_secs_f64() * 1e3),
+            longest_estimate_overrun_ms: (!self.longest_overrun.is_zero())
+                .then_some(self.longest_overrun.as_secs_f64() * 1e3),
             most_held: (self.most_held > 0).then_some(self.most_held as u64),
             ..Default::default()
         }
@@ -718,6 +749,7 @@ mod tests {
         const AT_MOST: Duration = Duration::from_secs(20);
         let run = |hold_back: bool| {
             let (mut live, lines) = twice_surveyed();
+            live.slow_overrun = Duration::ZERO;
             let (open, gate) = std::sync::mpsc::channel();
             let mut gate = Some(gate);
             let (mut started_on, mut held, mut said) = (None, None, Vec::new());
@@ -751,16 +783,33 @@ mod tests {
                 live.poll();
             }
             live.finish();
-            (found(&live), (started_on, held), said)
+            let overrun = live.input_counts(0).longest_estimate_overrun_ms;
+            let said = [said, live.warnings()].concat();
+            (found(&live), (started_on, held, overrun.is_some()), said)
         };
         let (in_time, _, _) = run(false);
         let (held_back, held, said) = run(true);
         // Lines 401-451 and the relabel after line 421.
         // (Held for the estimate, not for a re-filter its adoption started.)
-        assert_eq!(held, (Some(300), Some(((52, HeldFor::Estimate), true))));
         assert_eq!(
-            said,
-            ["relabel: waits for the last time step's estimate (21 inputs before it)"]
+            held,
+            (Some(300), Some(((52, HeldFor::Estimate), true)), true)
+        );
+        assert_eq!(
+            said[0],
+            "relabel: waits for the last time step's estimate (21 inputs before it)"
+        );
+        // How long it overran, and that the sources shown lagged (any overrun, here).
+        assert_eq!(said.len(), 2, "{said:?}");
+        assert!(
+            said[1].starts_with("a time step's estimate ran "),
+            "{}",
+            said[1]
+        );
+        assert!(
+            said[1].contains("up to 52 inputs waited for it"),
+            "{}",
+            said[1]
         );
         assert_eq!(held_back, in_time);
         assert!(held_back.2 >= 2, "no second iteration: {held_back:?}");
@@ -873,7 +922,7 @@ mod tests {
     fn line_then_cross(live: &mut Live, i: usize, line: &[u8]) {
         live.line("test", i as u64 + 1, line);
         let deadline = Instant::now() + Duration::from_secs(20);
-        while live.boundary_waits {
+        while live.boundary_waits.is_some() {
             assert!(
                 Instant::now() < deadline,
                 "line {}: the boundary never crossed",
