@@ -283,13 +283,9 @@ impl Live {
         self.since_estimate += 1;
         // One estimate running beside the ingest at a time: the second core is its.
         // (Shown only, so that this depends on timing changes no result.)
-        let committed_running = matches!(
-            &self.committed,
-            Some(Committed::Running(job)) if !job.is_finished()
-        );
         if self.estimate_every > 0
             && self.since_estimate >= self.estimate_every
-            && !committed_running
+            && self.committed_done()
             && self.provisional.is_none()
         {
             let (job, took) = self.start_estimate(Urgency::ShownOnly);
@@ -304,10 +300,9 @@ impl Live {
         let at = self.readings;
         if self.busy() {
             self.hold(Held::Command(cmd.clone(), at));
-            let what = if self.boundary_waits.is_some() {
-                "the last time step's estimate"
-            } else {
-                "the re-filter of the history"
+            let what = match self.held_for() {
+                HeldFor::Estimate => "the last time step's estimate",
+                HeldFor::Refilter | HeldFor::CatchUp => "the re-filter of the history",
             };
             return vec![format!(
                 "{}: waits for {what} ({} inputs before it)",
