@@ -445,7 +445,9 @@ fn a_recorded_stream_gives_the_same_report_however_fast_its_readings_arrive() {
 /// An outer-loop iteration re-filters all history beside the input: the stream says how
 /// long the ingest waited to start it and how long it ran (`input.longest_refilter_pause_ms`,
 /// `input.longest_refilter_ms`), and what came meanwhile is taken in order afterwards, so the
-/// report is the same whether the readings come all at once or 50 every 40 ms.
+/// report is the same whether the readings come all at once or 50 every 40 ms. (All at once,
+/// the input may end while the time step's end that starts the re-filter is still held for
+/// its screen: the re-filter then runs in place, with nothing left to wait for it.)
 #[test]
 fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_input() {
     let mission_file = mission("table1-4src.toml");
@@ -475,7 +477,9 @@ fn an_outer_loop_refilter_runs_beside_a_stream_and_leaves_its_result_to_the_inpu
             let input = obj["input"].as_object_mut().unwrap();
             for timed in ["longest_refilter_pause_ms", "longest_refilter_ms"] {
                 let ms = input.remove(timed).and_then(|v| v.as_f64());
-                assert!(ms.is_some_and(|ms| ms > 0.0), "{timed}: {ms:?}");
+                if pace.is_some() {
+                    assert!(ms.is_some_and(|ms| ms > 0.0), "{timed}: {ms:?}");
+                }
             }
             input.remove("longest_estimate_pause_ms");
             // How many inputs waited, and how long for an estimate, depends on how fast

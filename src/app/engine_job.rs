@@ -1,11 +1,12 @@
 //! Work on a copy of the engine, on its own thread, so that a live ingest keeps taking
 //! input meanwhile: an estimate over a snapshot (`engine::deferred` says how its results
-//! come back), or the outer loop's re-filter of all history over a whole copy.
+//! come back), or the outer loop's re-filter of all history over a whole copy; and the
+//! outlier screen that adopting an estimate begins with (`ScreenJob`).
 
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::engine::Localizer;
+use crate::engine::{Localizer, ScreenedFlags};
 
 /// Whether an estimate's result counts or is only shown.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -63,15 +64,36 @@ fn beside_the_ingest(urgency: Urgency, work: impl FnOnce() + Send) {
 }
 
 pub struct EngineJob {
-    run: Run,
+    run: Run<Localizer>,
     started: Instant,
     urgency: Urgency,
 }
 
-enum Run {
-    Going(JoinHandle<Localizer>),
+enum Run<T> {
+    Going(JoinHandle<T>),
     /// The thread could not be started: the work ran in place.
-    Done(Box<Localizer>),
+    Done(Box<T>),
+}
+
+impl<T> Run<T> {
+    fn is_finished(&self) -> bool {
+        match self {
+            Run::Going(handle) => handle.is_finished(),
+            Run::Done(_) => true,
+        }
+    }
+
+    /// The result, waiting for it. A panic in the work is a bug: it is carried on here,
+    /// where the caller's own handling sees it.
+    fn wait(self) -> T {
+        match self {
+            Run::Going(handle) => match handle.join() {
+                Ok(done) => done,
+                Err(panic) => std::panic::resume_unwind(panic),
+            },
+            Run::Done(done) => *done,
+        }
+    }
 }
 
 impl EngineJob {
@@ -159,10 +181,7 @@ impl EngineJob {
     }
 
     pub fn is_finished(&self) -> bool {
-        match &self.run {
-            Run::Going(handle) => handle.is_finished(),
-            Run::Done(_) => true,
-        }
+        self.run.is_finished()
     }
 
     /// How long since it started.
@@ -170,16 +189,40 @@ impl EngineJob {
         self.started.elapsed()
     }
 
-    /// The engine with the work done, waiting for it if it is still running. A panic in
-    /// the work is a bug: it is carried on here, where the caller's own handling sees it.
+    /// The engine with the work done, waiting for it if it is still running.
     pub fn wait(self) -> Localizer {
-        match self.run {
-            Run::Going(handle) => match handle.join() {
-                Ok(done) => done,
-                Err(panic) => std::panic::resume_unwind(panic),
-            },
-            Run::Done(done) => *done,
-        }
+        self.run.wait()
+    }
+}
+
+/// The outlier screen that adopting a committed estimate begins with
+/// (`Localizer::adoption_screen`), on its own thread while the input is held.
+pub struct ScreenJob {
+    run: Run<ScreenedFlags>,
+}
+
+impl ScreenJob {
+    /// The screen of `engine`'s evidence as it is, or `None` when it has none to run.
+    pub fn start(engine: &Localizer) -> Option<ScreenJob> {
+        let screen = engine.adoption_screen()?;
+        let spawned = std::thread::Builder::new()
+            .name("radloc-screen".into())
+            .spawn(move || screen.run());
+        let run = match spawned {
+            Ok(handle) => Run::Going(handle),
+            // Taken again (as `EngineJob::start` copies again) and run here.
+            Err(_) => Run::Done(Box::new(engine.adoption_screen()?.run())),
+        };
+        Some(ScreenJob { run })
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.run.is_finished()
+    }
+
+    /// The flags, waiting for them if the screen still runs.
+    pub fn wait(self) -> ScreenedFlags {
+        self.run.wait()
     }
 }
 
@@ -197,6 +240,21 @@ impl EngineJob {
             run: Run::Going(handle),
             started,
             urgency,
+        }
+    }
+}
+
+#[cfg(test)]
+impl ScreenJob {
+    /// This screen, done only once `gate` says so (or after `at_most`): a test's screen
+    /// still running when the ingest looks for it.
+    pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> ScreenJob {
+        let handle = std::thread::spawn(move || {
+            let _ = gate.recv_timeout(at_most);
+            self.wait()
+        });
+        ScreenJob {
+            run: Run::Going(handle),
         }
     }
 }

@@ -23,6 +23,9 @@ use crate::report::InputCounts;
 const INPUT_BATCH: usize = 256;
 /// "waiting for data" after this long without input.
 const WAITING_AFTER: Duration = Duration::from_secs(2);
+/// How long a live feed waits for input at most while a time step's end waits for its
+/// estimate or screen (`Live::boundary_waiting`).
+const BOUNDARY_LOOK: Duration = Duration::from_millis(1);
 
 /// What one piece of work did.
 #[derive(Default)]
@@ -64,6 +67,10 @@ pub trait ReadingFeed: Send {
     /// How the status line names the feed (`speed`: the replay speed), and the input lines
     /// rejected so far.
     fn status(&self, speed: f64) -> (Feed, u64);
+    /// Inputs arrived that the engine has not taken yet (held for it).
+    fn held(&self) -> usize {
+        0
+    }
     /// Apply a command that changes the engine (recorded); the event lines.
     fn apply(&mut self, cmd: &Command) -> Vec<String>;
     /// The next piece of work: one replayed reading, or what a live input delivered,
@@ -258,6 +265,10 @@ impl ReadingFeed for LiveFeed {
         (feed, self.live.tally.rejected)
     }
 
+    fn held(&self) -> usize {
+        self.live.held_count()
+    }
+
     fn apply(&mut self, cmd: &Command) -> Vec<String> {
         self.live.command(cmd)
     }
@@ -276,6 +287,16 @@ impl ReadingFeed for LiveFeed {
             work.events.extend(self.live.poll());
             return work;
         }
+        // A time step's end waiting for its screen or estimate is looked at sooner: every
+        // boundary holds the input for its adoption's screen, and looked at only when the
+        // wait for input ran out, issue 14's yard streamed at full speed was taken at
+        // 4,400-4,900 readings/s against 5,600-6,600 with the screen in place (6,300-6,700
+        // looked at so).
+        let wait = if self.live.boundary_waiting() {
+            wait.min(BOUNDARY_LOOK)
+        } else {
+            wait
+        };
         let mut next = match self.inputs.rx.recv_timeout(wait) {
             Ok(i) => Some(Ok(i)),
             Err(RecvTimeoutError::Timeout) => None,
@@ -298,8 +319,10 @@ impl ReadingFeed for LiveFeed {
                 break;
             }
         }
-        // A re-filter or estimate that finished meanwhile is taken in.
+        // A re-filter or estimate that finished meanwhile is taken in; input still held
+        // that can be taken now is taken at the next look, without waiting for more.
         work.events.extend(self.live.poll());
+        work.busy |= self.live.can_take_held();
         if !work.busy
             && !self.ended
             && self

@@ -21,9 +21,9 @@ use std::time::{Duration, Instant};
 
 use crate::app::command::Command;
 use crate::app::drive::{apply_engine_command, estimate_summary};
-use crate::app::engine_job::{EngineJob, Urgency};
+use crate::app::engine_job::{EngineJob, ScreenJob, Urgency};
 use crate::app::view::HeldFor;
-use crate::engine::Localizer;
+use crate::engine::{Localizer, ScreenedFlags};
 use crate::log::recorder::Recorder;
 use crate::readings::Reading;
 use crate::readings::decode::{Decoded, LineDecoder};
@@ -88,6 +88,17 @@ enum Refilter {
     Operator,
 }
 
+/// A time step's end not crossed yet, while input may still come: its committed estimate
+/// still runs, or the outlier screen its adoption begins with runs beside the ingest.
+struct Boundary {
+    /// When the time step ended.
+    since: Instant,
+    /// Whether the estimate was still running then (an overrun, reported).
+    estimate_late: bool,
+    /// Started once the estimate is done (`ScreenJob`).
+    screen: Option<ScreenJob>,
+}
+
 /// Input that came while the engine re-filtered, kept in order for it.
 enum Held {
     Record(Record),
@@ -118,10 +129,10 @@ pub struct Live {
     superseded: u64,
     /// A re-filter of all history running beside the ingest, and what for.
     refilter: Option<(EngineJob, Refilter)>,
-    /// A time step ended (at this moment) while its committed estimate still ran: the
-    /// boundary is crossed (the estimate adopted, the next one started) once that estimate
-    /// is done.
-    boundary_waits: Option<Instant>,
+    /// A time step ended while its committed estimate still ran, or while the outlier
+    /// screen its adoption begins with runs: the boundary is crossed (the estimate adopted,
+    /// the next one started) once both are done.
+    boundary_waits: Option<Boundary>,
     /// What arrived while a re-filter ran or a boundary waited (or while that is being
     /// caught up), in order.
     held: VecDeque<Held>,
@@ -227,6 +238,18 @@ impl Live {
     /// or still taking in what arrived meanwhile: new input waits behind it.
     fn busy(&self) -> bool {
         self.refilter.is_some() || self.boundary_waits.is_some() || !self.held.is_empty()
+    }
+
+    /// Whether held input can be taken in now (nothing it waits for still runs): the
+    /// caller should look again at once rather than wait for more input.
+    pub fn can_take_held(&self) -> bool {
+        !self.held.is_empty() && self.refilter.is_none() && self.boundary_waits.is_none()
+    }
+
+    /// Whether a time step's end waits for its estimate or its adoption's screen: work of
+    /// a few milliseconds, so the caller should look again soon.
+    pub fn boundary_waiting(&self) -> bool {
+        self.boundary_waits.is_some()
     }
 
     /// Whether as much input is held as may be: take no more until some is caught up.
@@ -378,14 +401,12 @@ impl Live {
     fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
         let started = Instant::now();
         loop {
-            if let Some(since) = self.boundary_waits {
-                if slice.is_some() && !self.committed_done() {
+            if self.boundary_waits.is_some() {
+                let Some(screened) = self.boundary_ready(slice.is_none()) else {
                     return;
-                }
+                };
                 self.boundary_waits = None;
-                self.longest_overrun = self.longest_overrun.max(since.elapsed());
-                self.most_held_overrun = self.most_held_overrun.max(self.held.len());
-                self.cross_boundary();
+                self.cross_boundary(screened);
             }
             if let Some((job, why)) = self
                 .refilter
@@ -501,6 +522,35 @@ impl Live {
         }
     }
 
+    /// Whether the waiting boundary can be crossed now, and with what screen's flags: once
+    /// its estimate is done, its adoption's outlier screen is started beside the ingest, and
+    /// looked for at the next look. `wait`: wait for both (the screen then runs in place,
+    /// as nothing is taken meanwhile).
+    fn boundary_ready(&mut self, wait: bool) -> Option<Option<ScreenedFlags>> {
+        let estimate_done = self.committed_done();
+        let held = self.held.len();
+        let boundary = self.boundary_waits.as_mut()?;
+        if boundary.screen.is_none() {
+            if !estimate_done && !wait {
+                return None;
+            }
+            if boundary.estimate_late {
+                boundary.estimate_late = false;
+                self.longest_overrun = self.longest_overrun.max(boundary.since.elapsed());
+                self.most_held_overrun = self.most_held_overrun.max(held);
+            }
+            if wait {
+                return Some(None);
+            }
+            boundary.screen = ScreenJob::start(&self.engine);
+            return boundary.screen.is_none().then_some(None);
+        }
+        if !wait && !boundary.screen.as_ref().is_some_and(ScreenJob::is_finished) {
+            return None;
+        }
+        Some(boundary.screen.take().map(ScreenJob::wait))
+    }
+
     /// Whether the estimate started at the previous boundary is done (or there is none).
     fn committed_done(&self) -> bool {
         !matches!(&self.committed, Some(Committed::Running(job)) if !job.is_finished())
@@ -512,7 +562,7 @@ impl Live {
     /// re-filtering everything read so far with the resolved sources in the likelihood:
     /// beside the ingest while input may still come, in place once it has ended. Returns
     /// how long the adoption held the ingest (the re-filter's start is timed on its own).
-    fn adopt_committed(&mut self) -> Duration {
+    fn adopt_committed(&mut self, screened: Option<ScreenedFlags>) -> Duration {
         let Some(committed) = self.committed.take() else {
             return Duration::ZERO;
         };
@@ -521,7 +571,10 @@ impl Live {
             Committed::Shown(done) => *done,
         };
         let started = Instant::now();
-        self.engine.adopt_estimate(done);
+        match screened {
+            Some(flags) => self.engine.adopt_screened_estimate(done, flags),
+            None => self.engine.adopt_estimate(done),
+        }
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_adopted_estimate(&self.engine);
         }
@@ -574,17 +627,29 @@ impl Live {
         // (issue 14's survey at 1e5 particles cut into time steps of 100 readings: 25-53 ms
         // in every run, against 2.8-4.9 ms holding): holding the input costs it nothing,
         // and the engine takes the same steps in the same order.
-        if !self.input_ended && !self.committed_done() {
-            self.boundary_waits = Some(Instant::now());
+        // The adoption's outlier screen, over every recent reading, held the ingest 47 ms
+        // at 20,000 readings (issue 14's survey read for 50 passes): it runs beside it
+        // (`boundary_ready`) while the input is held, and the crossing takes its flags.
+        if !self.input_ended && self.committed.is_some() {
+            self.boundary_waits = Some(Boundary {
+                since: Instant::now(),
+                estimate_late: !self.committed_done(),
+                screen: None,
+            });
+            if let Some(screened) = self.boundary_ready(false) {
+                self.boundary_waits = None;
+                self.cross_boundary(screened);
+            }
             return;
         }
-        self.cross_boundary();
+        self.cross_boundary(None);
     }
 
-    /// Adopt the previous boundary's estimate and start the next one when due.
-    fn cross_boundary(&mut self) {
+    /// Adopt the previous boundary's estimate (with the flags of its outlier screen, when
+    /// that ran beside the ingest) and start the next one when due.
+    fn cross_boundary(&mut self, screened: Option<ScreenedFlags>) {
         // The adoption and the next snapshot hold the ingest one after the other: one pause.
-        let mut pause = self.adopt_committed();
+        let mut pause = self.adopt_committed(screened);
         // A re-filter starts a new iteration, with no time step behind it: nothing is due
         // (the engine shown meanwhile still counts the old iteration's steps).
         if self.refilter.is_none() && self.engine.estimate_due() {
@@ -599,13 +664,17 @@ impl Live {
     /// The input ended: close the open time step (however short) and estimate on everything.
     pub fn finish(&mut self) -> Vec<String> {
         let mut events = Vec::new();
-        self.catch_up(None, &mut events);
+        // Ended before the held input is caught up: nothing waits on that any more, so its
+        // boundaries are not pauses of the ingest (counted as such, a stream that ended
+        // with thousands of readings held reported the screens and re-filters taken in
+        // place then: 45-60 ms on issue 14's survey read for 50 passes).
         self.input_ended = true;
+        self.catch_up(None, &mut events);
         if self.in_pass > 0 && self.in_pass < MIN_READINGS_PER_STEP {
             self.in_pass = MIN_READINGS_PER_STEP;
         }
         self.end_time_step();
-        self.adopt_committed();
+        self.adopt_committed(None);
         if let Some((job, _)) = self.provisional.take() {
             job.wait();
         }
@@ -810,6 +879,65 @@ mod tests {
         assert!(held_back.2 >= 2, "no second iteration: {held_back:?}");
     }
 
+    /// A time step's end whose estimate is done holds the input after it while the outlier
+    /// screen its adoption begins with runs beside the ingest (on the ingest it took 47 ms
+    /// at 20,000 readings), and crosses with that screen's flags once it is done: the same
+    /// sources as when every screen is done at once.
+    #[test]
+    fn a_boundary_holds_the_input_while_its_adoption_screen_runs_beside() {
+        const AT_MOST: Duration = Duration::from_secs(20);
+        let run = |hold_back: bool| {
+            let (mut live, lines) = twice_surveyed();
+            let (open, gate) = std::sync::mpsc::channel();
+            let mut gate = Some(gate);
+            let (mut gated_on, mut held) = (None, None);
+            for (i, line) in lines.iter().enumerate() {
+                // Every estimate done before the next line: each boundary starts a screen.
+                let deadline = Instant::now() + AT_MOST;
+                while !live.committed_done() && Instant::now() < deadline {
+                    std::thread::yield_now();
+                }
+                live.line("test", i as u64 + 1, line);
+                if let Some(boundary) = live.boundary_waits.as_mut()
+                    && let Some(screen) = boundary.screen.take()
+                {
+                    boundary.screen = Some(match gate.take().filter(|_| hold_back) {
+                        Some(gate) => {
+                            gated_on = Some(i);
+                            screen.held_back(gate, AT_MOST)
+                        }
+                        None => screen,
+                    });
+                }
+                if gated_on.is_some_and(|g| i == g + 30) {
+                    held = Some((live.held_count(), live.held_for()));
+                    // Looked at again soon, but nothing can be taken yet.
+                    assert!(live.boundary_waiting() && !live.can_take_held());
+                    let _ = open.send(());
+                    let deadline = Instant::now() + AT_MOST;
+                    while live.boundary_waits.is_some() && Instant::now() < deadline {
+                        std::thread::yield_now();
+                        live.poll();
+                    }
+                    assert!(!live.boundary_waiting());
+                    let free = live.refilter.is_none();
+                    assert_eq!(live.can_take_held(), free && live.held_count() > 0);
+                }
+                live.poll();
+            }
+            live.finish();
+            (found(&live), gated_on, held)
+        };
+        let (at_once, _, _) = run(false);
+        let (held_back, gated_on, held) = run(true);
+        // The second boundary (the first with an estimate to adopt): the reading that
+        // ended its time step and the 30 after it.
+        assert_eq!(gated_on, Some(400));
+        assert_eq!(held, Some((31, HeldFor::Estimate)));
+        assert_eq!(held_back, at_once);
+        assert!(held_back.2 >= 2, "no second iteration: {held_back:?}");
+    }
+
     /// The estimates started every `estimate_every` readings are only shown, so they run
     /// below the ingest; the one a time step's end starts is adopted, and counts.
     #[test]
@@ -893,8 +1021,10 @@ mod tests {
         let run = |limit: Duration| {
             let (mut live, lines) = twice_surveyed();
             live.slow_refilter = limit;
+            // Each boundary crossed as the input comes, as the stream's loop looks between
+            // lines: a re-filter that starts only once the input has ended runs in place.
             for (i, line) in lines.iter().enumerate() {
-                live.line("test", i as u64 + 1, line);
+                line_then_cross(&mut live, i, line);
             }
             live.finish();
             live.warnings()
@@ -909,6 +1039,30 @@ mod tests {
             "{}",
             said[0]
         );
+    }
+
+    /// Input still held when the input ends is taken with the input ended: nothing waits
+    /// on it any more, so its re-filters run in place and none of its work is reported as
+    /// the ingest waiting (it was: a stream that ended with thousands of readings held
+    /// reported their in-place screens as 45-60 ms pauses). The sources are the same.
+    #[test]
+    fn input_held_when_the_input_ends_is_taken_in_place_and_not_reported_as_waits() {
+        let (mut reference, lines) = twice_surveyed();
+        reference.input_ended = true;
+        let (mut held, _) = twice_surveyed();
+        for (i, line) in lines.iter().enumerate() {
+            reference.line("test", i as u64 + 1, line);
+            // Never looked at: from the second boundary on, everything is held.
+            held.line("test", i as u64 + 1, line);
+        }
+        assert!(held.held_count() > 300, "{} held", held.held_count());
+        reference.finish();
+        held.finish();
+        let counts = held.input_counts(0);
+        assert_eq!(counts.longest_refilter_ms, None);
+        assert_eq!(counts.longest_refilter_pause_ms, None);
+        assert_eq!(found(&held), found(&reference));
+        assert!(found(&held).2 >= 2, "no second iteration");
     }
 
     /// One line, and, when it ends a time step whose estimate still runs, polled until that

@@ -95,7 +95,8 @@ pub struct Finished {
     pub input: Option<crate::report::InputCounts>,
     /// The survey ran to its end (a replay's last reading, a live input's end).
     pub completed: bool,
-    /// A live session's readings a second between its first and last reading.
+    /// A live session's readings a second, from its first reading's arrival until the
+    /// engine had taken the last one.
     pub sustained_rate: f64,
     /// What the driver has to say in the report (merged time steps, the UDP caveat).
     pub notes: Vec<String>,
@@ -247,8 +248,10 @@ struct Runner {
     time_s: f64,
     /// When live readings arrived, over the last `ARRIVAL_WINDOW`.
     arrivals: VecDeque<Instant>,
-    /// The first live reading's arrival (for the sustained rate).
+    /// The first live reading's arrival, and the last moment the engine had taken every
+    /// reading arrived (for the sustained rate).
     first_arrival: Option<Instant>,
+    caught_up: Option<Instant>,
     started: Instant,
     ending: Ending,
     /// Whether it runs on one of rayon's workers (`on_pool_worker`).
@@ -573,6 +576,13 @@ impl Runner {
         for e in work.closing {
             self.log(e);
         }
+        let arrived_since = self
+            .arrivals
+            .back()
+            .is_some_and(|a| self.caught_up.is_none_or(|c| c < *a));
+        if arrived_since && self.feed.held() == 0 {
+            self.caught_up = Some(Instant::now());
+        }
         (work.busy, pause)
     }
 
@@ -656,9 +666,14 @@ impl Runner {
     /// The end of a session: its last estimate, map and log, and the engine handed back.
     fn close(mut self) -> Finished {
         let completed = self.feed.finished();
-        let sustained_rate = match (self.first_arrival, self.arrivals.back()) {
-            (Some(a), Some(b)) if *b > a => {
-                self.busy_readings.saturating_sub(1) as f64 / (*b - a).as_secs_f64()
+        // Until the engine had taken them, not until they arrived: input held for the
+        // engine (a re-filter, an estimate, a screen at a time step's end) arrives as fast
+        // as it is sent: counted to its arrival, issue 14's yard streamed at full speed
+        // read 11,400-14,900 readings/s, about twice what the engine took.
+        let last = self.caught_up.max(self.arrivals.back().copied());
+        let sustained_rate = match (self.first_arrival, last) {
+            (Some(a), Some(b)) if b > a => {
+                self.busy_readings.saturating_sub(1) as f64 / (b - a).as_secs_f64()
             }
             _ => 0.0,
         };
@@ -787,6 +802,7 @@ impl Session {
             time_s: 0.0,
             arrivals: VecDeque::new(),
             first_arrival: None,
+            caught_up: None,
             started: Instant::now(),
             ending: start.ending,
             on_pool: start.on_pool,

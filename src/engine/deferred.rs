@@ -11,9 +11,19 @@
 //!   candidates stand in for the committed ones until the next committed estimate, and
 //!   nothing in the filter or in later estimates depends on it or on when it finished.
 
+//!
+//! Adopting a committed estimate screens the evidence for outliers first, over every recent
+//! reading: at 20,000 readings of a spot read 50 times that took 47 ms, which held a live
+//! ingest (issue 14's survey read for 50 passes at 1e5 particles: the longest pause 60 ms).
+//! So the screen can be taken out (`adoption_screen`), run on another thread while the
+//! input is held, and its flags handed to `adopt_screened_estimate`: the same flags, so the
+//! same results.
+
 use super::{CandidateFit, Localizer};
 use crate::estimate::labeling::Candidate;
+use crate::estimate::outliers::Screen;
 use crate::filter::update::ParticleFilter;
+use crate::readings::Reading;
 
 /// What a provisional estimate shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,7 +32,53 @@ pub(super) struct Provisional {
     pub fits: Vec<CandidateFit>,
 }
 
+/// The outlier screen an adoption runs first, out of the engine: the recent readings as
+/// they were, and the screen set for them.
+#[derive(Debug, Clone)]
+pub struct AdoptionScreen {
+    key: (usize, Screen),
+    readings: Vec<Reading>,
+}
+
+/// The flags of an `AdoptionScreen`, for the evidence it was taken from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScreenedFlags {
+    key: (usize, Screen),
+    flags: Vec<bool>,
+}
+
+impl AdoptionScreen {
+    pub fn run(self) -> ScreenedFlags {
+        ScreenedFlags {
+            flags: self.key.1.flags(&self.readings),
+            key: self.key,
+        }
+    }
+}
+
 impl Localizer {
+    /// The screen `adopt_estimate` would run now, to run elsewhere; `None` when there is
+    /// nothing to run (the flags hold for this evidence, or the screen is off). Copying the
+    /// readings costs a fiftieth of screening them (0.10 against 47 ms at 20,000).
+    pub fn adoption_screen(&self) -> Option<AdoptionScreen> {
+        let key = (self.evidence.len(), self.outlier_screen());
+        (key.1.enabled && self.screened != Some(key)).then(|| AdoptionScreen {
+            key,
+            readings: self.evidence.recent().to_vec(),
+        })
+    }
+
+    /// `adopt_estimate`, with the outlier flags of `screened` where they are this
+    /// evidence's (nothing read, and the screen unchanged, since it was taken); otherwise
+    /// the screen is run here.
+    pub fn adopt_screened_estimate(&mut self, done: Localizer, screened: ScreenedFlags) {
+        let now = (self.evidence.len(), self.outlier_screen());
+        if screened.key == now && screened.flags.len() == self.evidence.recent().len() {
+            self.set_screened(screened.key, screened.flags);
+        }
+        self.adopt_estimate(done);
+    }
+
     /// A copy of this engine to run `estimate` on beside the ingest. Clustering takes at
     /// most a systematic sample of the particles (`points_to_cluster`), so the copy holds
     /// only that sample and an empty filter: a whole copy at 1e6 particles held the ingest
@@ -159,6 +215,49 @@ mod tests {
         let stats = direct.stats();
         assert!(stats.dropout_share.is_some() && stats.position_error_m.is_some());
         assert_eq!(here.stats(), stats);
+    }
+
+    /// The screen taken out at a boundary, run elsewhere and handed back, gives the
+    /// adoption in place; its flags are the ones taken (not screened again), and flags of
+    /// other evidence (a reading taken since) are not.
+    #[test]
+    fn an_adoption_screened_beside_is_the_adoption_screened_in_place() {
+        let (mut here, mut passes) = engine_and_passes(5);
+        // A spike in the last pass, so that the flags carry something.
+        let last = passes.len() - 1;
+        passes[last][7].counts = 20_000;
+        observe_all(&mut here, &passes[..last]);
+        here.end_time_step(true);
+        let mut snapshot = here.snapshot_for_estimate();
+        snapshot.estimate();
+        for r in &passes[last] {
+            here.observe(r);
+        }
+        here.end_time_step(true);
+        let mut in_place = here.clone();
+        in_place.adopt_estimate(snapshot.clone());
+        assert_eq!(in_place.stats().outliers, 1, "the spike is screened out");
+        let screen = here.adoption_screen().expect("a screen to run");
+        let flags = screen.clone().run();
+        let mut beside = here.clone();
+        beside.adopt_screened_estimate(snapshot.clone(), flags.clone());
+        assert_eq!(beside.stats(), in_place.stats());
+        assert_eq!(beside.candidates(), in_place.candidates());
+        assert_eq!(beside.resolved(), in_place.resolved());
+        // The flags handed back are what the adoption takes: a flag cleared stays cleared.
+        let mut cleared = flags.clone();
+        cleared.flags.iter_mut().for_each(|f| *f = false);
+        let mut taken = here.clone();
+        taken.adopt_screened_estimate(snapshot.clone(), cleared.clone());
+        assert_eq!(taken.stats().outliers, 0);
+        // Taken before a reading it did not see, they are not: the adoption screens anew.
+        let mut later = here.clone();
+        later.observe(&passes[last][8]);
+        let mut reference = later.clone();
+        reference.adopt_estimate(snapshot.clone());
+        later.adopt_screened_estimate(snapshot, cleared);
+        assert_eq!(later.stats().outliers, 1);
+        assert_eq!(later.stats(), reference.stats());
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod replay;
 mod second_opinion;
 mod warnings;
 
+pub use deferred::{AdoptionScreen, ScreenedFlags};
 pub use fits::CandidateFit;
 
 use rand::SeedableRng;
@@ -478,6 +479,11 @@ impl Localizer {
             return;
         }
         let flags = key.1.flags(self.evidence.recent());
+        self.set_screened(key, flags);
+    }
+
+    /// The screen's `flags` on the recent readings, for the evidence and screen of `key`.
+    fn set_screened(&mut self, key: (usize, outliers::Screen), flags: Vec<bool>) {
         self.evidence.set_outliers(flags);
         self.screened = Some(key);
         self.stats.outliers = self.evidence.outlier_count();
