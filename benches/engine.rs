@@ -327,7 +327,8 @@ fn shipped_at_1e5(mission: &str) -> radloc::app::replay::Prepared {
 
 /// What a live stream's ingest waits for at a time-step boundary (`app::live`), at 1e5
 /// particles: the snapshot an estimate starts from, the outlier screen, and adopting the
-/// estimate of the boundary before (its screen and checksum redone over the readings since).
+/// estimate of the boundary before (its screen and checksum redone over the readings since,
+/// here or beside the ingest).
 /// On issue 14's survey (`survey40-8src`, 5 passes of 400) after 4 passes, and on the live
 /// yard (`live-two-sources`, 10 passes of 100, each spot read every pass) after 8.
 fn live_boundary(c: &mut Criterion) {
@@ -371,6 +372,22 @@ fn live_boundary(c: &mut Criterion) {
                 },
                 BatchSize::LargeInput,
             )
+        });
+        // What a live stream's ingest does of that adoption, its screen and checksum worked
+        // out beside it (`adoption_work`), and that work itself.
+        let checked = engine.adoption_work(&done).run();
+        g.bench_function(BenchmarkId::new("adopt_checked", mission), |b| {
+            b.iter_batched(
+                || (engine.clone(), done.clone(), checked.clone()),
+                |(mut engine, done, checked)| {
+                    let copy = engine.adopt_checked_estimate(done, checked);
+                    (engine, copy)
+                },
+                BatchSize::LargeInput,
+            )
+        });
+        g.bench_function(BenchmarkId::new("adoption_work", mission), |b| {
+            b.iter(|| black_box(&engine).adoption_work(&done).run())
         });
     }
     g.finish();

@@ -1,12 +1,12 @@
 //! Work on a copy of the engine, on its own thread, so that a live ingest keeps taking
 //! input meanwhile: an estimate over a snapshot (`engine::deferred` says how its results
 //! come back), or the outer loop's re-filter of all history over a whole copy; and the
-//! outlier screen that adopting an estimate begins with (`ScreenJob`).
+//! outlier screen and checksum that adopting an estimate begins with (`AdoptionJob`).
 
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::engine::{Localizer, ScreenedFlags};
+use crate::engine::{AdoptionChecked, Evidence, Localizer};
 
 /// Whether an estimate's result counts or is only shown.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,10 +100,28 @@ impl EngineJob {
     /// `estimate` on a snapshot of `engine` (the sample clustering takes, no filter), on
     /// the cores the ingest leaves it (`beside_the_ingest`), as urgent as its result.
     pub fn estimate(engine: &Localizer, urgency: Urgency) -> EngineJob {
+        Self::estimate_on(engine, || engine.snapshot_for_estimate(), urgency)
+    }
+
+    /// `estimate`, on a snapshot holding `evidence`, a copy of `engine`'s own (the one its
+    /// adoption's work was done on), so that the snapshot need not copy it again.
+    pub fn estimate_from(engine: &Localizer, evidence: Evidence, urgency: Urgency) -> EngineJob {
+        Self::estimate_on(
+            engine,
+            || engine.snapshot_for_estimate_from(evidence),
+            urgency,
+        )
+    }
+
+    fn estimate_on(
+        engine: &Localizer,
+        snapshot: impl FnOnce() -> Localizer,
+        urgency: Urgency,
+    ) -> EngineJob {
         Self::start(
             "radloc-estimate",
-            engine,
-            Localizer::snapshot_for_estimate,
+            snapshot,
+            || engine.snapshot_for_estimate(),
             urgency,
             move |e| {
                 beside_the_ingest(urgency, || {
@@ -135,23 +153,24 @@ impl EngineJob {
     fn refiltering(engine: &Localizer, work: fn(&mut Localizer)) -> EngineJob {
         Self::start(
             "radloc-refilter",
-            engine,
-            Localizer::clone,
+            || engine.clone(),
+            || engine.clone(),
             Urgency::Counts,
             work,
         )
     }
 
-    /// `work` on `copy(engine)` on a thread named `name`, its result as urgent as `urgency`.
+    /// `work` on the engine `copy` makes, on a thread named `name`, its result as urgent as
+    /// `urgency`; should no thread start, on the one `copy_again` makes, here.
     fn start(
         name: &str,
-        engine: &Localizer,
-        copy: fn(&Localizer) -> Localizer,
+        copy: impl FnOnce() -> Localizer,
+        copy_again: impl FnOnce() -> Localizer,
         urgency: Urgency,
         work: impl FnOnce(&mut Localizer) + Clone + Send + 'static,
     ) -> EngineJob {
         let started = Instant::now();
-        let mut copied = copy(engine);
+        let mut copied = copy();
         // Kept for the work in place, should the thread not start.
         let in_place = work.clone();
         let spawned = std::thread::Builder::new()
@@ -163,7 +182,7 @@ impl EngineJob {
         let run = match spawned {
             Ok(handle) => Run::Going(handle),
             Err(_) => {
-                let mut copied = copy(engine);
+                let mut copied = copy_again();
                 in_place(&mut copied);
                 Run::Done(Box::new(copied))
             }
@@ -195,33 +214,32 @@ impl EngineJob {
     }
 }
 
-/// The outlier screen that adopting a committed estimate begins with
-/// (`Localizer::adoption_screen`), on its own thread while the input is held.
-pub struct ScreenJob {
-    run: Run<ScreenedFlags>,
+/// The outlier screen and checksum that adopting the committed estimate `done` begins with
+/// (`Localizer::adoption_work`), on their own thread while the input is held.
+pub struct AdoptionJob {
+    run: Run<AdoptionChecked>,
 }
 
-impl ScreenJob {
-    /// The screen of `engine`'s evidence as it is, or `None` when it has none to run.
-    pub fn start(engine: &Localizer) -> Option<ScreenJob> {
-        let screen = engine.adoption_screen()?;
+impl AdoptionJob {
+    pub fn start(engine: &Localizer, done: &Localizer) -> AdoptionJob {
+        let work = engine.adoption_work(done);
         let spawned = std::thread::Builder::new()
-            .name("radloc-screen".into())
-            .spawn(move || screen.run());
+            .name("radloc-adoption".into())
+            .spawn(move || work.run());
         let run = match spawned {
             Ok(handle) => Run::Going(handle),
             // Taken again (as `EngineJob::start` copies again) and run here.
-            Err(_) => Run::Done(Box::new(engine.adoption_screen()?.run())),
+            Err(_) => Run::Done(Box::new(engine.adoption_work(done).run())),
         };
-        Some(ScreenJob { run })
+        AdoptionJob { run }
     }
 
     pub fn is_finished(&self) -> bool {
         self.run.is_finished()
     }
 
-    /// The flags, waiting for them if the screen still runs.
-    pub fn wait(self) -> ScreenedFlags {
+    /// The result, waiting for it if the work still runs.
+    pub fn wait(self) -> AdoptionChecked {
         self.run.wait()
     }
 }
@@ -245,15 +263,15 @@ impl EngineJob {
 }
 
 #[cfg(test)]
-impl ScreenJob {
-    /// This screen, done only once `gate` says so (or after `at_most`): a test's screen
+impl AdoptionJob {
+    /// This work, done only once `gate` says so (or after `at_most`): a test's screen
     /// still running when the ingest looks for it.
-    pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> ScreenJob {
+    pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> AdoptionJob {
         let handle = std::thread::spawn(move || {
             let _ = gate.recv_timeout(at_most);
             self.wait()
         });
-        ScreenJob {
+        AdoptionJob {
             run: Run::Going(handle),
         }
     }

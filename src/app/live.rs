@@ -21,9 +21,9 @@ use std::time::{Duration, Instant};
 
 use crate::app::command::Command;
 use crate::app::drive::{apply_engine_command, estimate_summary};
-use crate::app::engine_job::{EngineJob, ScreenJob, Urgency};
+use crate::app::engine_job::{AdoptionJob, EngineJob, Urgency};
 use crate::app::view::HeldFor;
-use crate::engine::{Localizer, ScreenedFlags};
+use crate::engine::{AdoptionChecked, Evidence, Localizer};
 use crate::log::recorder::Recorder;
 use crate::readings::Reading;
 use crate::readings::decode::{Decoded, LineDecoder};
@@ -89,14 +89,15 @@ enum Refilter {
 }
 
 /// A time step's end not crossed yet, while input may still come: its committed estimate
-/// still runs, or the outlier screen its adoption begins with runs beside the ingest.
+/// still runs, or the outlier screen and checksum its adoption begins with run beside the
+/// ingest.
 struct Boundary {
     /// When the time step ended.
     since: Instant,
     /// Whether the estimate was still running then (an overrun, reported).
     estimate_late: bool,
-    /// Started once the estimate is done (`ScreenJob`).
-    screen: Option<ScreenJob>,
+    /// Started once the estimate is done (`AdoptionJob`).
+    adoption: Option<AdoptionJob>,
 }
 
 /// Input that came while the engine re-filtered, kept in order for it.
@@ -130,8 +131,8 @@ pub struct Live {
     /// A re-filter of all history running beside the ingest, and what for.
     refilter: Option<(EngineJob, Refilter)>,
     /// A time step ended while its committed estimate still ran, or while the outlier
-    /// screen its adoption begins with runs: the boundary is crossed (the estimate adopted,
-    /// the next one started) once both are done.
+    /// screen and checksum its adoption begins with run: the boundary is crossed (the
+    /// estimate adopted, the next one started) once both are done.
     boundary_waits: Option<Boundary>,
     /// What arrived while a re-filter ran or a boundary waited (or while that is being
     /// caught up), in order.
@@ -246,8 +247,8 @@ impl Live {
         !self.held.is_empty() && self.refilter.is_none() && self.boundary_waits.is_none()
     }
 
-    /// Whether a time step's end waits for its estimate or its adoption's screen: work of
-    /// a few milliseconds, so the caller should look again soon.
+    /// Whether a time step's end waits for its estimate or its adoption's screen and
+    /// checksum: work of a few milliseconds, so the caller should look again soon.
     pub fn boundary_waiting(&self) -> bool {
         self.boundary_waits.is_some()
     }
@@ -311,7 +312,7 @@ impl Live {
             && self.committed_done()
             && self.provisional.is_none()
         {
-            let (job, took) = self.start_estimate(Urgency::ShownOnly);
+            let (job, took) = self.start_estimate(Urgency::ShownOnly, None);
             self.paused(took);
             self.provisional = Some((job, self.superseded));
         }
@@ -402,11 +403,11 @@ impl Live {
         let started = Instant::now();
         loop {
             if self.boundary_waits.is_some() {
-                let Some(screened) = self.boundary_ready(slice.is_none()) else {
+                let Some(checked) = self.boundary_ready(slice.is_none()) else {
                     return;
                 };
                 self.boundary_waits = None;
-                self.cross_boundary(screened);
+                self.cross_boundary(checked);
             }
             if let Some((job, why)) = self
                 .refilter
@@ -498,9 +499,18 @@ impl Live {
 
     /// Start an estimate beside the ingest on a snapshot of the engine, as urgent as its
     /// result; returns it and how long the snapshot held the ingest.
-    fn start_estimate(&mut self, urgency: Urgency) -> (EngineJob, Duration) {
+    fn start_estimate(
+        &mut self,
+        urgency: Urgency,
+        evidence: Option<Evidence>,
+    ) -> (EngineJob, Duration) {
         let started = Instant::now();
-        let job = EngineJob::estimate(&self.engine, urgency);
+        // A copy of the evidence the adoption's work was done on spares the snapshot one
+        // (0.6 ms at 20,000 readings, more beside a busy estimate).
+        let job = match evidence {
+            Some(evidence) => EngineJob::estimate_from(&self.engine, evidence, urgency),
+            None => EngineJob::estimate(&self.engine, urgency),
+        };
         self.since_estimate = 0;
         (job, started.elapsed())
     }
@@ -522,33 +532,41 @@ impl Live {
         }
     }
 
-    /// Whether the waiting boundary can be crossed now, and with what screen's flags: once
-    /// its estimate is done, its adoption's outlier screen is started beside the ingest, and
-    /// looked for at the next look. `wait`: wait for both (the screen then runs in place,
-    /// as nothing is taken meanwhile).
-    fn boundary_ready(&mut self, wait: bool) -> Option<Option<ScreenedFlags>> {
+    /// Whether the waiting boundary can be crossed now, and with what outlier flags and
+    /// checksum: once its estimate is done, its adoption's screen and checksum are started
+    /// beside the ingest, and looked for at the next look. `wait`: wait for the estimate
+    /// (the adoption then works them out in place, as nothing is taken meanwhile).
+    fn boundary_ready(&mut self, wait: bool) -> Option<Option<AdoptionChecked>> {
         let estimate_done = self.committed_done();
         let held = self.held.len();
         let boundary = self.boundary_waits.as_mut()?;
-        if boundary.screen.is_none() {
-            if !estimate_done && !wait {
+        if let Some(job) = &boundary.adoption {
+            if !wait && !job.is_finished() {
                 return None;
             }
-            if boundary.estimate_late {
-                boundary.estimate_late = false;
-                self.longest_overrun = self.longest_overrun.max(boundary.since.elapsed());
-                self.most_held_overrun = self.most_held_overrun.max(held);
-            }
-            if wait {
-                return Some(None);
-            }
-            boundary.screen = ScreenJob::start(&self.engine);
-            return boundary.screen.is_none().then_some(None);
+            return Some(boundary.adoption.take().map(AdoptionJob::wait));
         }
-        if !wait && !boundary.screen.as_ref().is_some_and(ScreenJob::is_finished) {
+        if !estimate_done && !wait {
             return None;
         }
-        Some(boundary.screen.take().map(ScreenJob::wait))
+        if boundary.estimate_late {
+            boundary.estimate_late = false;
+            self.longest_overrun = self.longest_overrun.max(boundary.since.elapsed());
+            self.most_held_overrun = self.most_held_overrun.max(held);
+        }
+        if wait {
+            return Some(None);
+        }
+        // The estimate is done: shown (as a look would show it), then its adoption's work.
+        self.show_done_estimates();
+        let Some(Committed::Shown(done)) = &self.committed else {
+            return Some(None);
+        };
+        let job = AdoptionJob::start(&self.engine, done);
+        if let Some(boundary) = self.boundary_waits.as_mut() {
+            boundary.adoption = Some(job);
+        }
+        None
     }
 
     /// Whether the estimate started at the previous boundary is done (or there is none).
@@ -562,33 +580,39 @@ impl Live {
     /// re-filtering everything read so far with the resolved sources in the likelihood:
     /// beside the ingest while input may still come, in place once it has ended. Returns
     /// how long the adoption held the ingest (the re-filter's start is timed on its own).
-    fn adopt_committed(&mut self, screened: Option<ScreenedFlags>) -> Duration {
+    fn adopt_committed(
+        &mut self,
+        checked: Option<AdoptionChecked>,
+    ) -> (Duration, Option<Evidence>) {
         let Some(committed) = self.committed.take() else {
-            return Duration::ZERO;
+            return (Duration::ZERO, None);
         };
         let done = match committed {
             Committed::Running(job) => job.wait(),
             Committed::Shown(done) => *done,
         };
         let started = Instant::now();
-        match screened {
-            Some(flags) => self.engine.adopt_screened_estimate(done, flags),
-            None => self.engine.adopt_estimate(done),
-        }
+        let evidence = match checked {
+            Some(checked) => self.engine.adopt_checked_estimate(done, checked),
+            None => {
+                self.engine.adopt_estimate(done);
+                None
+            }
+        };
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_adopted_estimate(&self.engine);
         }
         let waited = started.elapsed();
         if !self.engine.needs_another_iteration() {
-            return waited;
+            return (waited, evidence);
         }
         if self.input_ended {
             self.engine.next_iteration();
             self.engine.refilter_history();
-            return waited;
+            return (waited, None);
         }
         self.start_refilter(Refilter::NextIteration);
-        waited
+        (waited, None)
     }
 
     /// Start re-filtering all history beside the ingest, on a copy of the engine (timed:
@@ -627,33 +651,34 @@ impl Live {
         // (issue 14's survey at 1e5 particles cut into time steps of 100 readings: 25-53 ms
         // in every run, against 2.8-4.9 ms holding): holding the input costs it nothing,
         // and the engine takes the same steps in the same order.
-        // The adoption's outlier screen, over every recent reading, held the ingest 47 ms
-        // at 20,000 readings (issue 14's survey read for 50 passes): it runs beside it
-        // (`boundary_ready`) while the input is held, and the crossing takes its flags.
+        // The adoption's outlier screen and checksum, over every recent reading, held the
+        // ingest 49-51 ms at 20,000 readings (issue 14's survey read for 50 passes): they
+        // run beside it (`boundary_ready`) while the input is held, and the crossing takes
+        // their results.
         if !self.input_ended && self.committed.is_some() {
             self.boundary_waits = Some(Boundary {
                 since: Instant::now(),
                 estimate_late: !self.committed_done(),
-                screen: None,
+                adoption: None,
             });
-            if let Some(screened) = self.boundary_ready(false) {
+            if let Some(checked) = self.boundary_ready(false) {
                 self.boundary_waits = None;
-                self.cross_boundary(screened);
+                self.cross_boundary(checked);
             }
             return;
         }
         self.cross_boundary(None);
     }
 
-    /// Adopt the previous boundary's estimate (with the flags of its outlier screen, when
-    /// that ran beside the ingest) and start the next one when due.
-    fn cross_boundary(&mut self, screened: Option<ScreenedFlags>) {
+    /// Adopt the previous boundary's estimate (with the outlier flags and checksum worked
+    /// out beside the ingest, when they were) and start the next one when due.
+    fn cross_boundary(&mut self, checked: Option<AdoptionChecked>) {
         // The adoption and the next snapshot hold the ingest one after the other: one pause.
-        let mut pause = self.adopt_committed(screened);
+        let (mut pause, evidence) = self.adopt_committed(checked);
         // A re-filter starts a new iteration, with no time step behind it: nothing is due
         // (the engine shown meanwhile still counts the old iteration's steps).
         if self.refilter.is_none() && self.engine.estimate_due() {
-            let (job, snapshot) = self.start_estimate(Urgency::Counts);
+            let (job, snapshot) = self.start_estimate(Urgency::Counts, evidence);
             pause += snapshot;
             self.committed = Some(Committed::Running(job));
             self.superseded += 1;
@@ -899,9 +924,9 @@ mod tests {
                 }
                 live.line("test", i as u64 + 1, line);
                 if let Some(boundary) = live.boundary_waits.as_mut()
-                    && let Some(screen) = boundary.screen.take()
+                    && let Some(screen) = boundary.adoption.take()
                 {
-                    boundary.screen = Some(match gate.take().filter(|_| hold_back) {
+                    boundary.adoption = Some(match gate.take().filter(|_| hold_back) {
                         Some(gate) => {
                             gated_on = Some(i);
                             screen.held_back(gate, AT_MOST)

@@ -168,7 +168,8 @@ pub enum Feed {
 pub enum HeldFor {
     /// The outer loop's (or the operator's) re-filter of the history.
     Refilter,
-    /// The estimate a time step's end adopts, still running.
+    /// The estimate a time step's end adopts: still running, or the outlier screen its
+    /// adoption begins with (`app::live`).
     Estimate,
     /// Nothing now: the engine is taking them in.
     CatchUp,

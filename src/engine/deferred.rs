@@ -13,17 +13,18 @@
 
 //!
 //! Adopting a committed estimate screens the evidence for outliers first, over every recent
-//! reading: at 20,000 readings of a spot read 50 times that took 47 ms, which held a live
-//! ingest (issue 14's survey read for 50 passes at 1e5 particles: the longest pause 60 ms).
-//! So the screen can be taken out (`adoption_screen`), run on another thread while the
-//! input is held, and its flags handed to `adopt_screened_estimate`: the same flags, so the
-//! same results.
+//! reading, then works out the checksum over all of it: at 20,000 readings of a spot read 50
+//! times the screen took 47 ms and the checksum 1.5-2.9 ms, which held a live ingest (issue
+//! 14's survey read for 50 passes at 1e5 particles: the longest pause 60 ms). So both can be
+//! taken out (`adoption_work`), run on another thread on a copy of the evidence while the
+//! input is held, and handed to `adopt_checked_estimate`: the same flags and checksum, so
+//! the same results.
 
-use super::{CandidateFit, Localizer};
+use super::evidence::Evidence;
+use super::{CandidateFit, ChecksumInputs, ChecksumStats, Localizer, checksum_of};
 use crate::estimate::labeling::Candidate;
 use crate::estimate::outliers::Screen;
 use crate::filter::update::ParticleFilter;
-use crate::readings::Reading;
 
 /// What a provisional estimate shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,51 +33,81 @@ pub(super) struct Provisional {
     pub fits: Vec<CandidateFit>,
 }
 
-/// The outlier screen an adoption runs first, out of the engine: the recent readings as
-/// they were, and the screen set for them.
+/// What adopting an estimate begins with, out of the engine: the outlier screen (unless
+/// its flags hold already) over a copy of the evidence, then the checksum under the model
+/// the estimate brings.
 #[derive(Debug, Clone)]
-pub struct AdoptionScreen {
+pub struct AdoptionWork {
     key: (usize, Screen),
-    readings: Vec<Reading>,
+    screen: bool,
+    evidence: Evidence,
+    inputs: ChecksumInputs,
 }
 
-/// The flags of an `AdoptionScreen`, for the evidence it was taken from.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScreenedFlags {
+/// The result of an `AdoptionWork`, for the evidence and model it was taken for.
+#[derive(Debug, Clone)]
+pub struct AdoptionChecked {
     key: (usize, Screen),
     flags: Vec<bool>,
+    inputs: ChecksumInputs,
+    checksum: ChecksumStats,
+    /// The copy the work was done on, flags set: the next estimate's snapshot takes it.
+    evidence: Evidence,
 }
 
-impl AdoptionScreen {
-    pub fn run(self) -> ScreenedFlags {
-        ScreenedFlags {
-            flags: self.key.1.flags(&self.readings),
+impl AdoptionWork {
+    pub fn run(mut self) -> AdoptionChecked {
+        if self.screen {
+            let flags = self.key.1.flags(self.evidence.recent());
+            self.evidence.set_outliers(flags);
+        }
+        AdoptionChecked {
+            checksum: checksum_of(&self.evidence, &self.inputs),
+            flags: self.evidence.outlier_flags().to_vec(),
             key: self.key,
+            inputs: self.inputs,
+            evidence: self.evidence,
         }
     }
 }
 
 impl Localizer {
-    /// The screen `adopt_estimate` would run now, to run elsewhere; `None` when there is
-    /// nothing to run (the flags hold for this evidence, or the screen is off). Copying the
-    /// readings costs a fiftieth of screening them (0.10 against 47 ms at 20,000).
-    pub fn adoption_screen(&self) -> Option<AdoptionScreen> {
+    /// What `adopt_estimate(done)` would work out over the evidence now, to run elsewhere.
+    /// Copying the evidence costs a fiftieth of screening it (0.10 against 47 ms at 20,000
+    /// readings).
+    pub fn adoption_work(&self, done: &Localizer) -> AdoptionWork {
         let key = (self.evidence.len(), self.outlier_screen());
-        (key.1.enabled && self.screened != Some(key)).then(|| AdoptionScreen {
+        AdoptionWork {
             key,
-            readings: self.evidence.recent().to_vec(),
-        })
+            screen: self.screened != Some(key),
+            evidence: self.evidence.clone(),
+            inputs: self.checksum_inputs_after(done),
+        }
     }
 
-    /// `adopt_estimate`, with the outlier flags of `screened` where they are this
-    /// evidence's (nothing read, and the screen unchanged, since it was taken); otherwise
-    /// the screen is run here.
-    pub fn adopt_screened_estimate(&mut self, done: Localizer, screened: ScreenedFlags) {
+    /// `adopt_estimate`, with the outlier flags and checksum of `checked` where they are
+    /// this evidence's and this model's (nothing read, and nothing changed, since it was
+    /// taken); otherwise they are worked out here. Returns the evidence copy the work was
+    /// done on when it is this engine's evidence as adopted, for the next snapshot.
+    pub fn adopt_checked_estimate(
+        &mut self,
+        done: Localizer,
+        checked: AdoptionChecked,
+    ) -> Option<Evidence> {
         let now = (self.evidence.len(), self.outlier_screen());
-        if screened.key == now && screened.flags.len() == self.evidence.recent().len() {
-            self.set_screened(screened.key, screened.flags);
+        let holds = checked.key == now && checked.flags.len() == self.evidence.recent().len();
+        if holds {
+            self.set_screened(checked.key, checked.flags);
+        } else {
+            self.screen_outliers();
         }
-        self.adopt_estimate(done);
+        self.take_estimate(done);
+        if holds && checked.inputs == self.checksum_inputs() {
+            self.set_checksum(checked.checksum);
+        } else {
+            self.update_checksum();
+        }
+        holds.then_some(checked.evidence)
     }
 
     /// A copy of this engine to run `estimate` on beside the ingest. Clustering takes at
@@ -84,13 +115,20 @@ impl Localizer {
     /// only that sample and an empty filter: a whole copy at 1e6 particles held the ingest
     /// 21 ms (measured). The estimate on it gives what it would give here.
     pub fn snapshot_for_estimate(&self) -> Localizer {
+        self.snapshot_for_estimate_from(self.evidence.clone())
+    }
+
+    /// `snapshot_for_estimate` holding `evidence`, a copy of this engine's (as
+    /// `adopt_checked_estimate` hands one back).
+    pub fn snapshot_for_estimate_from(&self, evidence: Evidence) -> Localizer {
+        debug_assert_eq!(evidence.len(), self.evidence.len());
         let (points, scale) = self.points_to_cluster();
         Localizer {
             config: self.config.clone(),
             params: self.params.clone(),
             rng: self.rng.clone(),
             filter: ParticleFilter::empty(self.config.geometry, self.filter.bounds().clone()),
-            evidence: self.evidence.clone(),
+            evidence,
             passes: self.passes,
             resolved: self.resolved.clone(),
             resolved_records: self.resolved_records.clone(),
@@ -114,6 +152,12 @@ impl Localizer {
     /// scene with positions off flagged 63 readings where the estimate in place flagged 61).
     pub fn adopt_estimate(&mut self, done: Localizer) {
         self.screen_outliers();
+        self.take_estimate(done);
+        self.update_checksum();
+    }
+
+    /// What `adopt_estimate` takes of the estimate, between the screen and the checksum.
+    fn take_estimate(&mut self, done: Localizer) {
         self.candidates = done.candidates;
         self.resolved = done.resolved;
         self.resolved_records = done.resolved_records;
@@ -128,7 +172,6 @@ impl Localizer {
         self.stats.progressed = done.stats.progressed;
         self.stats.estimates += 1;
         self.provisional = None;
-        self.update_checksum();
     }
 
     /// Show the candidates of `estimate` run on a snapshot of this engine, changing nothing
@@ -217,11 +260,11 @@ mod tests {
         assert_eq!(here.stats(), stats);
     }
 
-    /// The screen taken out at a boundary, run elsewhere and handed back, gives the
-    /// adoption in place; its flags are the ones taken (not screened again), and flags of
-    /// other evidence (a reading taken since) are not.
+    /// The screen and checksum taken out at a boundary, run elsewhere and handed back,
+    /// give the adoption in place; what is handed back is what the adoption takes (not
+    /// worked out again), unless it was taken before a reading it did not see.
     #[test]
-    fn an_adoption_screened_beside_is_the_adoption_screened_in_place() {
+    fn an_adoption_checked_beside_is_the_adoption_in_place() {
         let (mut here, mut passes) = engine_and_passes(5);
         // A spike in the last pass, so that the flags carry something.
         let last = passes.len() - 1;
@@ -237,25 +280,39 @@ mod tests {
         let mut in_place = here.clone();
         in_place.adopt_estimate(snapshot.clone());
         assert_eq!(in_place.stats().outliers, 1, "the spike is screened out");
-        let screen = here.adoption_screen().expect("a screen to run");
-        let flags = screen.clone().run();
+        assert!(!in_place.resolved().is_empty(), "a model for the checksum");
+        let checked = here.adoption_work(&snapshot).run();
         let mut beside = here.clone();
-        beside.adopt_screened_estimate(snapshot.clone(), flags.clone());
+        let copy = beside.adopt_checked_estimate(snapshot.clone(), checked.clone());
         assert_eq!(beside.stats(), in_place.stats());
         assert_eq!(beside.candidates(), in_place.candidates());
         assert_eq!(beside.resolved(), in_place.resolved());
-        // The flags handed back are what the adoption takes: a flag cleared stays cleared.
-        let mut cleared = flags.clone();
-        cleared.flags.iter_mut().for_each(|f| *f = false);
+        // The evidence copy handed back makes the snapshot the engine's own would.
+        let mut from_copy = beside.snapshot_for_estimate_from(copy.expect("a copy"));
+        let mut own = beside.snapshot_for_estimate();
+        from_copy.estimate();
+        own.estimate();
+        assert_eq!(from_copy.stats(), own.stats());
+        assert_eq!(from_copy.candidates(), own.candidates());
+        // What is handed back is taken: a flag cleared stays cleared, a checksum stays.
+        let mut altered = checked.clone();
+        altered.flags.iter_mut().for_each(|f| *f = false);
+        altered.checksum.checksum = 12345.0;
         let mut taken = here.clone();
-        taken.adopt_screened_estimate(snapshot.clone(), cleared.clone());
+        taken.adopt_checked_estimate(snapshot.clone(), altered.clone());
         assert_eq!(taken.stats().outliers, 0);
-        // Taken before a reading it did not see, they are not: the adoption screens anew.
+        assert_eq!(taken.stats().checksum, 12345.0);
+        // Worked out for another model (no source resolved), the checksum is not taken.
+        let other = here.adoption_work(&here).run();
+        let mut other_model = here.clone();
+        other_model.adopt_checked_estimate(snapshot.clone(), other);
+        assert_eq!(other_model.stats(), in_place.stats());
+        // Taken before a reading it did not see, it is not: the adoption works it out anew.
         let mut later = here.clone();
         later.observe(&passes[last][8]);
         let mut reference = later.clone();
         reference.adopt_estimate(snapshot.clone());
-        later.adopt_screened_estimate(snapshot, cleared);
+        assert!(later.adopt_checked_estimate(snapshot, altered).is_none());
         assert_eq!(later.stats().outliers, 1);
         assert_eq!(later.stats(), reference.stats());
     }

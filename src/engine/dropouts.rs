@@ -18,6 +18,7 @@
 
 use std::borrow::Cow;
 
+use super::evidence::Evidence;
 use super::{Localizer, ZERO_WINDOW, ZeroCounts, expected_under};
 use crate::model::{Detector, Source};
 use crate::readings::Reading;
@@ -96,14 +97,18 @@ fn zero_odds(kept: &[&Reading], detector: Detector, sources: &[Source]) -> Vec<f
         .collect()
 }
 
-impl Localizer {
-    /// The recent readings' zeros against their expectation under the model in force
-    /// (`ZeroCounts`, `zero_odds`).
-    pub(super) fn zero_counts(&self) -> ZeroCounts {
-        let kept: Vec<&Reading> = self.evidence.kept_recent().collect();
-        tally(&kept, &zero_odds(&kept, self.detector(), &self.resolved))
-    }
+/// The recent readings' zeros in `evidence` against their expectation under the model of
+/// `detector`'s background and `sources` (`ZeroCounts`, `zero_odds`).
+pub(super) fn zero_counts(
+    evidence: &Evidence,
+    detector: Detector,
+    sources: &[Source],
+) -> ZeroCounts {
+    let kept: Vec<&Reading> = evidence.kept_recent().collect();
+    tally(&kept, &zero_odds(&kept, detector, sources))
+}
 
+impl Localizer {
     /// When a channel drops out under the model of `detector`'s background and `sources`
     /// (an estimate's fit): the recent readings the fit takes (outliers left out), each 0
     /// with its dwell cut to its share as a genuine count (the module's EM step), and the

@@ -116,6 +116,11 @@ impl Evidence {
         &self.recent
     }
 
+    /// The screen's flags on the recent readings, in order.
+    pub fn outlier_flags(&self) -> &[bool] {
+        &self.outlier
+    }
+
     /// Set the screen's flags on the recent readings.
     pub fn set_outliers(&mut self, flags: Vec<bool>) {
         debug_assert_eq!(flags.len(), self.recent.len());

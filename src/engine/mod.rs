@@ -15,7 +15,8 @@ pub mod replay;
 mod second_opinion;
 mod warnings;
 
-pub use deferred::{AdoptionScreen, ScreenedFlags};
+pub use deferred::{AdoptionChecked, AdoptionWork};
+pub use evidence::Evidence;
 pub use fits::CandidateFit;
 
 use rand::SeedableRng;
@@ -39,13 +40,88 @@ use crate::filter::{ParamBounds, ParticleStore};
 use crate::model::physics::sources_rate;
 use crate::model::{Detector, Geometry, Source};
 use crate::readings::Reading;
-use evidence::Evidence;
 
 /// Counts reading `r` is expected to have from `det`'s background and `sources` (what the
 /// checksum and the zero tally measure readings against).
 fn expected_under(det: Detector, sources: &[Source], r: &Reading) -> f64 {
     let e = r.efficiency.unwrap_or(det.efficiency);
     r.dwell_s * (det.background_cps + sources_rate(e, sources, r.position()))
+}
+
+/// What the checksum reads of an engine besides its evidence (`Localizer::update_checksum`),
+/// so that it can be worked out beside a live ingest (`deferred`).
+#[derive(Debug, Clone, PartialEq)]
+struct ChecksumInputs {
+    detector: Detector,
+    resolved: Vec<Source>,
+    position_variance: f64,
+    geometry: Geometry,
+    /// Paper mode keeps the paper's checksum.
+    paper: bool,
+    model_error: f64,
+    bg_thresh: Option<f64>,
+    passes: usize,
+}
+
+/// The checksum, the `bg_thresh` it is compared with, and the zeros against the model.
+#[derive(Debug, Clone, PartialEq)]
+struct ChecksumStats {
+    checksum: f64,
+    bg_thresh: f64,
+    zeros: ZeroCounts,
+}
+
+/// The checksum: counts per time step that background and resolved sources do not
+/// explain, beyond counting noise, and the `bg_thresh` it is compared with.
+///
+/// Choice: the excess absolute residual `sum(|m - I| - sqrt(2 I / pi))` (E|m - I| of a
+/// Poisson count is ~sqrt(2 I / pi)). A plain sum of residuals cancels over- against
+/// under-prediction, and a joint maximum-likelihood fit drives it to ~0 even when it
+/// has merged two sources into one; this one is ~0 only when the model fits. Default
+/// `bg_thresh`: 4 standard deviations of it under a correct model, 4 * 0.6 sqrt(sum I).
+///
+/// Paper mode keeps the paper's checksum: the plain sum of residual counts `sum(m - I)`,
+/// "negative or very small" when all sources are found. Its default `bg_thresh` is 2
+/// standard deviations of that sum under a correct model with the model error of `c_k`:
+/// `2 sqrt(sum I + (model_error * sum I_sources)^2)`. (Counting noise alone, 2 sqrt(sum I),
+/// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
+/// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
+/// Outliers are left out of both.
+fn checksum_of(evidence: &Evidence, c: &ChecksumInputs) -> ChecksumStats {
+    let det = c.detector;
+    // `variance`: each reading's counting noise, and what its position error adds
+    // (`position_error`): a scatter the fit weighs for is no unexplained count.
+    let (mut excess, mut signed, mut variance, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
+    for r in evidence.kept() {
+        let i = expected_under(det, &c.resolved, &r);
+        let v = if c.position_variance > 0.0 {
+            let e = r.efficiency.unwrap_or(det.efficiency);
+            let slope2 = position_error::squared_slope(e, c.geometry, &c.resolved, r.position());
+            i + c.position_variance * slope2 * r.dwell_s * r.dwell_s
+        } else {
+            i
+        };
+        excess += (r.counts as f64 - i).abs() - (2.0 * v / std::f64::consts::PI).sqrt();
+        signed += r.counts as f64 - i;
+        variance += v;
+        from_sources += i - r.dwell_s * det.background_cps;
+    }
+    let passes = c.passes.max(1) as f64;
+    let (checksum, default_thresh) = if c.paper {
+        let model = c.model_error * from_sources;
+        (
+            signed / passes,
+            2.0 * (variance + model * model).sqrt() / passes,
+        )
+    } else {
+        let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * variance.sqrt() / passes;
+        (excess / passes, 4.0 * noise_sd)
+    };
+    ChecksumStats {
+        checksum,
+        bg_thresh: c.bg_thresh.unwrap_or(default_thresh),
+        zeros: dropouts::zero_counts(evidence, det, &c.resolved),
+    }
 }
 
 /// Particles clustered at most (see `Localizer::clusters`).
@@ -489,57 +565,37 @@ impl Localizer {
         self.stats.outliers = self.evidence.outlier_count();
     }
 
-    /// The checksum: counts per time step that background and resolved sources do not
-    /// explain, beyond counting noise, and the `bg_thresh` it is compared with.
-    ///
-    /// Choice: the excess absolute residual `sum(|m - I| - sqrt(2 I / pi))` (E|m - I| of a
-    /// Poisson count is ~sqrt(2 I / pi)). A plain sum of residuals cancels over- against
-    /// under-prediction, and a joint maximum-likelihood fit drives it to ~0 even when it
-    /// has merged two sources into one; this one is ~0 only when the model fits. Default
-    /// `bg_thresh`: 4 standard deviations of it under a correct model, 4 * 0.6 sqrt(sum I).
-    ///
-    /// Paper mode keeps the paper's checksum: the plain sum of residual counts `sum(m - I)`,
-    /// "negative or very small" when all sources are found. Its default `bg_thresh` is 2
-    /// standard deviations of that sum under a correct model with the model error of `c_k`:
-    /// `2 sqrt(sum I + (model_error * sum I_sources)^2)`. (Counting noise alone, 2 sqrt(sum I),
-    /// reran Alg. 1 on a single well-resolved source: 0.1 m of position error leaves a residual
-    /// sum of 100-250 counts a pass; measured 1.8 iterations for 1 source, the paper's 1.0.)
-    /// Outliers are left out of both.
+    /// The checksum and what it is compared with, and the zeros, for the evidence and
+    /// model as they are (`checksum_of` says which checksum).
+    fn set_checksum(&mut self, stats: ChecksumStats) {
+        self.stats.checksum = stats.checksum;
+        self.stats.bg_thresh = stats.bg_thresh;
+        self.stats.zeros = stats.zeros;
+    }
+
     fn update_checksum(&mut self) {
-        let det = self.detector();
-        let (position_variance, geometry) = (self.position_variance(), self.config.geometry);
-        // `variance`: each reading's counting noise, and what its position error adds
-        // (`position_error`): a scatter the fit weighs for is no unexplained count.
-        let (mut excess, mut signed, mut variance, mut from_sources) = (0.0, 0.0, 0.0, 0.0);
-        for r in self.evidence_readings() {
-            let i = expected_under(det, &self.resolved, &r);
-            let v = if position_variance > 0.0 {
-                let e = r.efficiency.unwrap_or(det.efficiency);
-                let slope2 =
-                    position_error::squared_slope(e, geometry, &self.resolved, r.position());
-                i + position_variance * slope2 * r.dwell_s * r.dwell_s
-            } else {
-                i
-            };
-            excess += (r.counts as f64 - i).abs() - (2.0 * v / std::f64::consts::PI).sqrt();
-            signed += r.counts as f64 - i;
-            variance += v;
-            from_sources += i - r.dwell_s * det.background_cps;
+        self.set_checksum(checksum_of(&self.evidence, &self.checksum_inputs()));
+    }
+
+    /// What `update_checksum` reads of the engine besides its evidence.
+    fn checksum_inputs(&self) -> ChecksumInputs {
+        self.checksum_inputs_after(self)
+    }
+
+    /// The same once `done`'s estimate is adopted (`deferred`): its sources, background and
+    /// position error.
+    fn checksum_inputs_after(&self, done: &Localizer) -> ChecksumInputs {
+        let read = done.stats.position_error_m.map(|sd| sd.powi(2));
+        ChecksumInputs {
+            detector: self.detector_with(done.stats.background_cps),
+            resolved: done.resolved.clone(),
+            position_variance: self.position_variance_with(read),
+            geometry: self.config.geometry,
+            paper: self.params.method == Method::Paper,
+            model_error: self.params.model_error,
+            bg_thresh: self.params.bg_thresh,
+            passes: self.passes,
         }
-        self.stats.zeros = self.zero_counts();
-        let passes = self.passes.max(1) as f64;
-        let (checksum, default_thresh) = if self.params.method == Method::Paper {
-            let model = self.params.model_error * from_sources;
-            (
-                signed / passes,
-                2.0 * (variance + model * model).sqrt() / passes,
-            )
-        } else {
-            let noise_sd = (1.0 - 2.0 / std::f64::consts::PI).sqrt() * variance.sqrt() / passes;
-            (excess / passes, 4.0 * noise_sd)
-        };
-        self.stats.checksum = checksum;
-        self.stats.bg_thresh = self.params.bg_thresh.unwrap_or(default_thresh);
     }
 
     /// What clustering takes, and how many particles each point stands for. Above a
