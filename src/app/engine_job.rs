@@ -245,19 +245,25 @@ impl AdoptionJob {
 }
 
 #[cfg(test)]
+impl<T: Send + 'static> Run<T> {
+    /// This work, done only once `gate` says so (or after `at_most`): a test's work still
+    /// running when the ingest looks for it.
+    fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> Run<T> {
+        Run::Going(std::thread::spawn(move || {
+            let _ = gate.recv_timeout(at_most);
+            self.wait()
+        }))
+    }
+}
+
+#[cfg(test)]
 impl EngineJob {
     /// This job, done only once `gate` says so (or after `at_most`): a test's estimate
     /// that is still running when the boundary that adopts it comes.
     pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> EngineJob {
-        let (started, urgency) = (self.started, self.urgency);
-        let handle = std::thread::spawn(move || {
-            let _ = gate.recv_timeout(at_most);
-            self.wait()
-        });
         EngineJob {
-            run: Run::Going(handle),
-            started,
-            urgency,
+            run: self.run.held_back(gate, at_most),
+            ..self
         }
     }
 }
@@ -267,12 +273,8 @@ impl AdoptionJob {
     /// This work, done only once `gate` says so (or after `at_most`): a test's screen
     /// still running when the ingest looks for it.
     pub fn held_back(self, gate: std::sync::mpsc::Receiver<()>, at_most: Duration) -> AdoptionJob {
-        let handle = std::thread::spawn(move || {
-            let _ = gate.recv_timeout(at_most);
-            self.wait()
-        });
         AdoptionJob {
-            run: Run::Going(handle),
+            run: self.run.held_back(gate, at_most),
         }
     }
 }
