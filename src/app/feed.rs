@@ -24,7 +24,7 @@ const INPUT_BATCH: usize = 256;
 /// "waiting for data" after this long without input.
 const WAITING_AFTER: Duration = Duration::from_secs(2);
 /// How long a live feed waits for input at most while a time step's end waits for its
-/// estimate or screen (`Live::boundary_waiting`).
+/// estimate or its adoption's screen and checksum (`Live::boundary_waiting`).
 const BOUNDARY_LOOK: Duration = Duration::from_millis(1);
 
 /// What one piece of work did.
@@ -67,10 +67,6 @@ pub trait ReadingFeed: Send {
     /// How the status line names the feed (`speed`: the replay speed), and the input lines
     /// rejected so far.
     fn status(&self, speed: f64) -> (Feed, u64);
-    /// Inputs arrived that the engine has not taken yet (held for it).
-    fn held(&self) -> usize {
-        0
-    }
     /// Apply a command that changes the engine (recorded); the event lines.
     fn apply(&mut self, cmd: &Command) -> Vec<String>;
     /// The next piece of work: one replayed reading, or what a live input delivered,
@@ -265,10 +261,6 @@ impl ReadingFeed for LiveFeed {
         (feed, self.live.tally.rejected)
     }
 
-    fn held(&self) -> usize {
-        self.live.held_count()
-    }
-
     fn apply(&mut self, cmd: &Command) -> Vec<String> {
         self.live.command(cmd)
     }
@@ -287,7 +279,7 @@ impl ReadingFeed for LiveFeed {
             work.events.extend(self.live.poll());
             return work;
         }
-        // A time step's end waiting for its screen or estimate is looked at sooner: every
+        // A time step's end waiting for its estimate or adoption is looked at sooner: every
         // boundary holds the input for its adoption's screen, and looked at only when the
         // wait for input ran out, issue 14's yard streamed at full speed was taken at
         // 4,400-4,900 readings/s against 5,600-6,600 with the screen in place (6,300-6,700

@@ -402,12 +402,8 @@ impl Live {
     fn catch_up(&mut self, slice: Option<Duration>, events: &mut Vec<String>) {
         let started = Instant::now();
         loop {
-            if self.boundary_waits.is_some() {
-                let Some(checked) = self.boundary_ready(slice.is_none()) else {
-                    return;
-                };
-                self.boundary_waits = None;
-                self.cross_boundary(checked);
+            if self.boundary_waits.is_some() && !self.cross_when_ready(slice.is_none()) {
+                return;
             }
             if let Some((job, why)) = self
                 .refilter
@@ -569,6 +565,16 @@ impl Live {
         None
     }
 
+    /// Cross the waiting boundary if it is ready (`boundary_ready`); whether it was.
+    fn cross_when_ready(&mut self, wait: bool) -> bool {
+        let Some(checked) = self.boundary_ready(wait) else {
+            return false;
+        };
+        self.boundary_waits = None;
+        self.cross_boundary(checked);
+        true
+    }
+
     /// Whether the estimate started at the previous boundary is done (or there is none).
     fn committed_done(&self) -> bool {
         !matches!(&self.committed, Some(Committed::Running(job)) if !job.is_finished())
@@ -647,24 +653,20 @@ impl Live {
         if let Some(rec) = self.recorder.as_mut() {
             rec.on_stats(&self.engine);
         }
-        // Waiting here held the ingest for as long as the estimate overran the time step
-        // (issue 14's survey at 1e5 particles cut into time steps of 100 readings: 25-53 ms
-        // in every run, against 2.8-4.9 ms holding): holding the input costs it nothing,
-        // and the engine takes the same steps in the same order.
-        // The adoption's outlier screen and checksum, over every recent reading, held the
-        // ingest 49-51 ms at 20,000 readings (issue 14's survey read for 50 passes): they
-        // run beside it (`boundary_ready`) while the input is held, and the crossing takes
-        // their results.
+        // The input after a boundary is held, not waited on, while its estimate finishes
+        // and then while the adoption's outlier screen and checksum run beside the ingest
+        // (`boundary_ready`): waiting held the ingest for as long as the estimate overran
+        // (issue 14's survey cut into time steps of 100 readings: 25-53 ms in every run),
+        // and the screen and checksum over every recent reading 49-51 ms at 20,000 readings
+        // (the survey read for 50 passes). The engine takes the same steps in the same
+        // order.
         if !self.input_ended && self.committed.is_some() {
             self.boundary_waits = Some(Boundary {
                 since: Instant::now(),
                 estimate_late: !self.committed_done(),
                 adoption: None,
             });
-            if let Some(checked) = self.boundary_ready(false) {
-                self.boundary_waits = None;
-                self.cross_boundary(checked);
-            }
+            self.cross_when_ready(false);
             return;
         }
         self.cross_boundary(None);

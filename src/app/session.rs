@@ -580,7 +580,9 @@ impl Runner {
             .arrivals
             .back()
             .is_some_and(|a| self.caught_up.is_none_or(|c| c < *a));
-        if arrived_since && self.feed.held() == 0 {
+        // Held inputs are the engine's to take yet (the status line's count).
+        let held = matches!(self.feed.status(self.speed).0, Feed::Live { held: 1.., .. });
+        if arrived_since && !held {
             self.caught_up = Some(Instant::now());
         }
         (work.busy, pause)
@@ -666,17 +668,13 @@ impl Runner {
     /// The end of a session: its last estimate, map and log, and the engine handed back.
     fn close(mut self) -> Finished {
         let completed = self.feed.finished();
-        // Until the engine had taken them, not until they arrived: input held for the
-        // engine (a re-filter, an estimate, a screen at a time step's end) arrives as fast
-        // as it is sent: counted to its arrival, issue 14's yard streamed at full speed
-        // read 11,400-14,900 readings/s, about twice what the engine took.
-        let last = self.caught_up.max(self.arrivals.back().copied());
-        let sustained_rate = match (self.first_arrival, last) {
-            (Some(a), Some(b)) if b > a => {
-                self.busy_readings.saturating_sub(1) as f64 / (b - a).as_secs_f64()
-            }
-            _ => 0.0,
-        };
+        let last_arrival = self.arrivals.back().copied();
+        let sustained_rate = sustained_rate(
+            self.busy_readings,
+            self.first_arrival,
+            last_arrival,
+            self.caught_up,
+        );
         // The survey's last estimate (a cut-short one too), then its map, then the log closes.
         self.feed.wind_up();
         self.refresh_map();
@@ -926,9 +924,42 @@ impl Session {
     }
 }
 
+/// A live session's readings a second: `readings` from the first one's arrival until the
+/// engine had taken the last (`caught_up`), or until it arrived if that is later. Not until
+/// it arrived alone: input held for the engine (a re-filter, an estimate, a time step's
+/// adoption) arrives as fast as it is sent, and counted so, issue 14's yard streamed at full
+/// speed read 11,400-14,900 readings/s, about twice what the engine took.
+fn sustained_rate(
+    readings: usize,
+    first: Option<Instant>,
+    last_arrival: Option<Instant>,
+    caught_up: Option<Instant>,
+) -> f64 {
+    match (first, caught_up.max(last_arrival)) {
+        (Some(a), Some(b)) if b > a => readings.saturating_sub(1) as f64 / (b - a).as_secs_f64(),
+        _ => 0.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The rate runs to when the engine had taken the last reading, where that came after
+    /// its arrival (input held), and to the arrival otherwise.
+    #[test]
+    fn the_sustained_rate_runs_until_the_engine_has_taken_the_last_reading() {
+        let first = Instant::now();
+        let (arrived, taken) = (
+            first + Duration::from_secs(1),
+            first + Duration::from_secs(4),
+        );
+        let rate = |caught_up| sustained_rate(1_001, Some(first), Some(arrived), caught_up);
+        assert_eq!(rate(Some(taken)), 250.0);
+        assert_eq!(rate(Some(first + Duration::from_millis(500))), 1_000.0);
+        assert_eq!(rate(None), 1_000.0);
+        assert_eq!(sustained_rate(1, Some(first), Some(first), None), 0.0);
+    }
 
     #[test]
     fn replays_with_particles_enough_to_fork_go_to_the_pool_and_smaller_ones_stay() {
