@@ -1092,9 +1092,9 @@ mod tests {
         assert!(found(&held).2 >= 2, "no second iteration");
     }
 
-    /// One line, and, when it ends a time step whose estimate still runs, polled until that
-    /// boundary is crossed: a re-filter the adoption starts then runs from this line on,
-    /// however long the estimate took.
+    /// One line, and, when it ends a time step, that boundary crossed as soon as its
+    /// estimate and adoption's work are done: a re-filter the adoption starts then runs
+    /// from this line on, however long they took.
     fn line_then_cross(live: &mut Live, i: usize, line: &[u8]) {
         live.line("test", i as u64 + 1, line);
         let deadline = Instant::now() + Duration::from_secs(20);
@@ -1105,7 +1105,13 @@ mod tests {
                 i + 1
             );
             std::thread::yield_now();
-            live.poll();
+            // Crossed here, not by a look: a look also adopts a re-filter that is done,
+            // and on a loaded machine the one its crossing started could be done before
+            // it got there (CI failed so: the command below then found nothing running).
+            if live.cross_when_ready(false) && live.refilter.is_none() {
+                // The reading that began the next time step, held meanwhile.
+                live.poll();
+            }
         }
     }
 
