@@ -393,6 +393,34 @@ fn live_boundary(c: &mut Criterion) {
     g.finish();
 }
 
+/// The outlier screen over a survey whose spots are read again every pass: issue 14's
+/// survey, its 5 passes cycled to 50 and 125 (20,000 readings, and 50,000, the recent
+/// window's most), so that every query goes to the k-d tree of spots
+/// (`estimate::neighbours`). A live stream screens at every time-step boundary.
+fn outlier_screen_revisited(c: &mut Criterion) {
+    let mut g = c.benchmark_group("outlier_screen_revisited");
+    g.sample_size(10);
+    let prep = shipped_at_1e5("survey40-8src");
+    let (detector, radius) = (prep.config.detector, prep.config.params.fusion_range_m);
+    for passes in [50, 125] {
+        let readings: Vec<_> = prep
+            .passes
+            .iter()
+            .cycle()
+            .take(passes)
+            .flatten()
+            .cloned()
+            .collect();
+        g.bench_function(BenchmarkId::from_parameter(readings.len()), |b| {
+            b.iter(|| {
+                let readings = black_box(&readings[..]);
+                radloc::estimate::outliers::screen(readings, detector, Geometry::Ground, radius)
+            })
+        });
+    }
+    g.finish();
+}
+
 /// The estimate a live stream runs beside its ingest, at 1e5 particles on the one thread
 /// the ingest leaves it on this project's 2-core machine (`app::engine_job`): on issue 14's
 /// survey after 3 passes (the stream's first committed estimate, which must be done within
@@ -607,6 +635,7 @@ criterion_group!(
     table1_run,
     peer_scene,
     live_boundary,
+    outlier_screen_revisited,
     live_estimate,
     replay_estimate,
     paper_timing,

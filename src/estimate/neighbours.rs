@@ -1,13 +1,19 @@
 //! The nearest readings within a radius of each reading, for the outlier screen.
 //!
-//! Two searches that give the same answer (but for which of equally distant readings at the
-//! cut a crowded query keeps). Readings sorted by grid cell (cells one radius wide, so a
+//! Two searches that give the same answer, equally distant readings at the cut kept in
+//! reading order. Readings sorted by grid cell (cells one radius wide, so a
 //! neighbour lies in the 3 x 3 cells around a reading) answer most queries with a scan of a
 //! few dozen readings: on a Table-I survey that was a third of the k-d tree's time
 //! (measured, `estimate::outliers` on 400 readings). Where readings crowd (a detector parked
 //! for hours), a scan would be quadratic, so a query whose cells hold more than
-//! `SCAN_AT_MOST` readings asks a k-d tree instead: its cost is a logarithm of the readings
-//! however densely they crowd one spot.
+//! `SCAN_AT_MOST` readings asks a k-d tree instead.
+//!
+//! The tree holds each position once, with the readings taken there (`Spots`): a survey
+//! that reads its spots again every pass has the same few hundred positions however long it
+//! runs. Over every reading, a spot read 150 times put 150 equal points in the tree, and the
+//! screen took 4.3 us a reading at 50,000 readings (215 ms), which a live stream paid at
+//! every time-step boundary (issue 14's survey read for 150 passes streamed at 1,470
+//! readings/s, against 15,600 replayed).
 
 use std::num::NonZero;
 
@@ -30,7 +36,45 @@ pub struct Neighbourhood {
     /// Where each cell's run of `cells` starts, row by row, when the grid is small enough.
     starts: Option<CellStarts>,
     /// Built on the first query that needs it: most surveys never do.
-    tree: std::cell::OnceCell<ImmutableKdTree<f64, u32, 3, 32>>,
+    spots: std::cell::OnceCell<Spots>,
+}
+
+/// The readings' distinct positions in a k-d tree, and the readings taken at each, in
+/// index order.
+struct Spots {
+    tree: ImmutableKdTree<f64, u32, 3, 32>,
+    /// `readings[starts[s]..starts[s + 1]]` were taken at spot `s`.
+    starts: Vec<usize>,
+    readings: Vec<u32>,
+}
+
+impl Spots {
+    fn of(points: &[[f64; 3]]) -> Spots {
+        // Equal positions by their bits (a -0.0 beside a 0.0 makes two spots at distance 0,
+        // which a query takes as it takes any two equally distant spots).
+        let bits = |i: u32| points[i as usize].map(f64::to_bits);
+        let mut readings: Vec<u32> = (0..points.len() as u32).collect();
+        readings.sort_unstable_by_key(|&i| (bits(i), i));
+        let mut starts = Vec::new();
+        let mut at = Vec::new();
+        for (k, &i) in readings.iter().enumerate() {
+            if k == 0 || bits(readings[k - 1]) != bits(i) {
+                starts.push(k);
+                at.push(points[i as usize]);
+            }
+        }
+        starts.push(readings.len());
+        Spots {
+            tree: ImmutableKdTree::new_from_slice(&at),
+            starts,
+            readings,
+        }
+    }
+
+    fn readings_at(&self, spot: u32) -> &[u32] {
+        let s = spot as usize;
+        &self.readings[self.starts[s]..self.starts[s + 1]]
+    }
 }
 
 impl Neighbourhood {
@@ -48,7 +92,7 @@ impl Neighbourhood {
             origin,
             per_cell,
             starts: None,
-            tree: std::cell::OnceCell::new(),
+            spots: std::cell::OnceCell::new(),
         };
         let mut cells: Vec<(i64, i64, u32)> = (0..n.points.len())
             .map(|i| {
@@ -119,27 +163,48 @@ impl Neighbourhood {
         self.cells.partition_point(|c| *c < from)..self.cells.partition_point(|c| *c <= to)
     }
 
+    /// The tree's answer, the same as the scan's: the nearest spots until they hold `keep`
+    /// readings other than `i`, and of the spots at the distance that reaches it, the
+    /// earliest readings (each spot's are in reading order). The tree's own cut among equal
+    /// distances was its own, and a crowd too large to scan got other neighbours than the
+    /// scan would have given it.
     fn ask_tree(&self, i: usize, out: &mut Vec<(f64, usize)>) {
         let Some(wanted) = NonZero::new(self.keep + 1) else {
             return;
         };
-        let tree = self
+        let spots = self.spots.get_or_init(|| Spots::of(&self.points));
+        let q = &self.points[i];
+        let r2 = self.radius * self.radius;
+        // `keep + 1` spots hold at least `keep` readings besides `i`.
+        let nearest = spots
             .tree
-            .get_or_init(|| ImmutableKdTree::new_from_slice(&self.points));
-        // Ties at the last distance are cut by the tree: the same readings give the same
-        // tree, so the screen stays deterministic.
-        let found = tree.nearest_n_within::<SquaredEuclidean>(
-            &self.points[i],
-            self.radius * self.radius,
-            wanted,
-            false,
-        );
-        out.extend(
-            found
-                .iter()
-                .map(|n| (n.distance.sqrt(), n.item as usize))
-                .filter(|&(_, j)| j != i),
-        );
+            .nearest_n_within::<SquaredEuclidean>(q, r2, wanted, true);
+        let mut held = 0;
+        let cut = nearest.iter().find_map(|n| {
+            let at = spots.readings_at(n.item);
+            held += at.len() - usize::from(at.binary_search(&(i as u32)).is_ok());
+            (held >= self.keep).then_some(n.distance)
+        });
+        // More spots than the tree gave may lie at the cut's distance: all of them.
+        let last = nearest.last().map(|n| n.distance);
+        let spots_in = match cut {
+            Some(d) if nearest.len() == wanted.get() && last == Some(d) => {
+                spots.tree.within_unsorted::<SquaredEuclidean>(q, d)
+            }
+            Some(d) => nearest.into_iter().filter(|n| n.distance <= d).collect(),
+            None => nearest,
+        };
+        for n in spots_in {
+            let at = spots.readings_at(n.item);
+            // At the cut no more than the earliest `keep` besides `i` can be kept.
+            let at = if cut == Some(n.distance) {
+                &at[..at.len().min(self.keep + 1)]
+            } else {
+                at
+            };
+            let d = n.distance.sqrt();
+            out.extend(at.iter().map(|&j| (d, j as usize)).filter(|&(_, j)| j != i));
+        }
         keep_nearest(out, self.keep);
     }
 }
@@ -309,6 +374,71 @@ mod tests {
             (400..n.points.len()).contains(&scanned),
             "{scanned} scanned"
         );
+    }
+
+    #[test]
+    fn the_tree_keeps_the_earliest_readings_of_a_crowded_spot_as_the_scan_does() {
+        // 300 readings of one spot (too many to scan), then 40 of a spot 2 m away.
+        let mut points = vec![[4.0, 4.0, 1.0]; 300];
+        points.extend([[6.0, 4.0, 1.0]; 40]);
+        let n = Neighbourhood::new(points, 3.0, 48);
+        assert!(!n.scan(0, &mut Vec::new()), "the crowd is scanned");
+        let mut found = Vec::new();
+        n.of(0, &mut found);
+        assert_eq!(
+            sorted(found.clone()),
+            (1..=48).map(|j| (0.0, j)).collect::<Found>()
+        );
+        n.of(299, &mut found);
+        assert_eq!(
+            sorted(found.clone()),
+            (0..48).map(|j| (0.0, j)).collect::<Found>()
+        );
+        // From the far spot: its own 39 other readings, then the first 9 of the crowd.
+        n.of(339, &mut found);
+        let mut wanted: Found = (0..9).map(|j| (2.0, j)).collect();
+        wanted.extend((300..339).map(|j| (0.0, j)));
+        assert_eq!(sorted(found), wanted);
+    }
+
+    #[test]
+    fn spots_tied_at_the_cut_give_the_tree_the_earliest_readings_of_them_all() {
+        // A spot read 10 times in the middle of four spots exactly 2 m away, read 20 times
+        // each, in turn: the 48 kept are its 9 others and the earliest 39 of the ring.
+        let ring = [
+            [6.0, 4.0, 1.0],
+            [2.0, 4.0, 1.0],
+            [4.0, 6.0, 1.0],
+            [4.0, 2.0, 1.0],
+        ];
+        let mut points = vec![[4.0, 4.0, 1.0]; 10];
+        for _ in 0..20 {
+            points.extend(ring);
+        }
+        // Far off, so that the tree holds more spots than a query asks for.
+        points.extend((0..60).map(|k| [100.0 + 7.0 * k as f64, 50.0, 1.0]));
+        let n = Neighbourhood::new(points, 3.0, 48);
+        for i in [0, 9, 10, 12, 89] {
+            let (mut scanned, mut asked) = (Vec::new(), Vec::new());
+            assert!(n.scan(i, &mut scanned));
+            n.ask_tree(i, &mut asked);
+            assert_eq!(sorted(asked), sorted(scanned), "reading {i}");
+        }
+        let mut found = Vec::new();
+        n.ask_tree(0, &mut found);
+        let mut wanted: Found = (1..10).map(|j| (0.0, j)).collect();
+        wanted.extend((10..49).map(|j| (2.0, j)));
+        assert_eq!(sorted(found), wanted);
+        // Keeping 3, the tree's 4 nearest spots end inside the ring, which it cuts as it
+        // will: the earliest 3 of the ring are kept whichever order it was read in.
+        for turn in 0..4 {
+            let mut points = vec![[4.0, 4.0, 1.0]];
+            points.extend((0..4).map(|k| ring[(k + turn) % 4]));
+            let n = Neighbourhood::new(points, 3.0, 3);
+            let mut found = Vec::new();
+            n.ask_tree(0, &mut found);
+            assert_eq!(sorted(found), [(2.0, 1), (2.0, 2), (2.0, 3)], "turn {turn}");
+        }
     }
 
     #[test]
