@@ -48,10 +48,10 @@ pub struct AdoptionWork {
 #[derive(Debug, Clone)]
 pub struct AdoptionChecked {
     key: (usize, Screen),
-    flags: Vec<bool>,
     inputs: ChecksumInputs,
     checksum: ChecksumStats,
-    /// The copy the work was done on, flags set: the next estimate's snapshot takes it.
+    /// The copy the work was done on, its outlier flags set (the ones adopted): the next
+    /// estimate's snapshot takes it.
     evidence: Evidence,
 }
 
@@ -63,7 +63,6 @@ impl AdoptionWork {
         }
         AdoptionChecked {
             checksum: checksum_of(&self.evidence, &self.inputs),
-            flags: self.evidence.outlier_flags().to_vec(),
             key: self.key,
             inputs: self.inputs,
             evidence: self.evidence,
@@ -95,9 +94,10 @@ impl Localizer {
         checked: AdoptionChecked,
     ) -> Option<Evidence> {
         let now = (self.evidence.len(), self.outlier_screen());
-        let holds = checked.key == now && checked.flags.len() == self.evidence.recent().len();
+        let flags = checked.evidence.outlier_flags();
+        let holds = checked.key == now && flags.len() == self.evidence.recent().len();
         if holds {
-            self.set_screened(checked.key, checked.flags);
+            self.set_screened(checked.key, flags.to_vec());
         } else {
             self.screen_outliers();
         }
@@ -296,7 +296,8 @@ mod tests {
         assert_eq!(from_copy.candidates(), own.candidates());
         // What is handed back is taken: a flag cleared stays cleared, a checksum stays.
         let mut altered = checked.clone();
-        altered.flags.iter_mut().for_each(|f| *f = false);
+        let clear = vec![false; altered.evidence.recent().len()];
+        altered.evidence.set_outliers(clear);
         altered.checksum.checksum = 12345.0;
         let mut taken = here.clone();
         taken.adopt_checked_estimate(snapshot.clone(), altered.clone());
